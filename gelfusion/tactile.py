@@ -1,0 +1,92 @@
+"""The fixed (parameter-free) part of GelFusion's dual-channel tactile representation.
+
+Shared by the policy (dynamic features F_dyn), the simulated GelSight and the real sensor path:
+grey-level differences between consecutive frames binarized at a threshold (Fig. 2c), their
+spatial mean and variance (Fig. 2d), and the background residual used as a force proxy and
+contact mask (the chip task's relative force, Appendix C.3).
+
+Images are torch tensors (..., 3, H, W) float in [0, 1] or numpy arrays (..., H, W, 3) uint8 /
+float in [0, 1]; outputs follow the input's library.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+# Default binarization threshold on grey-level differences, in [0, 1] intensity units (15/255).
+# Why: a webcam GelSight's per-pixel noise is ~2 grey levels (std), so the difference of two
+# frames has std ~3 levels; 15 levels is ~5 sigma above it (noise almost never fires) while gel
+# deformation under contact changes the shading by 20-100 levels. See tests on the real frames.
+DEFAULT_DIFF_THRESHOLD = 15.0 / 255.0
+# Background residuals use the same scale: a pixel is "in contact" when it departs from the
+# no-contact frame by more than this (max over colour channels).
+DEFAULT_RESIDUAL_THRESHOLD = 15.0 / 255.0
+
+_LUMA = (0.299, 0.587, 0.114)  # ITU-R BT.601
+
+
+def grey(images):
+    """Grey level in [0, 1]: torch (..., 3, H, W) -> (..., H, W); numpy (..., H, W, 3) -> (..., H, W)."""
+    if isinstance(images, torch.Tensor):
+        w = torch.tensor(_LUMA, dtype=torch.float32, device=images.device)
+        return torch.einsum("...chw,c->...hw", images.float(), w)
+    x = np.asarray(images)
+    scale = 1.0 / 255.0 if x.dtype == np.uint8 else 1.0
+    return (x.astype(np.float32) @ np.asarray(_LUMA, dtype=np.float32)) * scale
+
+
+def binarized_difference(prev, curr, threshold: float = DEFAULT_DIFF_THRESHOLD):
+    """|grey(curr) - grey(prev)| > threshold as 0/1 float: where the gel changed between frames."""
+    diff = grey(curr) - grey(prev)
+    if isinstance(diff, torch.Tensor):
+        return (diff.abs() > threshold).float()
+    return (np.abs(diff) > threshold).astype(np.float32)
+
+
+def binary_stats(mask):
+    """Spatial mean and variance of a 0/1 map (..., H, W) -> (..., 2)."""
+    if isinstance(mask, torch.Tensor):
+        flat = mask.flatten(-2)
+        return torch.stack([flat.mean(-1), flat.var(-1, unbiased=False)], dim=-1)
+    flat = mask.reshape(*mask.shape[:-2], -1)
+    return np.stack([flat.mean(-1), flat.var(-1)], axis=-1).astype(np.float32)
+
+
+def dynamic_features(frames, threshold: float = DEFAULT_DIFF_THRESHOLD):
+    """F_dyn for a frame sequence: per consecutive pair, (mean, variance) of the binarized difference.
+
+    torch (..., T, 3, H, W) or numpy (..., T, H, W, 3) -> (..., T-1, 2). Identical frames give 0.
+    The variance of a 0/1 map is m(1 - m) for mean m; it is kept as the paper defines F_dyn.
+    """
+    if isinstance(frames, torch.Tensor):
+        prev, curr = frames[..., :-1, :, :, :], frames[..., 1:, :, :, :]
+    else:
+        prev, curr = frames[..., :-1, :, :, :], frames[..., 1:, :, :, :]
+    return binary_stats(binarized_difference(prev, curr, threshold))
+
+
+def residual(frame, background):
+    """Max over colour channels of |frame - background|, in [0, 1]: (..., H, W)."""
+    if isinstance(frame, torch.Tensor):
+        return (frame.float() - background.float()).abs().amax(dim=-3)
+    f = np.asarray(frame, dtype=np.float32)
+    b = np.asarray(background, dtype=np.float32)
+    scale = 1.0 / 255.0 if np.asarray(frame).dtype == np.uint8 else 1.0
+    return np.abs(f - b).max(axis=-1) * scale
+
+
+def binarized_residual(frame, background, threshold: float = DEFAULT_RESIDUAL_THRESHOLD):
+    """Background-subtracted contact map as 0/1 float: (..., H, W)."""
+    r = residual(frame, background)
+    if isinstance(r, torch.Tensor):
+        return (r > threshold).float()
+    return (r > threshold).astype(np.float32)
+
+
+def force_proxy(frame, background, threshold: float = DEFAULT_RESIDUAL_THRESHOLD):
+    """Relative grasp force as the paper measures it: mean of the binarized background residual."""
+    m = binarized_residual(frame, background, threshold)
+    if isinstance(m, torch.Tensor):
+        return m.flatten(-2).mean(-1)
+    return m.reshape(*m.shape[:-2], -1).mean(-1)
