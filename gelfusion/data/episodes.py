@@ -1,0 +1,362 @@
+"""EpisodeStore: the replay buffer of Diffusion Policy / UMI (flat `data/<key>` arrays whose first
+axis is the frame index over all episodes, plus cumulative `meta/episode_ends`), with atomic appends.
+
+Format. Our stores are zarr **v2-format** directory stores, the format of the authors' release and
+of DP/UMI's zarr-2 `ReplayBuffer`, so their tools open our stores and ours open theirs. Images are
+chunked one frame per chunk and compressed losslessly with Blosc-zstd (bit-shuffle): lossless
+because the tactile dynamic feature thresholds |I_t - I_{t-1}| at 15/255 and lossy artefacts move
+pixels across that threshold; Blosc because it ships with numcodecs (no imagecodecs needed to
+read) and decodes ~30x faster than PNG/JPEG-XL. Any numcodecs codec can be chosen instead at
+`create` (e.g. `imagecodecs.numcodecs.Jpegxl`, the authors' choice). Reading accepts v2 and v3
+stores, directories and `.zip` files (the authors ship `replay_buffer.zip`; zip stores are
+read-only, make one with `export_zip`).
+
+Atomic append (single writer). Readers trust only `meta/episode_ends`. An append first writes the
+episode's frames beyond the committed length of every array, then the per-episode meta, and
+commits last by appending to `meta/episode_ends` (zarr's LocalStore replaces files atomically).
+A writer killed before the commit leaves arrays longer than `episode_ends` (or a trailing
+`episode_ends` entry still at its fill value 0); opening the store for writing cuts those tails,
+and an interrupted append in this process (Ctrl-C, exception) rolls back at once. An array
+*shorter* than `episode_ends` cannot come from an interrupted append: it is corruption.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import zipfile
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from gelfusion.data.validation import check_store, describe_store
+from gelfusion.errors import DatasetError
+from gelfusion.schema import IMAGE_KEYS, SCHEMA
+
+log = logging.getLogger(__name__)
+
+LOWDIM_CHUNK = 1024  # frames per chunk of a low-dim array
+META_CHUNK = 1024  # episodes per chunk of a meta array
+
+
+@dataclass
+class EpisodeMeta:
+    """Per-episode metadata stored under `meta/` (one entry per episode)."""
+
+    task: str = ""  # task name, e.g. "wipe"
+    seed: int = -1  # scenario seed (-1: unknown)
+    success: bool = True  # demonstrations are successful unless marked otherwise
+    source: str = "unknown"  # "sim-expert", "teleop", "import:<name>", ...
+
+
+META_DTYPES = {"task": str, "seed": np.int64, "success": bool, "source": str}
+
+
+def default_compressor(image: bool):
+    from numcodecs import Blosc
+
+    # Bit-shuffle helps uint8 images (~0.7x on noisy renders) and float streams alike.
+    return Blosc(cname="zstd", clevel=5 if image else 3, shuffle=Blosc.BITSHUFFLE)
+
+
+def _open_zarr_store(path: Path, mode: str):
+    from zarr.storage import LocalStore, ZipStore
+
+    if path.suffix == ".zip":
+        if mode != "r":
+            raise DatasetError(
+                f"{path.name}: zip stores are read-only; append to a directory store"
+            )
+        return ZipStore(path, mode="r")
+    return LocalStore(path, read_only=(mode == "r"))
+
+
+class EpisodeStore:
+    """A zarr episode store: `data/<key>` (frames of all episodes) and `meta/episode_ends`."""
+
+    def __init__(self, path: str | os.PathLike, mode: str = "r", validate: bool = True):
+        """Open an existing store; `mode` "r" (read) or "a" (append; repairs an interrupted append)."""
+        import zarr
+
+        from gelfusion.data.codecs import register_codecs
+
+        register_codecs()
+        self.path = Path(path)
+        self.name = self.path.name
+        self.mode = mode
+        if mode not in ("r", "a"):
+            raise DatasetError(f"{self.name}: mode must be 'r' or 'a', got {mode!r}")
+        if not self.path.exists():
+            raise DatasetError(f"{self.path}: no such episode store")
+        self._store = _open_zarr_store(self.path, mode)
+        try:
+            self.root = zarr.open_group(self._store, mode="r" if mode == "r" else "r+")
+        except (FileNotFoundError, zarr.errors.GroupNotFoundError, ValueError) as e:
+            raise DatasetError(f"{self.name}: not a zarr episode store ({e})") from None
+        if "meta" not in self.root or "episode_ends" not in self.root["meta"]:
+            raise DatasetError(f"{self.name}: meta/episode_ends is missing (not an episode store)")
+        self.zarr_format = self.root.metadata.zarr_format
+        self._load_ends()
+        if mode == "a":
+            self.recover()
+        if validate:
+            self.validate()
+
+    # ---- creation -------------------------------------------------------------------------
+    @classmethod
+    def create(
+        cls, path: str | os.PathLike, image_compressor=None, overwrite: bool = False
+    ) -> EpisodeStore:
+        """Create an empty v2-format directory store and open it for appending."""
+        import zarr
+
+        path = Path(path)
+        if path.suffix == ".zip":
+            raise DatasetError(f"{path.name}: create a directory store, then export_zip()")
+        if path.exists():
+            if not overwrite:
+                raise DatasetError(f"{path}: already exists (pass overwrite=True to replace it)")
+            shutil.rmtree(path)
+        root = zarr.open_group(path, mode="w", zarr_format=2)
+        root.attrs["gelfusion"] = {
+            "format": "episode-store/1",
+            "image_compressor": (image_compressor or default_compressor(True)).get_config(),
+        }
+        root.require_group("data")
+        meta = root.require_group("meta")
+        meta.create_array("episode_ends", shape=(0,), chunks=(META_CHUNK,), dtype=np.int64)
+        return cls(path, mode="a")
+
+    # ---- reading --------------------------------------------------------------------------
+    def _load_ends(self) -> None:
+        raw = self.root["meta/episode_ends"]
+        if raw.ndim != 1 or np.dtype(raw.dtype).kind not in "iu":
+            raise DatasetError(
+                f"{self.name}: meta/episode_ends has shape {raw.shape} dtype {raw.dtype}, "
+                "expected (E,) int64"
+            )
+        ends = np.asarray(raw[:], dtype=np.int64)
+        # A trailing entry that is not beyond its predecessor is a commit cut short after the
+        # resize (still at fill value 0): the episode was never committed.
+        n = len(ends)
+        while n > 0 and ends[n - 1] <= (ends[n - 2] if n > 1 else 0):
+            n -= 1
+        self._torn_ends = len(ends) - n
+        self.episode_ends = ends[:n]
+        if n > 1 and np.any(np.diff(self.episode_ends) <= 0):
+            raise DatasetError(f"{self.name}: meta/episode_ends is not strictly increasing")
+
+    @property
+    def n_episodes(self) -> int:
+        return len(self.episode_ends)
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.episode_ends[-1]) if self.n_episodes else 0
+
+    @property
+    def keys(self) -> list[str]:
+        return sorted(self.root["data"].array_keys())
+
+    @property
+    def meta_keys(self) -> list[str]:
+        return sorted(k for k in self.root["meta"].array_keys() if k != "episode_ends")
+
+    def __contains__(self, key: str) -> bool:
+        return key in self.root["data"]
+
+    def array(self, key: str):
+        """The raw zarr array `data/<key>` (may hold uncommitted frames past `n_frames`)."""
+        if key not in self:
+            raise DatasetError(
+                f"{self.name}: data/{key} is missing (store has: {', '.join(self.keys) or 'none'})"
+            )
+        return self.root["data"][key]
+
+    def read(self, key: str, start: int = 0, stop: int | None = None) -> np.ndarray:
+        """Committed frames [start, stop) of one key."""
+        stop = self.n_frames if stop is None else min(stop, self.n_frames)
+        return self.array(key)[start:stop]
+
+    def episode_bounds(self, i: int) -> tuple[int, int]:
+        start = int(self.episode_ends[i - 1]) if i > 0 else 0
+        return start, int(self.episode_ends[i])
+
+    def episode_lengths(self) -> np.ndarray:
+        return np.diff(self.episode_ends, prepend=0)
+
+    def get_episode(self, i: int, keys: list[str] | None = None) -> dict[str, np.ndarray]:
+        start, stop = self.episode_bounds(i)
+        return {k: self.array(k)[start:stop] for k in (keys or self.keys)}
+
+    def episode_meta(self, i: int) -> dict:
+        """The meta entries of episode i that the store has (the authors' release has none)."""
+        out = {}
+        for k in self.meta_keys:
+            v = self.root["meta"][k][i]
+            out[k] = v.item() if hasattr(v, "item") else v
+        return out
+
+    # ---- writing --------------------------------------------------------------------------
+    def _check_writable(self) -> None:
+        if self.mode != "a":
+            raise DatasetError(f"{self.name}: opened read-only; open with mode='a' to append")
+
+    def recover(self) -> int:
+        """Cut what an interrupted append left past the commit point; returns frames dropped."""
+        self._check_writable()
+        meta = self.root["meta"]
+        if self._torn_ends:
+            meta["episode_ends"].resize((self.n_episodes,))
+        dropped = 0
+        data = self.root["data"]
+        if self.n_episodes == 0:  # nothing committed: the first episode defines the keys
+            for k in list(data.array_keys()):
+                dropped = max(dropped, data[k].shape[0])
+                del data[k]
+            for k in self.meta_keys:
+                del meta[k]
+        else:
+            for k in data.array_keys():
+                a = data[k]
+                if a.shape[0] > self.n_frames:
+                    dropped = max(dropped, a.shape[0] - self.n_frames)
+                    a.resize((self.n_frames, *a.shape[1:]))
+            for k in self.meta_keys:
+                if meta[k].shape[0] > self.n_episodes:
+                    meta[k].resize((self.n_episodes,))
+        if dropped or self._torn_ends:
+            log.warning("%s: removed %d frames of an interrupted append", self.name, dropped)
+        self._torn_ends = 0
+        return dropped
+
+    def _prepare(self, episode: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], int]:
+        """Check an episode's keys, lengths, shapes and dtypes; cast floats to the stored dtype."""
+        if not episode:
+            raise DatasetError(f"{self.name}: empty episode (no keys)")
+        lengths = {k: len(v) for k, v in episode.items()}
+        n = next(iter(lengths.values()))
+        if len(set(lengths.values())) != 1:
+            raise DatasetError(f"{self.name}: episode arrays differ in length: {lengths}")
+        if n == 0:
+            raise DatasetError(f"{self.name}: episode has 0 frames")
+        if self.n_episodes and set(episode) != set(self.keys):
+            raise DatasetError(
+                f"{self.name}: episode keys {sorted(episode)} differ from the store's {self.keys}"
+            )
+        out = {}
+        for k, v in episode.items():
+            v = np.asarray(v)
+            spec = SCHEMA.get(k)
+            if spec is not None and spec.dtype.kind == "f" and v.dtype.kind == "f":
+                v = v.astype(spec.dtype, copy=False)
+            if spec is not None and not spec.matches(v.shape[1:], v.dtype):
+                raise DatasetError(
+                    f"{self.name}: episode {k} is {v.shape} {v.dtype}, expected {spec.describe()}"
+                )
+            if v.dtype.kind == "f" and not np.isfinite(v).all():
+                raise DatasetError(f"{self.name}: episode {k} contains NaN or inf")
+            if k in self:
+                a = self.array(k)
+                if a.shape[1:] != v.shape[1:]:
+                    raise DatasetError(
+                        f"{self.name}: episode {k} frames are {v.shape[1:]}, store has {a.shape[1:]}"
+                    )
+                v = v.astype(a.dtype, copy=False)
+            out[k] = v
+        return out, n
+
+    def _create_array(self, key: str, v: np.ndarray):
+        image = key in IMAGE_KEYS or (v.ndim == 4 and v.dtype == np.uint8)
+        if image:
+            from numcodecs import get_codec
+
+            compressor = get_codec(self.root.attrs["gelfusion"]["image_compressor"])
+            chunks = (1, *v.shape[1:])  # one frame per chunk
+        else:
+            compressor = default_compressor(False)
+            chunks = (LOWDIM_CHUNK, *v.shape[1:])
+        return self.root["data"].create_array(
+            key, shape=(0, *v.shape[1:]), chunks=chunks, dtype=v.dtype, compressors=compressor
+        )
+
+    def _write_tail(self, arr, start: int, values) -> None:
+        arr.resize((start + len(values), *arr.shape[1:]))
+        arr[start:] = values
+
+    def append_episode(
+        self, episode: dict[str, np.ndarray], meta: EpisodeMeta | dict | None = None
+    ):
+        """Append one episode atomically: every array gains len(episode) frames, or none does."""
+        self._check_writable()
+        if "gelfusion" not in self.root.attrs:
+            raise DatasetError(f"{self.name}: not created by gelfusion; import it into a new store")
+        episode, n = self._prepare(episode)
+        meta = (
+            asdict(meta) if isinstance(meta, EpisodeMeta) else asdict(EpisodeMeta(**(meta or {})))
+        )
+        start = self.n_frames
+        try:
+            for k, v in episode.items():  # 1. frames beyond the committed length
+                arr = self.array(k) if k in self else self._create_array(k, v)
+                self._write_tail(arr, start, v)
+            meta_group = self.root["meta"]
+            for k, dtype in META_DTYPES.items():  # 2. per-episode meta
+                if k not in meta_group:
+                    meta_group.create_array(k, shape=(0,), chunks=(META_CHUNK,), dtype=dtype)
+                self._write_tail(meta_group[k], self.n_episodes, np.array([meta[k]], dtype=dtype))
+            # 3. commit: episode_ends last (a cut between resize and write leaves fill value 0)
+            self._write_tail(meta_group["episode_ends"], self.n_episodes, np.array([start + n]))
+        except BaseException:
+            self._load_ends()
+            self.recover()
+            raise
+        self.episode_ends = np.append(self.episode_ends, start + n)
+
+    # ---- checks, description, export --------------------------------------------------------
+    def problems(self, required: tuple[str, ...] = ()) -> list[str]:
+        """Every validation failure, one line each, naming the store, the key and the numbers."""
+        return check_store(self, required)
+
+    def validate(self, required: tuple[str, ...] = ()) -> None:
+        """Raise DatasetError with the first problem (lengths, dtypes, shapes, NaN, missing keys)."""
+        found = self.problems(required)
+        if found:
+            extra = f" (and {len(found) - 1} more problems)" if len(found) > 1 else ""
+            raise DatasetError(found[0] + extra)
+
+    def info(self) -> dict:
+        return describe_store(self)
+
+    def export_zip(self, dst: str | os.PathLike) -> Path:
+        """Write this (directory) store as an uncompressed zip, the layout the authors ship."""
+        dst = Path(dst)
+        if self.path.suffix == ".zip":
+            raise DatasetError(f"{self.name}: already a zip store")
+        self.validate()
+        uncommitted = [k for k in self.keys if self.array(k).shape[0] != self.n_frames]
+        if uncommitted:
+            raise DatasetError(
+                f"{self.name}: {uncommitted[0]} has uncommitted frames; open with mode='a' first"
+            )
+        with zipfile.ZipFile(dst, "w", compression=zipfile.ZIP_STORED) as zf:
+            for f in sorted(self.path.rglob("*")):
+                if f.is_file() and not f.name.endswith(".partial"):
+                    zf.write(f, f.relative_to(self.path).as_posix())
+        return dst
+
+    def close(self) -> None:
+        self._store.close()
+
+    def __enter__(self) -> EpisodeStore:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return (
+            f"EpisodeStore({str(self.path)!r}, episodes={self.n_episodes}, frames={self.n_frames})"
+        )
