@@ -1,0 +1,269 @@
+"""The real-time loop: synchronised observation window -> policy (own thread) -> schedule -> robot.
+
+Control never waits for the policy: the control loop ticks at `control_hz`, feeds the robot
+state into the synchroniser, checks the watchdog, samples the action schedule at
+now + exec_latency and sends the safety-filtered target. The inference thread repeatedly takes
+the newest valid window of T_o observations (spaced obs_dt apart, aligned to main-camera
+frames), runs `predict_action`, and hands the chunk, time-stamped from its observation time, to
+the schedule. Works with any object that has `predict_action(obs) -> (B, H, 10)`.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from gelfusion import schema
+from gelfusion.errors import ConfigError
+from gelfusion.hardware.robot import PoseCommand
+from gelfusion.hardware.safety import SafeRobot, Watchdog
+from gelfusion.hardware.schedule import ActionSchedule
+from gelfusion.hardware.sync import PoseSample, SyncedObservation, Synchronizer
+
+
+class PolicyLike(Protocol):
+    """Anything that maps a batched observation dict to (B, H, 10) absolute actions."""
+
+    def predict_action(self, obs: dict[str, Any]) -> Any: ...
+
+
+@dataclass
+class RunnerConfig:
+    """Timing of the loop; defaults follow the paper's rig (100 Hz arm, 10 Hz actions)."""
+
+    control_hz: float = 100.0  # robot command rate
+    action_dt: float = 0.1  # time between consecutive actions of a chunk (dataset rate)
+    obs_dt: float = 0.1  # time between the T_o observation frames given to the policy
+    obs_horizons: dict[str, int] = field(
+        default_factory=lambda: dict.fromkeys(schema.IMAGE_KEYS + schema.PROPRIO_KEYS, 2)
+    )
+    image_sizes: dict[str, tuple[int, int]] = field(
+        default_factory=dict
+    )  # key -> (H, W) policy input
+    exec_latency_s: float = 0.0  # command-to-motion latency of the robot (UMI action_exec_latency)
+    ensemble: bool = False  # ACT temporal ensembling across overlapping chunks
+    ensemble_decay: float = 0.1
+    inference_period_s: float = 0.0  # minimum time between inference starts (0: back to back)
+    gripper_force: float = 10.0  # grip force limit sent with every command (N), clamped by safety
+
+    def __post_init__(self):
+        for name in ("control_hz", "action_dt", "obs_dt"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"runner: {name}={getattr(self, name)} must be > 0")
+        if any(h < 1 for h in self.obs_horizons.values()):
+            raise ConfigError(f"runner: obs_horizons {self.obs_horizons} must all be >= 1")
+
+
+def to_policy_batch(window: list[dict[str, np.ndarray]], config: RunnerConfig) -> dict:
+    """Raw synced observations (oldest first) -> the policy's batch dict (B=1, T, ...) tensors.
+
+    Images: uint8 (H, W, 3) -> float32 (1, T, 3, h, w) in [0, 1], resized to `image_sizes`;
+    low-dim: (1, T, d) float32. Each key gets its own last-T frames.
+    """
+    import cv2
+    import torch
+
+    obs = {}
+    for key, horizon in config.obs_horizons.items():
+        frames = [w[key] for w in window[-horizon:]]
+        if key in schema.IMAGE_KEYS:
+            size = config.image_sizes.get(key)
+            if size is not None:
+                frames = [
+                    f
+                    if f.shape[:2] == tuple(size)
+                    else cv2.resize(f, (size[1], size[0]), interpolation=cv2.INTER_AREA)
+                    for f in frames
+                ]
+            x = torch.from_numpy(np.stack(frames)).permute(0, 3, 1, 2).float() / 255.0  # (T,3,h,w)
+        else:
+            x = torch.from_numpy(np.stack(frames).astype(np.float32))  # (T, d)
+        obs[key] = x[None]
+    return obs
+
+
+@dataclass
+class RunnerReport:
+    """Measured loop behaviour (durations in seconds)."""
+
+    duration_s: float = 0.0
+    ticks: int = 0
+    missed_deadlines: int = 0  # ticks that started later than one period after their deadline
+    loop_periods: list[float] = field(default_factory=list)
+    inference_latency: list[float] = field(default_factory=list)  # predict_action wall time
+    obs_to_arrival: list[float] = field(default_factory=list)  # observation time -> chunk ready
+    invalid_observations: int = 0
+    commands_sent: int = 0
+    stop_reason: str = ""
+
+    def summary(self, schedule: ActionSchedule, safe: SafeRobot) -> dict[str, Any]:
+        med = lambda xs: float(np.median(xs)) if xs else float("nan")  # noqa: E731
+        p90 = lambda xs: float(np.percentile(xs, 90)) if xs else float("nan")  # noqa: E731
+        rate = 1.0 / med(self.loop_periods) if self.loop_periods else 0.0
+        return {
+            "duration_s": round(self.duration_s, 2),
+            "control_ticks": self.ticks,
+            "loop_rate_hz_median": round(rate, 1),
+            "missed_deadlines": self.missed_deadlines,
+            "inference_latency_ms_median": round(med(self.inference_latency) * 1e3, 1),
+            "inference_latency_ms_p90": round(p90(self.inference_latency) * 1e3, 1),
+            "obs_to_action_ms_median": round(med(self.obs_to_arrival) * 1e3, 1),
+            "chunks": schedule.stats.chunks,
+            "late_chunks": schedule.stats.late_chunks,
+            "dropped_actions": schedule.stats.dropped_actions,
+            "invalid_observations": self.invalid_observations,
+            "commands_sent": safe.report.commands,
+            "commands_rejected": dict(safe.report.rejected),
+            "commands_clipped": dict(safe.report.clipped),
+            "stop_reason": self.stop_reason or safe.report.stopped,
+        }
+
+
+class Runner:
+    """Runs a policy on a robot rig for a fixed duration, safely; see the module docstring."""
+
+    def __init__(
+        self, policy: PolicyLike, robot: SafeRobot, sync: Synchronizer, config: RunnerConfig
+    ):
+        if sync.robot is None:
+            raise ConfigError("runner: the synchroniser needs a robot PoseBuffer")
+        self.policy, self.robot, self.sync, self.config = policy, robot, sync, config
+        self.schedule = ActionSchedule(
+            config.action_dt, config.exec_latency_s, config.ensemble, config.ensemble_decay
+        )
+        self.report = RunnerReport()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._policy_error: BaseException | None = None
+
+    def observation_window(self) -> list[SyncedObservation] | str:
+        """The newest T frames spaced obs_dt apart (aligned to main frames), or why there are none."""
+        horizon = max(self.config.obs_horizons.values())
+        last = self.sync.latest()
+        if not last.valid:
+            return last.reason
+        window = [last]
+        for k in range(1, horizon):
+            target = last.timestamp - k * self.config.obs_dt
+            obs = self.sync.nearest_main(target)
+            if not obs.valid:
+                return obs.reason
+            if abs(obs.timestamp - target) > self.sync.config.tolerance_s:
+                return f"main camera history has no frame near t-{k * self.config.obs_dt:.2f} s"
+            window.append(obs)
+        return window[::-1]
+
+    def _infer_loop(self) -> None:
+        cfg = self.config
+        try:
+            while not self._stop.is_set():
+                started = time.monotonic()
+                window = self.observation_window()
+                if isinstance(window, str):
+                    self.report.invalid_observations += 1
+                    self._stop.wait(0.005)
+                    continue
+                batch = to_policy_batch([w.data for w in window], cfg)
+                out = self.policy.predict_action(batch)
+                arrival = time.monotonic()
+                if hasattr(out, "detach"):
+                    out = out.detach().float().cpu().numpy()
+                actions = np.asarray(out, dtype=np.float64)
+                if (
+                    actions.ndim != 3
+                    or actions.shape[0] < 1
+                    or actions.shape[2] != schema.ACTION_DIM
+                ):
+                    raise ConfigError(
+                        f"policy returned actions of shape {actions.shape}, expected (B, H, 10)"
+                    )
+                self.schedule.add_chunk(window[-1].timestamp, actions[0], arrival)
+                self.report.inference_latency.append(arrival - started)
+                self.report.obs_to_arrival.append(arrival - window[-1].timestamp)
+                self._last_chunk = arrival
+                rest = cfg.inference_period_s - (time.monotonic() - started)
+                if rest > 0:
+                    self._stop.wait(rest)
+        except BaseException as e:  # surface in the control thread; the robot is stopped there
+            self._policy_error = e
+
+    def run(
+        self, duration_s: float, watchdog_bounds: dict[str, float] | None = None
+    ) -> dict[str, Any]:
+        """Run for duration_s seconds (or until stopped); returns the summary dict."""
+        cfg, lim = self.config, self.robot.limits
+        bounds = {f"camera {k}": lim.sensor_timeout_s for k in self.sync.cameras}
+        bounds |= {"robot state": lim.robot_timeout_s, "policy": lim.policy_timeout_s}
+        bounds |= watchdog_bounds or {}
+        reset = getattr(self.policy, "reset", None)
+        if callable(reset):
+            reset()
+        self.schedule.set_hold(self.robot.last_command)
+        start = time.monotonic()
+        watchdog = Watchdog(bounds, start)
+        self._last_chunk = start
+        self._thread = threading.Thread(target=self._infer_loop, name="inference", daemon=True)
+        self._thread.start()
+        period = 1.0 / cfg.control_hz
+        deadline, prev = start, None
+        try:
+            while not self._stop.is_set():
+                now = time.monotonic()
+                if now - start >= duration_s:
+                    break
+                if prev is not None:
+                    self.report.loop_periods.append(now - prev)
+                prev = now
+                self._tick(now, watchdog)
+                self.report.ticks += 1
+                deadline += period
+                after = time.monotonic()
+                if after > deadline:  # this tick overran into the next one's slot
+                    self.report.missed_deadlines += 1
+                    if after > deadline + period:  # far behind: do not try to catch up
+                        deadline = after
+                else:
+                    time.sleep(deadline - after)
+        finally:
+            self._stop.set()
+            self._thread.join(timeout=max(5.0, 3 * lim.policy_timeout_s))
+            if self._thread.is_alive():
+                self.robot.stop("inference thread did not finish")
+            self.report.duration_s = time.monotonic() - start
+        if self._policy_error is not None:
+            self.robot.stop(f"policy error: {self._policy_error}")
+            self.report.stop_reason = self.robot.report.stopped
+            if isinstance(self._policy_error, ConfigError):
+                raise self._policy_error
+        return self.report.summary(self.schedule, self.robot)
+
+    def _tick(self, now: float, watchdog: Watchdog) -> None:
+        state = self.robot.get_state()
+        self.sync.robot.push(
+            PoseSample(state.timestamp, state.pos, state.rotvec, state.gripper_width)
+        )
+        watchdog.feed("robot state", state.timestamp)
+        for key, buf in self.sync.cameras.items():
+            t = buf.newest_time()
+            if t is not None:
+                watchdog.feed(f"camera {key}", t)
+        watchdog.feed("policy", self._last_chunk)
+        if self._policy_error is not None:
+            self.robot.stop(f"policy error: {self._policy_error}")
+        late = watchdog.late(now)
+        if late:
+            self.robot.stop("watchdog: " + "; ".join(late))
+        if self.robot.stopped:
+            self.report.stop_reason = self.robot.report.stopped
+            self._stop.set()
+            return
+        target = self.schedule.sample(now + self.config.exec_latency_s)
+        if target is not None:
+            cmd = PoseCommand(
+                target.pos, target.rotvec, target.gripper_width, self.config.gripper_force
+            )
+            self.robot.command(cmd, now, state)
