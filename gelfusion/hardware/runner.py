@@ -230,9 +230,9 @@ class Runner:
                     time.sleep(deadline - after)
         finally:
             self._stop.set()
-            self._thread.join(timeout=max(5.0, 3 * lim.policy_timeout_s))
-            if self._thread.is_alive():
-                self.robot.stop("inference thread did not finish")
+            self._thread.join(timeout=lim.policy_timeout_s)
+            if self._thread.is_alive():  # stuck in predict_action: the robot must not wait for it
+                self.robot.stop("inference did not return within policy_timeout_s after the run")
             self.report.duration_s = time.monotonic() - start
         if self._policy_error is not None:
             self.robot.stop(f"policy error: {self._policy_error}")
