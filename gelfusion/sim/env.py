@@ -1,0 +1,468 @@
+"""Gymnasium base env: a floating parallel gripper with two simulated GelSight pads and a wrist camera.
+
+The gripper follows a 10-D absolute action (TCP position, 6D rotation rows, gripper width) through
+a compliant weld to a mocap target, so it behaves like an impedance-controlled arm: commanding the
+TCP 5 mm into a surface presses with a force that grows with those 5 mm. Tasks subclass
+`GelSightGripperEnv` and override the hooks in the "task hooks" block (scene MJCF fragments,
+randomisation, an object already grasped, info, reward, termination); see notes/ENV_API.md.
+Observations follow the dataset schema; `info` holds privileged state (never for the policy).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+from gymnasium import spaces
+
+from gelfusion import schema
+from gelfusion.errors import SimError
+from gelfusion.geometry import matrix_to_axis_angle, rot6d_to_matrix
+from gelfusion.sim.gelsight import GelSightConfig, GelSightModel
+from gelfusion.sim.render import MultiCameraRenderer
+
+ASSETS = Path(__file__).parent / "assets"
+GRIPPER_XML = ASSETS / "gripper.xml"
+SECTIONS = ("default", "asset", "worldbody", "contact", "equality", "tendon", "actuator", "sensor")
+SIDES = ("left", "right")
+MAX_WIDTH = 0.09  # m, gap between the gel surfaces when fully open
+# Gripper pointing down (+z of the TCP frame along world -z), fingers opening along world -+y.
+DOWN = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
+SIZES = {"small": ((96, 96), (64, 64)), "paper": ((224, 224), (224, 224))}
+
+
+@dataclass
+class SimConfig:
+    """Simulation settings shared by every task; `SimConfig.for_size("small"|"paper")` for presets."""
+
+    control_hz: float = 10.0  # policy / action rate
+    physics_dt: float = 0.002  # s per MuJoCo step
+    camera_size: tuple[int, int] = (96, 96)  # wrist camera (height, width)
+    gel_size: tuple[int, int] = (64, 64)  # each GelSight image (height, width)
+    wrist_fovy_deg: float = 90.0  # vertical; the paper's 150-degree lens is diagonal fisheye
+    coupling_timeconst: float = 0.1  # s: weld solref time constant; ~2 kN/m (stiffness ~ 1/tc^2)
+    coupling_dampratio: float = 1.0
+    gripper_kp: float = 2000.0  # N/m on the width command (the pads add compliance in series)
+    gripper_force_limit: float = 40.0  # N, the width actuator's force range
+    max_episode_steps: int = 300  # control steps before truncation
+    settle_steps: int = 150  # physics steps at reset so grasps and contacts come to rest
+    interp_chunks: int = 5  # the target moves to the new action in this many equal chunks
+    render: bool = True  # False: no images (physics-only rollouts, e.g. for experts' checks)
+    gelsight: GelSightConfig = field(default_factory=GelSightConfig)
+
+    def __post_init__(self):
+        steps = self.substeps
+        if steps < 1 or abs(steps * self.physics_dt * self.control_hz - 1.0) > 1e-6:
+            raise SimError(
+                f"SimConfig: control_hz={self.control_hz} x physics_dt={self.physics_dt} must give "
+                "a whole number of physics steps per control step"
+            )
+        if self.interp_chunks < 1 or steps % self.interp_chunks:
+            raise SimError(f"SimConfig: interp_chunks={self.interp_chunks} must divide {steps=}")
+
+    @property
+    def substeps(self) -> int:
+        return int(round(1.0 / (self.control_hz * self.physics_dt)))
+
+    @classmethod
+    def for_size(cls, size: str = "small", **overrides) -> SimConfig:
+        """Image sizes of a preset size: small (wrist 96, pads 64) or paper (224, 224)."""
+        if size not in SIZES:
+            raise SimError(f"unknown sim size {size!r}; expected one of {sorted(SIZES)}")
+        cam, gel = SIZES[size]
+        return cls(**{"camera_size": cam, "gel_size": gel, **overrides})
+
+
+@dataclass
+class Grasp:
+    """An object in the hand at reset: its pose in the TCP frame and the width command that holds it."""
+
+    body: str  # a body with a freejoint
+    pos: tuple[float, float, float] = (0.0, 0.0, 0.0)  # in the TCP frame (m)
+    rot: np.ndarray | None = None  # 3x3 in the TCP frame; None = aligned with the TCP
+    width: float = 0.0  # width command (m): below the object's width, so the pads squeeze it
+    open_width: float | None = (
+        None  # finger opening when the object is placed; None = command + 2 mm
+    )
+
+
+@dataclass
+class Contact:
+    """One MuJoCo contact touching a pad, as seen from the pad."""
+
+    geom: str  # the other geom's name ("" if unnamed)
+    body: str  # the other geom's body
+    normal_force: float  # N, >= 0
+    pos: np.ndarray  # world position (3,)
+
+
+def _quat(R: np.ndarray) -> np.ndarray:
+    q = np.empty(4)
+    mujoco.mju_mat2Quat(q, np.ascontiguousarray(R, dtype=np.float64).ravel())
+    return q
+
+
+def _nlerp(q0: np.ndarray, q1: np.ndarray, a: float) -> np.ndarray:
+    q1 = q1 if np.dot(q0, q1) >= 0 else -q1
+    q = (1 - a) * q0 + a * q1
+    return q / np.linalg.norm(q)
+
+
+class GelSightGripperEnv(gym.Env):
+    """Floating GelSight gripper; a task is a subclass overriding the hooks below."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    task_name = "base"
+
+    def __init__(self, config: SimConfig | None = None, render_mode: str | None = None):
+        self.config = config or SimConfig()
+        self.render_mode = render_mode
+        self.metadata = {**self.metadata, "render_fps": self.config.control_hz}
+        xml = self.compose_xml()
+        try:
+            self.model = mujoco.MjModel.from_xml_string(xml, self.scene_asset_files())
+        except ValueError as err:
+            raise SimError(f"{type(self).__name__}: scene MJCF does not compile: {err}") from err
+        self.data = mujoco.MjData(self.model)
+        self._ids()
+        self._apply_config()
+        self._renderer: MultiCameraRenderer | None = None
+        self._noise_rng = np.random.default_rng(0)
+        self._step_count = 0
+        ch, cw = self.config.camera_size
+        gh, gw = self.config.gel_size
+        img = lambda h, w: spaces.Box(0, 255, (h, w, 3), np.uint8)  # noqa: E731
+        vec = lambda n: spaces.Box(-np.inf, np.inf, (n,), np.float32)  # noqa: E731
+        obs = {schema.EEF_POS: vec(3), schema.EEF_ROT: vec(3), schema.GRIPPER: vec(1)}
+        if self.config.render:
+            obs = {
+                schema.CAMERA: img(ch, cw),
+                schema.GEL_LEFT: img(gh, gw),
+                schema.GEL_RIGHT: img(gh, gw),
+                **obs,
+            }
+        self.observation_space = spaces.Dict(obs)
+        low = np.array([-2, -2, -0.5] + [-1] * 6 + [0], np.float32)
+        high = np.array([2, 2, 2] + [1] * 6 + [MAX_WIDTH], np.float32)
+        self.action_space = spaces.Box(low, high, dtype=np.float32)
+        self.gel_models = {}
+        if self.config.render:
+            self.gel_models = {
+                s: GelSightModel(gh, gw, self.pad_size, self.config.gelsight) for s in SIDES
+            }
+
+    # ------------------------------------------------------------------ task hooks
+    def scene_fragments(self) -> dict[str, str]:
+        """MJCF text appended to sections of the gripper model, keyed by section (see SECTIONS)."""
+        return {}
+
+    def scene_asset_files(self) -> dict[str, bytes]:
+        """Files (meshes, textures) referenced by name in the fragments: {filename: bytes}."""
+        return {}
+
+    def initial_pose(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """TCP (position (3,), rotation 3x3) at reset; default 30 cm above the ground, pointing down."""
+        return np.array([0.0, 0.0, 0.3]), DOWN.copy()
+
+    def initial_width(self, rng: np.random.Generator) -> float:
+        """Gripper width command at reset (m), used when `initial_grasp` returns None."""
+        return 0.08
+
+    def randomize(self, rng: np.random.Generator) -> None:
+        """Randomise the scene for this episode (object poses, model.body_pos of static bodies, ...).
+
+        Called on every reset after the gripper is placed and before the settle steps; set every
+        randomised quantity each time, the model is reused across episodes.
+        """
+
+    def initial_grasp(self, rng: np.random.Generator) -> Grasp | None:
+        """An object already held at reset (e.g. the wiping eraser), or None."""
+        return None
+
+    def after_control_step(self) -> None:
+        """Called after the physics of each control step (e.g. erase ink, break a chip)."""
+
+    def task_info(self) -> dict[str, Any]:
+        """Privileged task state added to info (progress, success, failure_mode, ...)."""
+        return {}
+
+    def task_reward(self, info: dict[str, Any]) -> float:
+        return 0.0
+
+    def task_terminated(self, info: dict[str, Any]) -> bool:
+        return False
+
+    # ------------------------------------------------------------------ scene
+    def compose_xml(self) -> str:
+        """The gripper MJCF with the task's fragments appended to their sections."""
+        xml = GRIPPER_XML.read_text()
+        for section, text in self.scene_fragments().items():
+            if section not in SECTIONS:
+                raise SimError(
+                    f"{type(self).__name__}.scene_fragments: unknown section {section!r}; expected one of {SECTIONS}"
+                )
+            at = xml.rfind(f"</{section}>")
+            xml = xml[:at] + text + "\n  " + xml[at:]
+        return xml
+
+    def _ids(self) -> None:
+        m = self.model
+        name = lambda t, n: mujoco.mj_name2id(m, t, n)  # noqa: E731
+        self.gripper_body = name(mujoco.mjtObj.mjOBJ_BODY, "gripper")
+        self.mocap_id = m.body_mocapid[name(mujoco.mjtObj.mjOBJ_BODY, "target")]
+        self.gripper_qadr = m.jnt_qposadr[name(mujoco.mjtObj.mjOBJ_JOINT, "gripper_free")]
+        self.gripper_dofadr = m.jnt_dofadr[name(mujoco.mjtObj.mjOBJ_JOINT, "gripper_free")]
+        self.finger_qadr = {
+            s: m.jnt_qposadr[name(mujoco.mjtObj.mjOBJ_JOINT, f"{s}_finger")] for s in SIDES
+        }
+        self.width_act = name(mujoco.mjtObj.mjOBJ_ACTUATOR, "width")
+        self.pad_geom = {s: name(mujoco.mjtObj.mjOBJ_GEOM, f"{s}_gel") for s in SIDES}
+        self.depth_cam = {s: name(mujoco.mjtObj.mjOBJ_CAMERA, f"{s}_gel_depth") for s in SIDES}
+        self.wrist_cam = name(mujoco.mjtObj.mjOBJ_CAMERA, "wrist")
+        self.pad_size = 2.0 * float(m.geom_size[self.pad_geom["left"], 0])
+        # distance from the depth camera to the gel surface along its axis
+        self.gel_surface_dist = float(abs(m.cam_pos[self.depth_cam["left"], 1]))
+
+    def _apply_config(self) -> None:
+        m, c = self.model, self.config
+        m.opt.timestep = c.physics_dt
+        eq = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_EQUALITY, "coupling")
+        m.eq_solref[eq] = (c.coupling_timeconst, c.coupling_dampratio)
+        m.actuator_gainprm[self.width_act, 0] = c.gripper_kp
+        m.actuator_biasprm[self.width_act, 1] = -c.gripper_kp
+        m.actuator_forcerange[self.width_act] = (-c.gripper_force_limit, c.gripper_force_limit)
+        m.cam_fovy[self.wrist_cam] = c.wrist_fovy_deg
+        # Scene options: the wrist camera sees groups 0-4 (not the group-5 helper sites); each
+        # depth camera sees colliding geoms (groups 0, 2) and the other finger, never its own
+        # finger (group 3 left, 4 right) nor visual-only geoms (group 1).
+        self._wrist_opt = mujoco.MjvOption()
+        self._wrist_opt.geomgroup[:] = (1, 1, 1, 1, 1, 0)
+        self._wrist_opt.sitegroup[:] = 0
+        self._depth_opt = {}
+        for s, own in (("left", 3), ("right", 4)):
+            opt = mujoco.MjvOption()
+            opt.geomgroup[:] = (1, 0, 1, 1, 1, 0)
+            opt.geomgroup[own] = 0
+            opt.sitegroup[:] = 0
+            self._depth_opt[s] = opt
+
+    # ------------------------------------------------------------------ gym API
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        rng = self.np_random
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        pos, R = self.initial_pose(rng)
+        self._set_tcp(np.asarray(pos, float), np.asarray(R, float))
+        self._set_width(self.initial_width(rng))
+        self.randomize(rng)
+        grasp = self.initial_grasp(rng)
+        if grasp is not None:
+            self._place_grasp(grasp)
+        mujoco.mj_forward(m, d)
+        mujoco.mj_step(m, d, nstep=self.config.settle_steps)
+        self._noise_rng = np.random.default_rng(rng.integers(2**63))
+        self._step_count = 0
+        self._last_pen = None
+        obs = self._observation()
+        return obs, self._info()
+
+    def step(self, action):
+        a = np.asarray(action, dtype=np.float64).reshape(-1)
+        if a.shape != (schema.ACTION_DIM,) or not np.all(np.isfinite(a)):
+            raise SimError(
+                f"action must be 10 finite numbers [pos 3, rot6d 6, width 1]; got shape {a.shape}"
+            )
+        R = np.asarray(rot6d_to_matrix(a[3:9]))
+        self.data.ctrl[self.width_act] = np.clip(a[9], 0.0, MAX_WIDTH)
+        p0, q0 = (
+            self.data.mocap_pos[self.mocap_id].copy(),
+            self.data.mocap_quat[self.mocap_id].copy(),
+        )
+        q1 = _quat(R)
+        n = self.config.interp_chunks
+        for k in range(1, n + 1):
+            self.data.mocap_pos[self.mocap_id] = p0 + (a[:3] - p0) * (k / n)
+            self.data.mocap_quat[self.mocap_id] = _nlerp(q0, q1, k / n)
+            mujoco.mj_step(self.model, self.data, nstep=self.config.substeps // n)
+        self._step_count += 1
+        self.after_control_step()
+        obs = self._observation()
+        info = self._info()
+        terminated = bool(self.task_terminated(info))
+        truncated = self._step_count >= self.config.max_episode_steps
+        return obs, float(self.task_reward(info)), terminated, truncated, info
+
+    def render(self):
+        """rgb_array: the wrist camera at the configured size."""
+        return self._renderer_().rgb(
+            self.data, self.wrist_cam, self._wrist_opt, *self.config.camera_size[::-1]
+        )
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    # ------------------------------------------------------------------ observations
+    def _renderer_(self) -> MultiCameraRenderer:
+        if self._renderer is None:
+            w = max(self.config.camera_size[1], self.config.gel_size[1])
+            h = max(self.config.camera_size[0], self.config.gel_size[0])
+            self._renderer = MultiCameraRenderer(self.model, w, h)
+        return self._renderer
+
+    def penetration_map(self, side: str) -> np.ndarray:
+        """float32 (h, w) metres by which objects pass the gel surface of `side`, clipped to >= 0."""
+        gh, gw = self.config.gel_size
+        depth = self._renderer_().depth(
+            self.data, self.depth_cam[side], self._depth_opt[side], gw, gh
+        )
+        return np.maximum(self.gel_surface_dist - depth, 0.0)
+
+    def _observation(self) -> dict[str, np.ndarray]:
+        pos, R = self.tcp_pose()
+        obs = {
+            schema.EEF_POS: pos.astype(np.float32),
+            schema.EEF_ROT: np.asarray(matrix_to_axis_angle(R), dtype=np.float32),
+            schema.GRIPPER: np.array([self.gripper_width()], dtype=np.float32),
+        }
+        self._last_pen = None
+        if self.config.render:
+            pens = {s: self.penetration_map(s) for s in SIDES}
+            self._last_pen = pens
+            obs[schema.CAMERA] = self.render()
+            obs[schema.GEL_LEFT] = self.gel_models["left"].render(pens["left"], self._noise_rng)
+            obs[schema.GEL_RIGHT] = self.gel_models["right"].render(pens["right"], self._noise_rng)
+        return obs
+
+    def _info(self) -> dict[str, Any]:
+        """Privileged state: per-pad normal force (N), penetration maps (m), target pose, task info."""
+        info: dict[str, Any] = {
+            "step": self._step_count,
+            "gel_left_force": self.pad_normal_force("left"),
+            "gel_right_force": self.pad_normal_force("right"),
+            "target_pos": self.data.mocap_pos[self.mocap_id].copy(),
+        }
+        if self._last_pen is not None:
+            info["gel_left_penetration"] = np.clip(
+                self._last_pen["left"], 0, self.config.gelsight.max_indentation
+            )
+            info["gel_right_penetration"] = np.clip(
+                self._last_pen["right"], 0, self.config.gelsight.max_indentation
+            )
+        info.update(self.task_info())
+        return info
+
+    # ------------------------------------------------------------------ state helpers
+    def tcp_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """Actual TCP position (3,) and rotation 3x3 in the world."""
+        return self.data.xpos[self.gripper_body].copy(), self.data.xmat[self.gripper_body].reshape(
+            3, 3
+        ).copy()
+
+    def gripper_width(self) -> float:
+        """Gap between the two gel surfaces (m)."""
+        return float(sum(self.data.qpos[self.finger_qadr[s]] for s in SIDES))
+
+    def body_id(self, name: str) -> int:
+        i = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, name)
+        if i < 0:
+            raise SimError(f"{type(self).__name__}: no body named {name!r} in the scene")
+        return i
+
+    def geom_id(self, name: str) -> int:
+        i = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, name)
+        if i < 0:
+            raise SimError(f"{type(self).__name__}: no geom named {name!r} in the scene")
+        return i
+
+    def body_pose(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        b = self.body_id(name)
+        return self.data.xpos[b].copy(), self.data.xmat[b].reshape(3, 3).copy()
+
+    def set_free_body_pose(self, name: str, pos, R=None) -> None:
+        """Place a body with a freejoint (world pose) and zero its velocity."""
+        b = self.body_id(name)
+        j = self.model.body_jntadr[b]
+        if j < 0 or self.model.jnt_type[j] != mujoco.mjtJoint.mjJNT_FREE:
+            raise SimError(
+                f"{type(self).__name__}: body {name!r} has no freejoint; move it via model.body_pos"
+            )
+        qa, va = self.model.jnt_qposadr[j], self.model.jnt_dofadr[j]
+        self.data.qpos[qa : qa + 3] = pos
+        self.data.qpos[qa + 3 : qa + 7] = _quat(np.eye(3) if R is None else np.asarray(R, float))
+        self.data.qvel[va : va + 6] = 0.0
+
+    def _set_tcp(self, pos: np.ndarray, R: np.ndarray) -> None:
+        q = _quat(R)
+        a = self.gripper_qadr
+        self.data.qpos[a : a + 3], self.data.qpos[a + 3 : a + 7] = pos, q
+        self.data.qvel[self.gripper_dofadr : self.gripper_dofadr + 6] = 0.0
+        self.data.mocap_pos[self.mocap_id], self.data.mocap_quat[self.mocap_id] = pos, q
+
+    def _set_width(self, width: float, opening: float | None = None) -> None:
+        self.data.ctrl[self.width_act] = np.clip(width, 0.0, MAX_WIDTH)
+        half = np.clip(width if opening is None else opening, 0.0, MAX_WIDTH) / 2
+        for s in SIDES:
+            self.data.qpos[self.finger_qadr[s]] = half
+
+    def _place_grasp(self, g: Grasp) -> None:
+        pos, R = self._tcp_from_qpos()  # xpos is stale before mj_forward
+        Rg = np.eye(3) if g.rot is None else np.asarray(g.rot, float)
+        self.set_free_body_pose(g.body, pos + R @ np.asarray(g.pos, float), R @ Rg)
+        self._set_width(g.width, g.width + 0.002 if g.open_width is None else g.open_width)
+
+    def _tcp_from_qpos(self) -> tuple[np.ndarray, np.ndarray]:
+        a = self.gripper_qadr
+        R = np.empty(9)
+        mujoco.mju_quat2Mat(R, self.data.qpos[a + 3 : a + 7])
+        return self.data.qpos[a : a + 3].copy(), R.reshape(3, 3)
+
+    # ------------------------------------------------------------------ contacts (privileged)
+    def contacts_of_geom(self, geom: int) -> list[Contact]:
+        """Every active contact involving `geom`, with its normal force."""
+        m, d = self.model, self.data
+        out, f6 = [], np.zeros(6)
+        for i in range(d.ncon):
+            c = d.contact[i]
+            if geom not in (c.geom1, c.geom2) or c.efc_address < 0:
+                continue
+            other = c.geom2 if c.geom1 == geom else c.geom1
+            mujoco.mj_contactForce(m, d, i, f6)
+            out.append(
+                Contact(
+                    geom=mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, other) or "",
+                    body=mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, m.geom_bodyid[other]) or "",
+                    normal_force=float(max(f6[0], 0.0)),
+                    pos=c.pos.copy(),
+                )
+            )
+        return out
+
+    def pad_contacts(self, side: str) -> list[Contact]:
+        """Contacts on the `side` ("left"/"right") gel pad."""
+        return self.contacts_of_geom(self.pad_geom[side])
+
+    def pad_normal_force(self, side: str, bodies: tuple[str, ...] | None = None) -> float:
+        """Total normal force (N) on a pad, optionally only from the named bodies."""
+        return sum(
+            c.normal_force for c in self.pad_contacts(side) if bodies is None or c.body in bodies
+        )
+
+    def contact_force(self, body_a: str, body_b: str) -> float:
+        """Total normal force (N) between two bodies (any of their geoms)."""
+        m, d = self.model, self.data
+        a, b = self.body_id(body_a), self.body_id(body_b)
+        total, f6 = 0.0, np.zeros(6)
+        for i in range(d.ncon):
+            c = d.contact[i]
+            pair = {m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]}
+            if pair == {a, b} and c.efc_address >= 0:
+                mujoco.mj_contactForce(m, d, i, f6)
+                total += max(f6[0], 0.0)
+        return float(total)

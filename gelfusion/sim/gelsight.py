@@ -1,0 +1,119 @@
+"""Simulated marker-less GelSight: penetration map -> elastomer spreading -> normals -> shading -> RGB.
+
+The optical model follows Taxim (Si & Yuan, 2022): the gel's indentation is spread with a pyramid
+of Gaussian blurs whose widths are fractions of the image width, re-imposing the contact core
+after each level (the membrane cannot be deeper than the object, and drapes around it); surface
+normals come from the height gradient; three coloured LEDs 120 degrees apart shade the normals
+(Lambertian), and the change of shading is added to a background image of the undeformed gel, so
+a flat gel reproduces the background exactly. Sensor noise is Gaussian per pixel.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+ASSETS = Path(__file__).parent / "assets"
+# Taxim's pyramid, sigma as fractions of the image width (coarse to fine).
+TAXIM_SIGMAS = (0.0477, 0.0242, 0.0125, 0.0055, 0.0031, 0.0017)
+
+
+@dataclass
+class GelSightConfig:
+    """Optical and elastic parameters of one simulated pad (same for left and right)."""
+
+    max_indentation: float = 0.002  # m: penetration is clipped to [0, this] (gel thickness ~2-3 mm)
+    sigmas: tuple[float, ...] = TAXIM_SIGMAS  # fractions of the image width
+    light_elevation_deg: float = 30.0  # LEDs at the gel's rim shine in at a grazing angle
+    light_azimuths_deg: tuple[float, float, float] = (90.0, 210.0, 330.0)
+    # Colour of each LED (RGB, per unit of Lambertian change); red, green, blue as in GelSight.
+    light_colors: tuple[tuple[float, float, float], ...] = (
+        (1.0, 0.25, 0.2),
+        (0.2, 1.0, 0.25),
+        (0.25, 0.2, 1.0),
+    )
+    shading_gain: float = 140.0  # grey levels per unit change of n.l
+    noise_std: float = 1.5  # grey levels, per pixel and channel (a webcam GelSight: ~1-2)
+    background: str = "default"  # "default" (shipped image) or a path to an RGB image
+    seed_offset: int = field(default=7919, repr=False)
+
+
+def load_background(spec: str, height: int, width: int) -> np.ndarray:
+    """uint8 (height, width, 3) background of the undeformed gel, resized from an RGB image."""
+    from gelfusion.errors import SimError
+
+    path = ASSETS / "gel_background.png" if spec == "default" else Path(spec)
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise SimError(
+            f"{path}: cannot read the GelSight background image (expected an RGB PNG/JPEG)"
+        )
+    img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    return cv2.resize(img, (width, height), interpolation=cv2.INTER_AREA)
+
+
+def spread(penetration: np.ndarray, sigmas_px: list[float]) -> np.ndarray:
+    """Taxim's elastomer spreading: successive Gaussian blurs, re-imposing the contact core."""
+    core = penetration > 0
+    if not core.any():
+        return penetration
+    h = penetration
+    for s in sigmas_px:
+        if s < 0.3:  # below a third of a pixel the kernel is the identity
+            continue
+        h = cv2.GaussianBlur(h, (0, 0), sigmaX=s, borderType=cv2.BORDER_REPLICATE)
+        h = np.where(core, penetration, h)
+    # A last sub-pixel-ish smoothing removes the staircase of the re-imposed rim.
+    return cv2.GaussianBlur(
+        h, (0, 0), sigmaX=max(0.5, sigmas_px[-1]), borderType=cv2.BORDER_REPLICATE
+    )
+
+
+class GelSightModel:
+    """Renders the pad image from a penetration map (metres, (h, w), 0 where the gel is untouched)."""
+
+    def __init__(
+        self, height: int, width: int, pad_size_m: float, config: GelSightConfig | None = None
+    ):
+        self.config = config or GelSightConfig()
+        self.height, self.width = height, width
+        self.pixel_m = pad_size_m / width  # metres per pixel
+        self.background = load_background(self.config.background, height, width)
+        self._bg_float = self.background.astype(np.float32)
+        self.sigmas_px = [s * width for s in self.config.sigmas]
+        el = np.deg2rad(self.config.light_elevation_deg)
+        az = np.deg2rad(np.asarray(self.config.light_azimuths_deg))
+        # (3 lights, xyz): unit directions towards each LED
+        self.light_dirs = np.stack(
+            [np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.full(3, np.sin(el))], -1
+        ).astype(np.float32)
+        self.light_colors = np.asarray(self.config.light_colors, dtype=np.float32)  # (lights, rgb)
+
+    def height_map(self, penetration: np.ndarray) -> np.ndarray:
+        """Gel surface displacement (m) after clipping and elastomer spreading."""
+        pen = np.clip(penetration.astype(np.float32), 0.0, self.config.max_indentation)
+        return spread(pen, self.sigmas_px)
+
+    def normals(self, height: np.ndarray) -> np.ndarray:
+        """(h, w, 3) unit normals of the pressed gel surface seen from the camera (z towards it)."""
+        gy, gx = np.gradient(height / self.pixel_m)  # dimensionless slopes
+        n = np.stack([gx, gy, np.ones_like(gx)], -1)  # indentation goes away from the camera
+        return n / np.linalg.norm(n, axis=-1, keepdims=True)
+
+    def shade(self, height: np.ndarray) -> np.ndarray:
+        """float (h, w, 3) change of colour relative to the flat gel."""
+        n = self.normals(height)
+        lambert = n @ self.light_dirs.T - self.light_dirs[:, 2]  # (h, w, lights), 0 when flat
+        return self.config.shading_gain * (lambert @ self.light_colors)  # (h, w, rgb)
+
+    def render(self, penetration: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:
+        """uint8 (h, w, 3) GelSight frame; `rng` adds sensor noise (None: noise-free)."""
+        img = self._bg_float
+        if penetration.max() > 0:
+            img = img + self.shade(self.height_map(penetration))
+        if rng is not None and self.config.noise_std > 0:
+            img = img + rng.normal(0.0, self.config.noise_std, img.shape).astype(np.float32)
+        return np.clip(img + 0.5, 0, 255).astype(np.uint8)
