@@ -12,13 +12,13 @@ from __future__ import annotations
 
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
 import numpy as np
 
 from gelfusion import schema
-from gelfusion.errors import ConfigError
+from gelfusion.errors import ConfigError, HardwareError
 from gelfusion.hardware.robot import PoseCommand
 from gelfusion.hardware.safety import SafeRobot, Watchdog
 from gelfusion.hardware.schedule import ActionSchedule
@@ -33,17 +33,19 @@ class PolicyLike(Protocol):
 
 @dataclass
 class RunnerConfig:
-    """Timing of the loop; defaults follow the paper's rig (100 Hz arm, 10 Hz actions)."""
+    """Timing of the loop and the policy's observation format; timing defaults follow the paper's
+    rig (100 Hz arm, 10 Hz actions, T_o = 2)."""
 
     control_hz: float = 100.0  # robot command rate
     action_dt: float = 0.1  # time between consecutive actions of a chunk (dataset rate)
     obs_dt: float = 0.1  # time between the T_o observation frames given to the policy
-    obs_horizons: dict[str, int] = field(
-        default_factory=lambda: dict.fromkeys(schema.IMAGE_KEYS + schema.PROPRIO_KEYS, 2)
-    )
+    n_obs_steps: int = 2  # T_o (wrist camera, proprioception)
+    tactile_obs_steps: int = 2  # T_t (GelSight frames)
     image_sizes: dict[str, tuple[int, int]] = field(
-        default_factory=dict
-    )  # key -> (H, W) policy input
+        default_factory=lambda: {schema.CAMERA: (96, 96)}
+    )
+    lowdim_keys: tuple[str, ...] = schema.PROPRIO_KEYS
+    crop_ratio: float = 0.95  # centre crop as in evaluation (the dataset's eval-mode transform)
     exec_latency_s: float = 0.0  # command-to-motion latency of the robot (UMI action_exec_latency)
     ensemble: bool = False  # ACT temporal ensembling across overlapping chunks
     ensemble_decay: float = 0.1
@@ -54,36 +56,49 @@ class RunnerConfig:
         for name in ("control_hz", "action_dt", "obs_dt"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"runner: {name}={getattr(self, name)} must be > 0")
-        if any(h < 1 for h in self.obs_horizons.values()):
-            raise ConfigError(f"runner: obs_horizons {self.obs_horizons} must all be >= 1")
+        if self.n_obs_steps < 1 or self.tactile_obs_steps < 1:
+            raise ConfigError(
+                f"runner: n_obs_steps={self.n_obs_steps}, tactile_obs_steps="
+                f"{self.tactile_obs_steps} must be >= 1"
+            )
+
+    @property
+    def horizon(self) -> int:
+        tactile = any(k in schema.TACTILE_KEYS for k in self.image_sizes)
+        return max(self.n_obs_steps, self.tactile_obs_steps if tactile else 1)
+
+    def with_policy(self, policy: Any, crop_ratio: float | None = None) -> RunnerConfig:
+        """This config with the observation format a GelFusionPolicy expects (its shapes)."""
+        shapes = policy.expected_shapes()  # key -> (T, 3, H, W) or (T, d)
+        images = {k: tuple(v[2:]) for k, v in shapes.items() if k in schema.IMAGE_KEYS}
+        tactile = [v[0] for k, v in shapes.items() if k in schema.TACTILE_KEYS]
+        return replace(
+            self,
+            n_obs_steps=shapes[schema.CAMERA][0],
+            tactile_obs_steps=tactile[0] if tactile else shapes[schema.CAMERA][0],
+            image_sizes=images,
+            lowdim_keys=tuple(k for k in shapes if k not in schema.IMAGE_KEYS),
+            crop_ratio=self.crop_ratio if crop_ratio is None else crop_ratio,
+        )
 
 
 def to_policy_batch(window: list[dict[str, np.ndarray]], config: RunnerConfig) -> dict:
-    """Raw synced observations (oldest first) -> the policy's batch dict (B=1, T, ...) tensors.
+    """Raw synced observations (oldest first, obs_dt apart) -> the policy's batch (1, T, ...).
 
-    Images: uint8 (H, W, 3) -> float32 (1, T, 3, h, w) in [0, 1], resized to `image_sizes`;
-    low-dim: (1, T, d) float32. Each key gets its own last-T frames.
+    The dataset's evaluation-mode pipeline (`gelfusion.data.transforms.stack_observations`), so
+    the policy sees the same pixels as in training.
     """
-    import cv2
-    import torch
+    from gelfusion.data.transforms import stack_observations
 
-    obs = {}
-    for key, horizon in config.obs_horizons.items():
-        frames = [w[key] for w in window[-horizon:]]
-        if key in schema.IMAGE_KEYS:
-            size = config.image_sizes.get(key)
-            if size is not None:
-                frames = [
-                    f
-                    if f.shape[:2] == tuple(size)
-                    else cv2.resize(f, (size[1], size[0]), interpolation=cv2.INTER_AREA)
-                    for f in frames
-                ]
-            x = torch.from_numpy(np.stack(frames)).permute(0, 3, 1, 2).float() / 255.0  # (T,3,h,w)
-        else:
-            x = torch.from_numpy(np.stack(frames).astype(np.float32))  # (T, d)
-        obs[key] = x[None]
-    return obs
+    return stack_observations(
+        window,
+        config.image_sizes,
+        config.lowdim_keys,
+        n_obs_steps=config.n_obs_steps,
+        tactile_obs_steps=config.tactile_obs_steps,
+        obs_stride=1,  # the window is already spaced obs_dt apart
+        crop_ratio=config.crop_ratio,
+    )
 
 
 @dataclass
@@ -99,6 +114,7 @@ class RunnerReport:
     invalid_observations: int = 0
     commands_sent: int = 0
     stop_reason: str = ""
+    warmup_s: float = 0.0  # the first (untimed by the watchdog) predict_action call
 
     def summary(self, schedule: ActionSchedule, safe: SafeRobot) -> dict[str, Any]:
         med = lambda xs: float(np.median(xs)) if xs else float("nan")  # noqa: E731
@@ -119,6 +135,7 @@ class RunnerReport:
             "commands_sent": safe.report.commands,
             "commands_rejected": dict(safe.report.rejected),
             "commands_clipped": dict(safe.report.clipped),
+            "warmup_inference_s": round(self.warmup_s, 2),
             "stop_reason": self.stop_reason or safe.report.stopped,
         }
 
@@ -142,7 +159,7 @@ class Runner:
 
     def observation_window(self) -> list[SyncedObservation] | str:
         """The newest T frames spaced obs_dt apart (aligned to main frames), or why there are none."""
-        horizon = max(self.config.obs_horizons.values())
+        horizon = self.config.horizon
         last = self.sync.latest()
         if not last.valid:
             return last.reason
@@ -156,6 +173,29 @@ class Runner:
                 return f"main camera history has no frame near t-{k * self.config.obs_dt:.2f} s"
             window.append(obs)
         return window[::-1]
+
+    def _push_robot_state(self):
+        state = self.robot.get_state()
+        self.sync.robot.push(
+            PoseSample(state.timestamp, state.pos, state.rotvec, state.gripper_width)
+        )
+        return state
+
+    def warmup(self, timeout_s: float = 10.0) -> None:
+        """Before any motion: wait for a valid observation window and run the policy once on it
+        (first calls pay for imports, allocation, compilation), so the watchdog times steady state."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            self._push_robot_state()
+            window = self.observation_window()
+            if not isinstance(window, str):
+                break
+            if time.monotonic() > deadline:
+                raise HardwareError(f"no valid observation within {timeout_s:.0f} s: {window}")
+            time.sleep(1.0 / self.config.control_hz)
+        t0 = time.monotonic()
+        self.policy.predict_action(to_policy_batch([w.data for w in window], self.config))
+        self.report.warmup_s = time.monotonic() - t0
 
     def _infer_loop(self) -> None:
         cfg = self.config
@@ -203,6 +243,7 @@ class Runner:
         if callable(reset):
             reset()
         self.schedule.set_hold(self.robot.last_command)
+        self.warmup()
         start = time.monotonic()
         watchdog = Watchdog(bounds, start)
         self._last_chunk = start
