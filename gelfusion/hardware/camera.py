@@ -169,6 +169,7 @@ class ThreadedCapture:
         stale_s: float = 0.2,
         loop: bool = False,
         sysfs: str = SYSFS_V4L,
+        transform=None,
     ):
         self.source, self.is_file = resolve_device(device, sysfs)
         self.name = name
@@ -182,6 +183,7 @@ class ThreadedCapture:
         self._stop = threading.Event()
         self.error: str | None = None
         self.finished = threading.Event()  # set when a (non-looping) file ends
+        self.transform = transform  # RGB (H, W, 3) -> processed frame, run in the capture thread
 
     def start(self) -> ThreadedCapture:
         import cv2
@@ -234,7 +236,8 @@ class ThreadedCapture:
                     self.error = f"{self.name}: read failed on {self.source!r}"
                 self.finished.set()
                 break
-            self.buffer.push(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), t)
+            rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+            self.buffer.push(rgb if self.transform is None else self.transform(rgb), t)
 
     def latest(self, now: float | None = None) -> Frame | None:
         return self.buffer.latest(now)
