@@ -1,0 +1,147 @@
+"""Scripted insertion demonstrator: visual coarse alignment, then contact-triggered fine alignment.
+
+It plays the paper's strategy (Appendix C.2): grasp the peg, carry it over the round hole as
+a camera would place it (the scenario's `align_error` is the visual estimate's error), lower it
+slowly and, if the peg lands on the rim instead of dropping in, lift a little, shift onto the
+hole and lower again. With `privileged_contact=True` the touch is read from the simulator's
+peg-box force (what the GelSight pads feel as the peg tilts and shifts in the grasp); with
+False it is replaced by what the wrist camera can see: the peg sliding up between the fingers,
+which only shows after a large, damaging push.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gelfusion.geometry import matrix_to_rot6d
+from gelfusion.sim.env import DOWN
+from gelfusion.sim.tasks import insertion as task
+
+OPEN_WIDTH = 0.045
+CLOSE_WIDTH = 0.010  # command below the 20 mm peg: the pads squeeze it
+GRASP_BELOW_TOP = 0.018  # TCP this far below the peg's top
+FAST, SLOW, INSERT_STEP = 0.04, 0.02, 0.0015  # m per control step
+TOUCH_DETECT = 0.8  # N, the privileged contact signal
+VISIBLE_SLIP = 0.005  # m the peg must slide in the grasp before the camera can tell
+HOVER = 0.04  # the peg's tip this far above the box top while carried
+RELEASE_STEPS, CLOSE_STEPS = 4, 5
+
+
+class Expert:
+    """`act(obs, info) -> (10,)` absolute action; reads privileged state through `env.unwrapped`."""
+
+    def __init__(self, privileged_contact: bool = True, seed: int = 0):
+        self.privileged_contact = privileged_contact
+        self.seed = seed
+        self.rot6d = np.asarray(matrix_to_rot6d(DOWN), dtype=np.float64).reshape(6)
+
+    def reset(self, env) -> None:
+        self.env = env.unwrapped
+        sc = self.env.scenario
+        rng = np.random.default_rng([self.seed, sc.seed])
+        self.hole = np.asarray(self.env.judge.target, dtype=float)
+        self.hole_estimate = self.hole + np.asarray(sc.align_error)
+        self.grasp_xy = np.asarray(sc.peg_xy) + rng.normal(0.0, 0.0005, 2)  # visual, ~0.5 mm
+        self.target = self.env.data.mocap_pos[self.env.mocap_id].copy()
+        self.width = OPEN_WIDTH
+        self.phase, self.count = "approach", 0
+        self.corrections = 0
+        self.tip_in_hand = None  # peg tip relative to the TCP, measured once lifted
+        self.slip_ref = None
+
+    # --- helpers
+    def _toward(self, goal, max_step: float) -> bool:
+        delta = np.asarray(goal, float) - self.target
+        dist = float(np.linalg.norm(delta))
+        self.target = self.target + (delta if dist <= max_step else delta * max_step / dist)
+        return dist <= max_step
+
+    def _settled(self, tol: float = 0.003) -> bool:
+        """The compliant arm has caught up with the target (it lags by cm at full speed)."""
+        tcp = self.env.tcp_pose()[0]
+        a = self.env.gripper_dofadr
+        speed = float(np.linalg.norm(self.env.data.qvel[a : a + 3]))
+        return bool(np.linalg.norm(tcp - self.target) < tol and speed < 0.003)
+
+    def _measure_grasp(self, info) -> None:
+        """Where the peg's tip sits relative to the commanded TCP (the hand-eye calibration)."""
+        self.tip_in_hand = np.asarray(info["peg_tip"]) - self.target
+        self.slip_ref = info["peg_tip"][2] - self.env.tcp_pose()[0][2]
+
+    def _servo_tip(self, info, goal_xy, tip_z: float) -> bool:
+        """One step of moving the target so the peg's tip goes to (goal_xy, tip_z); True once there."""
+        tip = np.asarray(info["peg_tip"])
+        err = np.array([*(np.asarray(goal_xy) - tip[:2]), tip_z - tip[2]])
+        step = 0.5 * err
+        n = float(np.linalg.norm(step))
+        self.target = self.target + (step if n < 0.003 else step * 0.003 / n)
+        return bool(np.linalg.norm(err) < 0.0005 and self._settled())
+
+    def _action(self) -> np.ndarray:
+        return np.concatenate([self.target, self.rot6d, [self.width]]).astype(np.float32)
+
+    def _tcp_for_tip(self, tip_xy, tip_z) -> np.ndarray:
+        return np.array([*tip_xy, tip_z]) - self.tip_in_hand
+
+    def _touching(self, info) -> bool:
+        if self.privileged_contact:
+            return info["peg_box_force"] > TOUCH_DETECT
+        tcp = self.env.tcp_pose()[0]
+        slip = (info["peg_tip"][2] - tcp[2]) - self.slip_ref  # peg pushed up in the grasp
+        return slip > VISIBLE_SLIP
+
+    # --- the script
+    def act(self, obs, info) -> np.ndarray:
+        self.count += 1
+        p = self.phase
+        top = 2 * task.PEG_HALF_LENGTH
+        if p == "approach":
+            if self._toward([*self.grasp_xy, top + 0.05], FAST):
+                self.phase = "descend"
+        elif p == "descend":
+            if self._toward([*self.grasp_xy, top - GRASP_BELOW_TOP], SLOW) and self._settled():
+                self.phase, self.count = "close", 0
+        elif p == "close":
+            self.width = CLOSE_WIDTH
+            if self.count >= CLOSE_STEPS:
+                self.phase = "lift"
+        elif p == "lift":
+            carry_z = task.BOX_TOP + HOVER + top - GRASP_BELOW_TOP
+            if self._toward([*self.target[:2], carry_z], SLOW) and self._settled():
+                self._measure_grasp(info)
+                self.phase = "transport"
+        elif p == "transport":
+            if self._toward(self._tcp_for_tip(self.hole_estimate, task.BOX_TOP + HOVER), FAST):
+                self.phase = "lower"
+        elif p == "lower":
+            if self._toward(self._tcp_for_tip(self.hole_estimate, task.BOX_TOP + 0.004), SLOW):
+                self.phase = "align"
+        elif p == "align":
+            # servo the peg's tip (as the camera sees it before it hides the hole) onto the estimate
+            if self._servo_tip(info, self.hole_estimate, task.BOX_TOP + 0.004):
+                self.phase = "insert"
+        elif p == "insert":
+            if info["peg_tip"][2] < task.BOX_TOP - 2 * task.PLATE_HALF_THICK + 0.003:
+                self.phase, self.count = "release", 0
+            elif self._touching(info) and info["peg_tip"][2] > task.BOX_TOP - 0.004:
+                # fine alignment: the contact tells the peg is on the rim; the offset it reveals
+                # (peg tilted and shifted in the pads) moves the estimate onto the hole
+                self.phase, self.corrections = "back_off", self.corrections + 1
+                self.hole_estimate = self.hole.copy()
+            else:  # slowly until the tip is past the rim, then faster down the hole
+                past_rim = info["peg_tip"][2] < task.BOX_TOP - 0.004
+                self.target = self.target - np.array([0.0, 0.0, 0.004 if past_rim else INSERT_STEP])
+        elif p == "back_off":
+            lift = task.BOX_TOP + 0.003 - info["peg_tip"][2]
+            self.target = self.target + np.array(
+                [0.0, 0.0, float(np.clip(lift, 0.0, 0.002)) + 0.001]
+            )
+            if lift < 0:
+                self.phase = "align"
+        elif p == "release":
+            self.width = OPEN_WIDTH
+            if self.count >= RELEASE_STEPS:
+                self.phase = "retreat"
+        elif p == "retreat":
+            self._toward([*self.target[:2], top + 0.08], SLOW)
+        return self._action()
