@@ -1,0 +1,92 @@
+"""A data order that a checkpoint can resume mid-epoch, bit for bit, on any number of processes.
+
+The order of epoch e is a permutation drawn from (seed, e) alone, and every sample carries its own
+augmentation seed, so resuming at batch k of epoch e replays exactly what an uninterrupted run
+would have seen, whatever the DataLoader workers or the process count did before the kill.
+"""
+
+from __future__ import annotations
+
+import random
+from collections.abc import Iterator
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset, Sampler
+
+
+class EpochBatches(Sampler[list[tuple[int, int]]]):
+    """Batches of (window index, sample seed) for one process of a data-parallel run.
+
+    Each step takes `global_batch` windows of the epoch's permutation; process `rank` gets its
+    contiguous share of `global_batch // world_size`. The incomplete last global batch is dropped,
+    so every process does the same number of equally sized steps (DDP needs that).
+    """
+
+    def __init__(
+        self,
+        num_samples: int,
+        global_batch: int,
+        rank: int = 0,
+        world_size: int = 1,
+        seed: int = 0,
+        shuffle: bool = True,
+    ):
+        if global_batch % world_size:
+            raise ValueError(f"{global_batch=} is not divisible by {world_size=}")
+        self.num_samples = num_samples
+        self.global_batch = global_batch
+        self.local_batch = global_batch // world_size
+        self.rank = rank
+        self.seed = seed
+        self.shuffle = shuffle
+        self.epoch = 0
+        self.start_batch = 0
+
+    def set_epoch(self, epoch: int, start_batch: int = 0) -> None:
+        """Select the epoch's order and the number of its batches already consumed."""
+        self.epoch = epoch
+        self.start_batch = start_batch
+
+    def __len__(self) -> int:
+        """Steps per epoch (for the whole epoch, whatever `start_batch` is)."""
+        return self.num_samples // self.global_batch
+
+    def __iter__(self) -> Iterator[list[tuple[int, int]]]:
+        g = torch.Generator().manual_seed(self.seed * 1_000_003 + self.epoch)
+        if self.shuffle:
+            order = torch.randperm(self.num_samples, generator=g)
+        else:
+            order = torch.arange(self.num_samples)
+        sample_seeds = torch.randint(0, 2**31 - 1, (self.num_samples,), generator=g)
+        for b in range(self.start_batch, len(self)):
+            lo = b * self.global_batch + self.rank * self.local_batch
+            idx = order[lo : lo + self.local_batch]
+            yield list(zip(idx.tolist(), sample_seeds[idx].tolist()))
+
+
+class SeededSamples(Dataset):
+    """Wraps a dataset so `ds[(i, seed)]` draws its augmentation from `seed` alone.
+
+    The python, numpy and torch global generators are seeded for the call and restored after it,
+    so the caller's random streams (diffusion noise) are untouched when loading in-process.
+    """
+
+    def __init__(self, dataset: Dataset):
+        self.dataset = dataset
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __getitem__(self, key: tuple[int, int]):
+        index, seed = key
+        py_state, np_state = random.getstate(), np.random.get_state()
+        with torch.random.fork_rng(devices=[]):
+            random.seed(seed)
+            np.random.seed(seed)
+            torch.manual_seed(seed)
+            try:
+                return self.dataset[index]
+            finally:
+                random.setstate(py_state)
+                np.random.set_state(np_state)

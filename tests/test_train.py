@@ -1,0 +1,306 @@
+"""The Trainer's behaviour: a run directory that holds everything, EMA schedule, atomic checkpoints,
+a resumable data order, and one clear line for every bad input. (Kill/resume and DDP runs are in
+test_train_resume.py and test_train_ddp.py; they reuse the helpers below.)"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from gelfusion.cli import main as cli_main
+from gelfusion.training.checkpoint import (
+    find_checkpoint,
+    load_checkpoint,
+    save_checkpoint,
+)
+from gelfusion.training.ema import EMA, ema_decay
+from gelfusion.training.order import EpochBatches, SeededSamples
+
+# The small preset's structure at a size that trains in well under a second per step.
+TINY = [
+    "policy.camera_shape=[32,32]",
+    "policy.tactile_shape=[32,32]",
+    "policy.vision.patch_size=16",
+    "policy.vision.embed_dim=16",
+    "policy.vision.depth=1",
+    "policy.vision.num_heads=2",
+    "policy.tactile.resnet_width=8",
+    "policy.tactile.pool_head_dim=16",
+    "policy.unet.down_dims=[8,16]",
+    "policy.unet.step_embed_dim=8",
+    "train.warmup_steps=2",
+    "train.log_every_steps=1",
+    "data.val_ratio=0.25",
+    "data.cache_images=true",
+]
+
+
+def make_store(path: Path, n_episodes: int = 4, length: int = 10, tactile: bool = True) -> Path:
+    """A tiny synthetic EpisodeStore (32 px images) built with the data engineer's EpisodeStore."""
+    from gelfusion.data.synthetic import make_synthetic_store
+
+    make_synthetic_store(
+        path,
+        n_episodes=n_episodes,
+        episode_length=length,
+        camera_size=(32, 32),
+        tactile_size=(32, 32) if tactile else None,
+        seed=1,
+    ).close()
+    return path
+
+
+def train_args(store: Path, out: Path, *flags: str, overrides=(), preset="gelfusion") -> list[str]:
+    """CLI arguments: flags first, then the field=value overrides (argparse wants them last)."""
+    return [
+        "train",
+        "--preset",
+        preset,
+        "--size",
+        "small",
+        "--data",
+        str(store),
+        "--out",
+        str(out),
+        "--batch-size",
+        "6",
+        "--no-progress",
+        *flags,
+        *TINY,
+        *overrides,
+    ]
+
+
+def run_subprocess(args: list[str], **kwargs) -> subprocess.Popen:
+    """`python -m gelfusion ...` with one thread, as every test process runs (reproducible)."""
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    return subprocess.Popen(
+        [sys.executable, "-m", "gelfusion", *args],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        **kwargs,
+    )
+
+
+def final_state(run: Path) -> dict:
+    state, _ = load_checkpoint(find_checkpoint(run / "checkpoints", "latest"))
+    return state
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory) -> Path:
+    return make_store(tmp_path_factory.mktemp("data") / "tiny.zarr")
+
+
+@pytest.fixture(scope="module")
+def trained_run(store, tmp_path_factory) -> Path:
+    """One short in-process training run (2 epochs of 3 steps) shared by the output tests."""
+    torch.set_num_threads(1)
+    run = tmp_path_factory.mktemp("runs") / "run"
+    assert cli_main(train_args(store, run, "--epochs", "2")) == 0
+    return run
+
+
+# ----------------------------------------------------------------------------- the run directory
+def test_run_writes_config_checkpoints_logs_and_policy(trained_run):
+    for name in ("config.yaml", "metrics.jsonl", "checkpoints/latest/state.pt", "policy"):
+        assert (trained_run / name).exists(), name
+    assert (trained_run / "checkpoints/best").is_symlink()
+    assert list((trained_run / "tb").rglob("events.out.tfevents.*"))
+
+
+def test_validation_loss_each_epoch_and_attention_weights_logged(trained_run):
+    lines = [json.loads(x) for x in (trained_run / "metrics.jsonl").read_text().splitlines()]
+    val = [x for x in lines if "val/loss" in x]
+    assert [x["epoch"] for x in val] == [1, 2]
+    assert all(np.isfinite(x["val/loss"]) for x in val)
+    last = val[-1]
+    weights = [last[f"val/attention_{k}"] for k in ("W_V", "W_T_left", "W_T_right")]
+    assert min(weights) >= 0 and sum(weights) == pytest.approx(1.0, abs=1e-2)
+    assert any("train/samples_per_s" in x and "train/lr" in x for x in lines)
+
+
+def test_exported_policy_is_the_ema_and_loads_with_one_call(trained_run):
+    from gelfusion.models.policy import GelFusionPolicy
+
+    policy = GelFusionPolicy.from_pretrained(trained_run / "policy")
+    ema = final_state(trained_run)["ema"]["model"]
+    for name, value in policy.state_dict().items():
+        assert torch.equal(value, ema[name]), name
+    live = final_state(trained_run)["policy"]
+    assert any(not torch.equal(v, live[k]) for k, v in ema.items() if v.is_floating_point())
+
+
+def test_existing_run_dir_is_refused_without_resume_or_overwrite(store, trained_run, capsys):
+    assert cli_main(train_args(store, trained_run, "--epochs", "2")) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("ConfigError:") and "--resume" in err and len(err.splitlines()) == 1
+
+
+def test_resume_with_a_different_config_is_refused(store, trained_run, capsys):
+    assert (
+        cli_main(
+            train_args(store, trained_run, "--epochs", "2", "--resume", overrides=["train.lr=1e-3"])
+        )
+        == 2
+    )
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("ConfigError:") and "train.lr" in err
+
+
+# ----------------------------------------------------------------------------- EMA
+def test_ema_decay_follows_diffusion_policy_schedule():
+    assert ema_decay(0) == 0.0
+    assert ema_decay(1) == pytest.approx(1 - 2**-0.75)
+    assert ema_decay(10_000) == pytest.approx(1 - 10_001**-0.75)
+    assert ema_decay(10**9) == 0.9999  # clipped at max_decay
+
+
+def test_ema_update_blends_parameters_and_copies_buffers():
+    model = torch.nn.BatchNorm1d(3)
+    ema = EMA(model)
+    ema.update(model)  # decay 0: follows exactly
+    with torch.no_grad():
+        model.weight.fill_(2.0)
+        model.running_mean.fill_(5.0)
+    decay = ema.update(model)
+    assert torch.allclose(ema.model.weight, torch.full((3,), decay * 1.0 + (1 - decay) * 2.0))
+    assert torch.equal(ema.model.running_mean, model.running_mean)
+
+
+# ----------------------------------------------------------------------------- data order
+def test_data_order_resumed_mid_epoch_replays_the_rest_exactly():
+    full = list(EpochBatches(50, 8, seed=3))
+    sampler = EpochBatches(50, 8, seed=3)
+    sampler.set_epoch(0, start_batch=4)
+    assert list(sampler) == full[4:]
+    sampler.set_epoch(1)
+    assert list(sampler) != full  # a new permutation each epoch
+
+
+def test_data_order_shards_one_global_batch_across_processes():
+    one = list(EpochBatches(50, 8, seed=3))
+    ranks = [list(EpochBatches(50, 8, rank=r, world_size=2, seed=3)) for r in range(2)]
+    for step, batch in enumerate(one):
+        assert ranks[0][step] + ranks[1][step] == batch
+    assert len(one) == 50 // 8  # the incomplete last batch is dropped
+
+
+def test_seeded_samples_augment_from_the_sample_seed_and_restore_global_rng():
+    class Noisy(torch.utils.data.Dataset):
+        def __getitem__(self, i):
+            return torch.rand(2), np.random.rand(), random.random()
+
+        def __len__(self):
+            return 4
+
+    ds = SeededSamples(Noisy())
+    torch.manual_seed(0)
+    before = torch.get_rng_state()
+    a, b = ds[(1, 77)], ds[(1, 77)]
+    assert torch.equal(a[0], b[0]) and a[1:] == b[1:]
+    assert not torch.equal(ds[(1, 78)][0], a[0])
+    assert torch.equal(torch.get_rng_state(), before)
+
+
+# ----------------------------------------------------------------------------- checkpoints
+def test_checkpoint_swap_keeps_latest_and_best_and_prunes_the_rest(tmp_path):
+    root = tmp_path / "checkpoints"
+    save_checkpoint(root, {"x": torch.zeros(1)}, {"step": 1}, links=("latest", "best"))
+    save_checkpoint(root, {"x": torch.ones(1)}, {"step": 2})
+    save_checkpoint(root, {"x": torch.ones(1) * 3}, {"step": 3})
+    assert sorted(p.name for p in root.iterdir()) == [
+        "best",
+        "latest",
+        "step_000001",
+        "step_000003",
+    ]
+    state, meta = load_checkpoint(find_checkpoint(root))
+    assert meta["step"] == 3 and state["x"].item() == 3
+
+
+def test_corrupt_checkpoint_is_a_one_line_error(tmp_path):
+    from gelfusion.errors import CheckpointError
+
+    root = tmp_path / "checkpoints"
+    path = save_checkpoint(root, {"x": torch.zeros(1000)}, {"step": 1})
+    data = (path / "state.pt").read_bytes()
+    (path / "state.pt").write_bytes(data[: len(data) // 2])  # truncated
+    with pytest.raises(CheckpointError, match="sha256") as info:
+        load_checkpoint(find_checkpoint(root))
+    assert "\n" not in str(info.value)
+
+
+def test_resume_from_a_corrupt_checkpoint_fails_instead_of_starting_over(
+    store, trained_run, capsys
+):
+    import shutil
+
+    run = trained_run.parent / "corrupt"
+    shutil.copytree(trained_run, run, symlinks=True)
+    (run / "checkpoints/latest/meta.json").write_text("{not json")
+    assert cli_main(train_args(store, run, "--epochs", "2", "--resume")) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("CheckpointError:") and "meta.json" in err
+
+
+# ----------------------------------------------------------------------------- bad input
+def _one_line_error(capsys, args: list[str], kind: str, *words: str) -> None:
+    assert cli_main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith(f"{kind}:"), err
+    for w in words:
+        assert w in err, err
+
+
+def test_missing_store_is_one_line(tmp_path, capsys):
+    _one_line_error(
+        capsys, train_args(tmp_path / "nope.zarr", tmp_path / "run"), "DatasetError", "nope.zarr"
+    )
+    assert not (tmp_path / "run").exists()  # nothing written before the inputs are checked
+
+
+def test_preset_needing_gel_images_on_a_vision_store_is_one_line(tmp_path, capsys):
+    vision = make_store(tmp_path / "vision.zarr", n_episodes=2, tactile=False)
+    _one_line_error(
+        capsys, train_args(vision, tmp_path / "run"), "DatasetError", "gel_left_rgb", "gelfusion"
+    )
+
+
+def test_store_with_streams_of_different_lengths_is_one_line(tmp_path, capsys):
+    import zarr
+
+    bad = make_store(tmp_path / "bad.zarr", n_episodes=2)
+    arr = zarr.open_group(bad, mode="r+")["data/gel_left_rgb"]
+    arr.resize((arr.shape[0] - 3, *arr.shape[1:]))
+    _one_line_error(capsys, train_args(bad, tmp_path / "run"), "DatasetError", "gel_left_rgb")
+
+
+def test_unwritable_run_dir_is_one_line(store, tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    _one_line_error(capsys, train_args(store, blocker / "run"), "ConfigError", "cannot write")
+
+
+@pytest.mark.parametrize(
+    "override, field",
+    [
+        ("train.lr=-1", "lr"),
+        ("train.warmup_steps=-1", "warmup_steps"),
+        ("train.ema_max_decay=1.5", "ema_max_decay"),
+    ],
+)
+def test_out_of_range_hyper_parameter_is_one_line(store, tmp_path, capsys, override, field):
+    _one_line_error(
+        capsys, train_args(store, tmp_path / "run", overrides=[override]), "ConfigError", field
+    )
