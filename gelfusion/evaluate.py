@@ -1,0 +1,301 @@
+"""Closed-loop evaluation in simulation: rollouts, per-trial records, success/failure tables, plots.
+
+The loop is the deployment loop (UMI): keep the last T observations, predict a 16-step chunk,
+execute its first `n_action_steps`, re-plan. Anything with `reset()` and
+`plan(history, info) -> (n, 10)` can be evaluated: a trained policy (`PolicyAgent`), the scripted
+expert (`ExpertAgent`, re-plans every step) or a policy that never moves (`HoldAgent`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections import deque
+from dataclasses import asdict, dataclass, field, is_dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from gelfusion import schema, tactile
+
+
+class Agent(Protocol):
+    history: int  # observation frames the agent needs
+
+    def reset(self) -> None: ...
+
+    def plan(self, history: list[dict], info: dict) -> np.ndarray: ...
+
+
+@dataclass
+class TrialResult:
+    seed: int
+    scenario: dict
+    success: bool
+    failure_mode: str | None
+    steps: int
+    forces: dict[str, dict[str, float]]  # info key -> {"max", "mean"}
+    attention: list[float] | None  # mean [W_V, W_T^l, W_T^r] over the episode
+    video: str | None = None
+    trace: dict[str, list] = field(default_factory=dict, repr=False)  # for plots, not saved
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """95% Wilson score interval for a binomial proportion (honest at small n and at 0 or 1)."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def _force_scalars(info: dict) -> dict[str, float]:
+    """Scalar entries of `info` that name a force (privileged; only for the report)."""
+    out = {}
+    for k, v in info.items():
+        if (
+            "force" in k
+            and np.ndim(v) == 0
+            and isinstance(v, int | float | np.floating | np.integer)
+        ):
+            out[k] = float(v)
+    return out
+
+
+def _scenario_dict(scenario: Any) -> dict:
+    if scenario is None:
+        return {}
+    if is_dataclass(scenario):
+        d = asdict(scenario)
+    else:
+        d = dict(scenario)
+    return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in d.items()}
+
+
+def run_trial(
+    env,
+    agent: Agent,
+    seed: int,
+    scenario=None,
+    max_steps: int | None = None,
+    video_path: str | os.PathLike | None = None,
+) -> TrialResult:
+    """One closed-loop episode. The history starts filled with the first frame (as the dataset pads)."""
+    from gelfusion.video import VideoWriter, bar_strip, text_strip, tile_panel
+
+    options = {"scenario": scenario} if scenario is not None else None
+    obs, info = env.reset(seed=seed, options=options)
+    agent.reset()
+    hist: deque[dict] = deque([obs] * max(1, agent.history), maxlen=max(1, agent.history))
+    limit = (
+        max_steps
+        or getattr(env.unwrapped, "max_steps", None)
+        or getattr(env.spec, "max_episode_steps", None)
+        or 300
+    )
+    writer = VideoWriter(video_path) if video_path else None
+    forces: dict[str, list[float]] = {}
+    attn: list[np.ndarray] = []
+    trace: dict[str, list] = {"attention": [], "dynamic": [], "contact": []}
+    prev = obs
+    steps, done = 0, False
+    try:
+        while not done and steps < limit:
+            chunk = np.asarray(agent.plan(list(hist), info), dtype=np.float32)
+            w = getattr(agent, "last_attention", None)
+            for action in chunk:
+                obs, _, terminated, truncated, info = env.step(action)
+                steps += 1
+                hist.append(obs)
+                for k, v in _force_scalars(info).items():
+                    forces.setdefault(k, []).append(v)
+                if w is not None:
+                    attn.append(np.asarray(w, dtype=np.float64))
+                trace["attention"].append(None if w is None else [float(x) for x in w])
+                dyn = [
+                    tactile.dynamic_features(np.stack([prev[k], obs[k]]))[0].tolist()
+                    for k in schema.TACTILE_KEYS
+                    if k in obs
+                ]
+                trace["dynamic"].append(dyn)
+                trace["contact"].append(max(_force_scalars(info).values(), default=0.0))
+                prev = obs
+                if writer is not None:
+                    imgs = [obs[k] for k in schema.IMAGE_KEYS if k in obs]
+                    panel = tile_panel(imgs, labels=["wrist", "gel L", "gel R"])
+                    bars = {"W_V": w[0], "W_Tl": w[1], "W_Tr": w[2]} if w is not None else {}
+                    lines = [f"step {steps}"] + [
+                        f"{k[:14]} {v:.1f}" for k, v in _force_scalars(info).items()
+                    ]
+                    side = [bar_strip(bars, panel.shape[0])] if bars else []
+                    writer.write(
+                        np.concatenate([panel, *side, text_strip(lines, panel.shape[0])], axis=1)
+                    )
+                if terminated or truncated:
+                    done = True
+                    break
+        if writer is not None:
+            writer.close()
+    except BaseException:
+        if writer is not None:
+            writer.__exit__(RuntimeError, None, None)
+        raise
+    success = bool(info.get("success", False))
+    mode = info.get("failure_mode")
+    if not success and mode is None:
+        mode = "timeout"
+    return TrialResult(
+        seed=int(seed),
+        scenario=_scenario_dict(scenario),
+        success=success,
+        failure_mode=None if success else str(mode),
+        steps=steps,
+        forces={k: {"max": float(np.max(v)), "mean": float(np.mean(v))} for k, v in forces.items()},
+        attention=np.mean(attn, axis=0).tolist() if attn else None,
+        video=str(video_path) if video_path else None,
+        trace=trace,
+    )
+
+
+def aggregate(
+    task: str, trials: list[TrialResult], failure_modes: tuple[str, ...], meta: dict | None = None
+) -> dict:
+    """The results.json object: per-trial records and the aggregate with a Wilson interval."""
+    n = len(trials)
+    k = sum(t.success for t in trials)
+    counts = {m: 0 for m in failure_modes}
+    for t in trials:
+        if not t.success:
+            counts[t.failure_mode] = counts.get(t.failure_mode, 0) + 1
+    lo, hi = wilson_interval(k, n)
+    return {
+        "task": task,
+        "trials": n,
+        "successes": k,
+        "success_rate": k / n if n else 0.0,
+        "success_rate_ci95": [lo, hi],
+        "failure_modes": counts,
+        **(meta or {}),
+        "per_trial": [{k2: v for k2, v in asdict(t).items() if k2 != "trace"} for t in trials],
+    }
+
+
+def format_table(results: dict) -> str:
+    """A plain-text table of one evaluation (printed by `gelfusion eval`)."""
+    lines = [f"{'trial':>5}  {'seed':>6}  {'category':<14} {'result':<22} {'steps':>5}"]
+    for i, t in enumerate(results["per_trial"]):
+        cat = str(t["scenario"].get("category", ""))[:14]
+        res = "success" if t["success"] else f"FAIL {t['failure_mode']}"
+        lines.append(f"{i:>5}  {t['seed']:>6}  {cat:<14} {res:<22} {t['steps']:>5}")
+    lo, hi = results["success_rate_ci95"]
+    lines.append(
+        f"{results['task']}: success {results['successes']}/{results['trials']} = "
+        f"{results['success_rate']:.0%} (95% CI {lo:.0%}-{hi:.0%}); failures: "
+        + ", ".join(f"{m} {c}" for m, c in results["failure_modes"].items())
+    )
+    return "\n".join(lines)
+
+
+def write_json_atomic(path: str | os.PathLike, obj: Any) -> None:
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(obj, indent=2))
+    os.replace(tmp, path)
+
+
+def plot_trial(trial: TrialResult, path: str | os.PathLike, contact_threshold: float = 0.5) -> None:
+    """Attention weights W_V, W_T^l, W_T^r over an episode with contact events marked, and the
+    dynamic features (mean of the binarized difference, both pads) on the same time axis."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = np.arange(1, len(trial.trace["contact"]) + 1) / 10.0  # 10 Hz control
+    contact = np.asarray(trial.trace["contact"]) > contact_threshold
+    events = np.flatnonzero(np.diff(contact.astype(int)) != 0) + 1
+    fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
+    att = trial.trace["attention"]
+    if any(a is not None for a in att):
+        a = np.array([x if x is not None else [np.nan] * 3 for x in att])
+        for j, name in enumerate(["$W_V$", "$W_T^l$", "$W_T^r$"]):
+            axes[0].plot(t, a[:, j], label=name)
+        axes[0].legend(loc="upper right")
+    else:
+        axes[0].text(
+            0.5,
+            0.5,
+            "no attention weights (policy without cross-attention fusion)",
+            ha="center",
+            va="center",
+            transform=axes[0].transAxes,
+        )
+    axes[0].set_ylabel("attention weight")
+    dyn = (
+        np.array([d + [[np.nan, np.nan]] * (2 - len(d)) for d in trial.trace["dynamic"]])
+        if trial.trace["dynamic"]
+        else np.zeros((0, 2, 2))
+    )
+    if len(dyn):
+        axes[1].plot(t, dyn[:, 0, 0], label="left: mean")
+        axes[1].plot(t, dyn[:, 1, 0], label="right: mean")
+        axes[1].legend(loc="upper right")
+    axes[1].set_ylabel("dynamic feature")
+    axes[1].set_xlabel("time [s]")
+    for ax in axes:
+        for e in events:
+            ax.axvline(t[e] if e < len(t) else t[-1], color="k", ls=":", lw=0.8)
+    status = "success" if trial.success else f"failure: {trial.failure_mode}"
+    axes[0].set_title(f"seed {trial.seed} ({status}); dotted: contact on/off")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def hold_action(obs: dict) -> np.ndarray:
+    """The 10-D action that holds the current pose and gripper width."""
+    from gelfusion.geometry import axis_angle_to_rot6d
+
+    rot6d = axis_angle_to_rot6d(np.asarray(obs[schema.EEF_ROT], dtype=np.float64))
+    return np.concatenate([obs[schema.EEF_POS], rot6d, np.atleast_1d(obs[schema.GRIPPER])]).astype(
+        np.float32
+    )
+
+
+class HoldAgent:
+    """A policy that never moves: it commands the first observed pose forever."""
+
+    history = 1
+
+    def __init__(self):
+        self._action = None
+
+    def reset(self) -> None:
+        self._action = None
+
+    def plan(self, history: list[dict], info: dict) -> np.ndarray:
+        if self._action is None:
+            self._action = hold_action(history[-1])
+        return self._action[None]
+
+
+class ExpertAgent:
+    """The task's scripted expert as an agent (privileged state, re-plans every step)."""
+
+    history = 1
+
+    def __init__(self, task: str, env, privileged_contact: bool = True, seed: int = 0):
+        from gelfusion.sim.tasks import task_module
+
+        self.env = env
+        self.expert = task_module(task).Expert(privileged_contact=privileged_contact, seed=seed)
+
+    def reset(self) -> None:
+        self.expert.reset(self.env)
+
+    def plan(self, history: list[dict], info: dict) -> np.ndarray:
+        return np.asarray(self.expert.act(history[-1], info), dtype=np.float32)[None]
