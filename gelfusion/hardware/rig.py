@@ -59,6 +59,11 @@ class RigConfig:
     safety: dict[str, Any] = field(default_factory=dict)
     path: str = "<built-in>"
 
+    def resolve(self, path: str) -> Path:
+        """A path from the rig file, relative to the file's folder."""
+        p = Path(path)
+        return p if p.is_absolute() or self.path == "<built-in>" else Path(self.path).parent / p
+
     @property
     def is_sim(self) -> bool:
         return self.robot.get("type") == "sim"

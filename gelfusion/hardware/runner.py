@@ -208,6 +208,7 @@ class Runner:
                     self._stop.wait(0.005)
                     continue
                 batch = to_policy_batch([w.data for w in window], cfg)
+                t_predict = time.monotonic()
                 out = self.policy.predict_action(batch)
                 arrival = time.monotonic()
                 if hasattr(out, "detach"):
@@ -222,7 +223,7 @@ class Runner:
                         f"policy returned actions of shape {actions.shape}, expected (B, H, 10)"
                     )
                 self.schedule.add_chunk(window[-1].timestamp, actions[0], arrival)
-                self.report.inference_latency.append(arrival - started)
+                self.report.inference_latency.append(arrival - t_predict)
                 self.report.obs_to_arrival.append(arrival - window[-1].timestamp)
                 self._last_chunk = arrival
                 rest = cfg.inference_period_s - (time.monotonic() - started)

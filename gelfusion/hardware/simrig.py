@@ -61,7 +61,8 @@ class SimWorld:
 
     def __init__(self, config: SimRigConfig | None = None):
         self.config = config or SimRigConfig()
-        self.env = make_sim_env(self.config)
+        self.env = None  # built in the world thread: a GL context is bound to its thread
+        self._ready = threading.Event()
         self.cameras = {
             k: FrameBuffer(k, nominal_fps=self.config.world_hz, stale_s=2.5 / self.config.world_hz)
             for k in schema.IMAGE_KEYS
@@ -100,17 +101,32 @@ class SimWorld:
         R = axis_angle_to_matrix(state.rotvec)
         return np.r_[state.pos, matrix_to_rot6d(R), state.gripper_width]
 
-    def start(self) -> SimWorld:
-        obs, info = self.env.reset(seed=self.config.seed)
-        self._publish(obs, info)
+    def start(self, timeout: float = 60.0) -> SimWorld:
+        """Build and reset the env in the world thread; returns once the first frame is out."""
+        # Importing torchvision while another thread renders through EGL segfaults here (seen
+        # with torch 2.14 / mujoco 4.0.1); the runner's observation transforms need it, so load
+        # it before the world thread starts.
+        import torchvision  # noqa: F401
+
         self._thread = threading.Thread(target=self._run, name="sim-world", daemon=True)
         self._thread.start()
+        if not self._ready.wait(timeout) and self.error is None:
+            self.error = TimeoutError(f"no first frame within {timeout} s")
+        if self.error is not None:
+            self.close()
+            if isinstance(self.error, SimError | HardwareError):
+                raise self.error
+            raise HardwareError(f"sim world failed to start: {self.error}")
         return self
 
     def _run(self) -> None:
         period = 1.0 / self.config.world_hz
-        next_t = time.monotonic() + period
         try:
+            self.env = make_sim_env(self.config)
+            obs, info = self.env.reset(seed=self.config.seed)
+            self._publish(obs, info)
+            self._ready.set()
+            next_t = time.monotonic() + period
             while not self._stop.is_set():
                 delay = next_t - time.monotonic()
                 if delay > 0 and self._stop.wait(delay):
@@ -125,6 +141,9 @@ class SimWorld:
                 self._publish(obs, info)
         except BaseException as e:  # the robot reads this as a dead controller
             self.error = e
+        finally:
+            if self.env is not None:
+                self.env.close()  # in this thread, where its GL context lives
 
     def state(self) -> RobotState:
         if self.error is not None:
@@ -153,7 +172,6 @@ class SimWorld:
             self._thread.join(timeout)
             if self._thread.is_alive():
                 raise HardwareError(f"sim world thread did not stop within {timeout} s")
-        self.env.close()
 
     def step_rate(self) -> float:
         """Achieved world steps per second over the run (real-time target: world_hz)."""
