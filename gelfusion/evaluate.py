@@ -289,13 +289,206 @@ class ExpertAgent:
     history = 1
 
     def __init__(self, task: str, env, privileged_contact: bool = True, seed: int = 0):
-        from gelfusion.sim.tasks import task_module
+        from gelfusion.sim.tasks import expert_class
 
         self.env = env
-        self.expert = task_module(task).Expert(privileged_contact=privileged_contact, seed=seed)
+        self.expert = expert_class(task)(privileged_contact=privileged_contact, seed=seed)
 
     def reset(self) -> None:
         self.expert.reset(self.env)
 
     def plan(self, history: list[dict], info: dict) -> np.ndarray:
         return np.asarray(self.expert.act(history[-1], info), dtype=np.float32)[None]
+
+
+class PolicyAgent:
+    """A trained policy in the deployment loop: stack the last T observations exactly as the
+    dataset does in evaluation mode, predict a 16-step chunk, execute its first `n_action_steps`."""
+
+    def __init__(
+        self,
+        policy,
+        n_action_steps: int = 6,
+        seed: int = 0,
+        crop_ratio: float = 0.95,
+        num_inference_steps: int | None = None,
+    ):
+        import torch
+
+        self.policy = policy.eval()
+        self.n_action_steps = n_action_steps
+        self.seed = seed
+        self.crop_ratio = crop_ratio
+        self.num_inference_steps = num_inference_steps
+        shapes = policy.expected_shapes()
+        self.image_sizes = {k: tuple(s[-2:]) for k, s in shapes.items() if k in schema.IMAGE_KEYS}
+        self.lowdim_keys = [k for k in shapes if k not in schema.IMAGE_KEYS]
+        cfg = policy.config
+        self.history = max(cfg.n_obs_steps, cfg.tactile_obs_steps) * cfg.obs_stride
+        if not 1 <= n_action_steps <= cfg.action_horizon:
+            from gelfusion.errors import ConfigError
+
+            raise ConfigError(
+                f"n_action_steps={n_action_steps} must be in [1, {cfg.action_horizon}]"
+            )
+        self._generator = torch.Generator().manual_seed(seed)
+        self.last_attention = None
+
+    @classmethod
+    def from_pretrained(cls, path, **kwargs) -> PolicyAgent:
+        from gelfusion.models.policy import GelFusionPolicy
+
+        policy = GelFusionPolicy.from_pretrained(path)
+        data = json.loads((Path(path) / "config.json").read_text()).get("data", {})
+        kwargs.setdefault("crop_ratio", data.get("crop_ratio", 0.95))
+        return cls(policy, **kwargs)
+
+    def reset(self) -> None:
+        import torch
+
+        self.policy.reset()
+        self._generator = torch.Generator().manual_seed(self.seed)
+        self.last_attention = None
+
+    def plan(self, history: list[dict], info: dict) -> np.ndarray:
+        from gelfusion.data.transforms import stack_observations
+
+        cfg = self.policy.config
+        obs = stack_observations(
+            history,
+            self.image_sizes,
+            self.lowdim_keys,
+            n_obs_steps=cfg.n_obs_steps,
+            tactile_obs_steps=cfg.tactile_obs_steps,
+            obs_stride=cfg.obs_stride,
+            crop_ratio=self.crop_ratio,
+        )
+        actions = self.policy.predict_action(
+            obs, generator=self._generator, num_inference_steps=self.num_inference_steps
+        )
+        w = self.policy.last_attention_weights
+        self.last_attention = None if w is None else w[0].float().cpu().numpy()
+        return actions[0, : self.n_action_steps].float().cpu().numpy()
+
+
+# ---------------------------------------------------------------------- orchestration
+
+AGENT_KINDS = ("policy", "expert", "expert_vision", "hold")
+
+
+def make_env(task: str, size: str = "small"):
+    """The task's gymnasium env at a preset size (without gymnasium's checker wrappers)."""
+    import gymnasium as gym
+
+    from gelfusion.sim.tasks import get_task
+
+    return gym.make(get_task(task).env_id, size=size, disable_env_checker=True)
+
+
+def make_agent(spec: dict, task: str, env):
+    """Build an agent from a picklable spec ({"kind": ..., "policy": path, ...})."""
+    kind = spec["kind"]
+    if kind == "policy":
+        return PolicyAgent.from_pretrained(
+            spec["policy"],
+            n_action_steps=spec.get("n_action_steps", 6),
+            seed=spec.get("seed", 0),
+            num_inference_steps=spec.get("num_inference_steps"),
+        )
+    if kind in ("expert", "expert_vision"):
+        return ExpertAgent(
+            task, env.unwrapped, privileged_contact=kind == "expert", seed=spec.get("seed", 0)
+        )
+    if kind == "hold":
+        return HoldAgent()
+    from gelfusion.errors import ConfigError
+
+    raise ConfigError(f"agent kind {kind!r} unknown; expected one of {', '.join(AGENT_KINDS)}")
+
+
+_WORKER: dict = {}
+
+
+def _worker_init(task: str, size: str, spec: dict) -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    env = make_env(task, size)
+    _WORKER.update(env=env, agent=make_agent(spec, task, env))
+
+
+def _worker_trial(args) -> TrialResult:
+    seed, scenario, video_path = args
+    return run_trial(_WORKER["env"], _WORKER["agent"], seed, scenario, video_path=video_path)
+
+
+def select_scenarios(task: str, which: str = "test", trials: int | None = None) -> list:
+    """The task's documented test set (or train scenarios), truncated to `trials` if given."""
+    from gelfusion.errors import ConfigError
+    from gelfusion.sim.tasks import task_module
+
+    mod = task_module(task)
+    if which == "test":
+        scenarios = list(mod.test_scenarios())
+    elif which == "train":
+        scenarios = list(mod.train_scenarios(trials or 50))
+    else:
+        raise ConfigError(f"--scenarios {which!r}: expected 'test' or 'train'")
+    if trials is not None:
+        if trials < 1:
+            raise ConfigError(f"--trials {trials}: expected >= 1")
+        scenarios = [scenarios[i % len(scenarios)] for i in range(trials)]
+    return scenarios
+
+
+def evaluate(
+    task: str,
+    spec: dict,
+    out_dir: str | os.PathLike,
+    size: str = "small",
+    scenarios: str = "test",
+    trials: int | None = None,
+    video_dir=None,
+    workers: int = 1,
+    plot: bool = True,
+    progress: bool = True,
+) -> dict:
+    """Roll `spec`'s agent out on the task's scenarios; write results.json (+ plot, videos)."""
+    from tqdm import tqdm
+
+    from gelfusion.sim.tasks import task_module
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    scen = select_scenarios(task, scenarios, trials)
+    jobs = []
+    for i, sc in enumerate(scen):
+        video = Path(video_dir) / f"trial_{i:02d}_seed{sc.seed}.mp4" if video_dir else None
+        jobs.append((int(sc.seed), sc, video))
+    bar = tqdm(total=len(jobs), desc=f"eval {task}", disable=not progress, unit="trial")
+    results: list[TrialResult] = []
+    if workers <= 1:
+        _worker_init(task, size, spec)
+        for job in jobs:
+            results.append(_worker_trial(job))
+            bar.update()
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        ctx = mp.get_context("spawn")
+        with ProcessPoolExecutor(
+            workers, mp_context=ctx, initializer=_worker_init, initargs=(task, size, spec)
+        ) as pool:
+            for r in pool.map(_worker_trial, jobs):
+                results.append(r)
+                bar.update()
+    bar.close()
+    meta = {"agent": {k: str(v) for k, v in spec.items()}, "size": size, "scenarios": scenarios}
+    summary = aggregate(task, results, tuple(task_module(task).FAILURE_MODES), meta)
+    write_json_atomic(out_dir / "results.json", summary)
+    if plot and results:
+        # The plot shows the first trial with contact (the interesting one), else the first.
+        pick = next((r for r in results if max(r.trace["contact"], default=0) > 0.5), results[0])
+        plot_trial(pick, out_dir / "attention.png")
+    return summary

@@ -58,3 +58,11 @@ def register_envs() -> None:
 
 
 register_envs()
+
+
+def expert_class(name: str):
+    """The task's scripted `Expert` (in the task module or in `<task>_expert`)."""
+    mod = task_module(name)
+    if hasattr(mod, "Expert"):
+        return mod.Expert
+    return importlib.import_module(f"{get_task(name).module}_expert").Expert

@@ -1,0 +1,94 @@
+"""`gelfusion eval`: roll a trained policy (or the expert) out on a task's test scenarios."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--policy", help="exported policy directory (RUN_DIR/policy)")
+    p.add_argument("--task", required=True, help="wipe | insertion | chip_pick")
+    p.add_argument(
+        "--trials",
+        type=int,
+        default=None,
+        help="number of trials (default: the paper's: 20 wipe/insertion, 10 chip_pick)",
+    )
+    p.add_argument(
+        "--scenarios",
+        default="test",
+        choices=["test", "train"],
+        help="the documented test set (default) or training scenarios",
+    )
+    p.add_argument("--out", default=None, help="output directory (default: POLICY/../eval/TASK)")
+    p.add_argument("--video", default=None, metavar="DIR", help="write one mp4 per trial here")
+    p.add_argument("--workers", type=int, default=1, help="parallel rollout processes")
+    p.add_argument(
+        "--n-action-steps",
+        type=int,
+        default=6,
+        help="actions executed per predicted 16-step chunk (receding horizon, UMI: 6)",
+    )
+    p.add_argument(
+        "--inference-steps", type=int, default=None, help="DDIM steps (default: the policy's)"
+    )
+    p.add_argument(
+        "--agent",
+        default="policy",
+        choices=["policy", "expert", "expert_vision", "hold"],
+        help="what to evaluate: the policy, the scripted expert (privileged or "
+        "vision-estimated contact) or a policy that never moves",
+    )
+    p.add_argument(
+        "--size",
+        default=None,
+        choices=["small", "paper"],
+        help="simulation image size (default: from the policy's camera size)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the policy's diffusion noise")
+
+
+def run(args) -> int:
+    from gelfusion.errors import ConfigError
+    from gelfusion.evaluate import evaluate, format_table
+    from gelfusion.sim.tasks import get_task
+
+    get_task(args.task)
+    if args.workers < 1:
+        raise ConfigError(f"--workers {args.workers}: expected >= 1")
+    spec = {"kind": args.agent, "seed": args.seed}
+    size = args.size or "small"
+    if args.agent == "policy":
+        if not args.policy:
+            raise ConfigError("--policy is required with --agent policy")
+        from gelfusion.models.policy import GelFusionPolicy
+
+        policy = GelFusionPolicy.from_pretrained(args.policy)  # fails early with one line
+        if args.size is None:
+            size = "paper" if max(policy.config.camera_shape) > 128 else "small"
+        spec.update(
+            policy=str(Path(args.policy).resolve()),
+            n_action_steps=args.n_action_steps,
+            num_inference_steps=args.inference_steps,
+        )
+        default_out = Path(args.policy).resolve().parent / "eval" / args.task
+    else:
+        default_out = Path("runs") / f"eval_{args.agent}" / args.task
+    out = Path(args.out) if args.out else default_out
+    results = evaluate(
+        args.task,
+        spec,
+        out,
+        size=size,
+        scenarios=args.scenarios,
+        trials=args.trials,
+        video_dir=args.video,
+        workers=args.workers,
+    )
+    print(format_table(results))
+    print(
+        f"results: {out / 'results.json'}  plot: {out / 'attention.png'}"
+        + (f"  videos: {args.video}" if args.video else "")
+    )
+    return 0

@@ -1,0 +1,58 @@
+"""Evaluation loop: known agents give known outcomes; results.json has the documented schema."""
+
+import json
+
+import numpy as np
+import pytest
+
+from gelfusion.evaluate import aggregate, evaluate, select_scenarios, wilson_interval
+
+
+def test_wilson_interval_matches_known_values():
+    lo, hi = wilson_interval(10, 20)
+    assert lo == pytest.approx(0.2993, abs=1e-3) and hi == pytest.approx(0.7007, abs=1e-3)
+    lo0, hi0 = wilson_interval(0, 10)
+    assert lo0 == 0.0 and hi0 == pytest.approx(0.2775, abs=1e-3)
+    assert wilson_interval(20, 20)[1] == 1.0
+
+
+def test_scenarios_default_to_the_papers_trial_counts():
+    assert len(select_scenarios("wipe")) == 20
+    assert len(select_scenarios("insertion")) == 20
+    assert len(select_scenarios("chip_pick")) == 10
+
+
+def test_expert_as_agent_succeeds_and_results_json_has_schema(tmp_path):
+    res = evaluate("insertion", {"kind": "expert"}, tmp_path, trials=2, progress=False)
+    data = json.loads((tmp_path / "results.json").read_text())
+    for key in (
+        "task",
+        "trials",
+        "success_rate",
+        "failure_modes",
+        "success_rate_ci95",
+        "per_trial",
+    ):
+        assert key in data
+    assert data["trials"] == 2 and res["success_rate"] == 1.0
+    trial = data["per_trial"][0]
+    for key in ("seed", "scenario", "success", "failure_mode", "steps", "forces", "attention"):
+        assert key in trial
+    assert any(v["max"] > 0 for v in trial["forces"].values()), "grasping must show pad force"
+    assert (tmp_path / "attention.png").stat().st_size > 0
+
+
+def test_policy_that_never_moves_floats_on_the_wipe_task(tmp_path):
+    res = evaluate("wipe", {"kind": "hold"}, tmp_path, trials=1, plot=False, progress=False)
+    assert res["success_rate"] == 0.0
+    assert res["failure_modes"]["floating"] == 1
+
+
+def test_aggregate_counts_every_failure_mode_even_when_zero():
+    from gelfusion.evaluate import TrialResult
+
+    t = TrialResult(0, {}, False, "broken", 5, {}, None)
+    s = TrialResult(1, {}, True, None, 5, {}, None)
+    agg = aggregate("chip_pick", [t, s], ("broken", "too_gentle"))
+    assert agg["failure_modes"] == {"broken": 1, "too_gentle": 0}
+    assert agg["success_rate"] == 0.5 and np.isclose(sum(agg["success_rate_ci95"]), 1.0)
