@@ -19,9 +19,17 @@ import torch
 # frames has std ~3 levels; 15 levels is ~5 sigma above it (noise almost never fires) while gel
 # deformation under contact changes the shading by 20-100 levels. See tests on the real frames.
 DEFAULT_DIFF_THRESHOLD = 15.0 / 255.0
-# Background residuals use the same scale: a pixel is "in contact" when it departs from the
-# no-contact frame by more than this (max over colour channels).
-DEFAULT_RESIDUAL_THRESHOLD = 15.0 / 255.0
+# Background residuals: a pixel is "in contact" when it departs from the no-contact frame by more
+# than this (max over colour channels). Measured on the real frames (tests/test_tactile.py):
+# away from the contact (beyond twice its radius) 99% of residuals stay below 12-18 levels, and
+# 15 levels flags up to 3.0% of those pixels, 20 levels at most 0.5%; inside the contact the median
+# residual is 32-41 levels. 20 keeps the no-contact force proxy near 0 without losing contacts.
+DEFAULT_RESIDUAL_THRESHOLD = 20.0 / 255.0
+# Contact mask: the residual is high-passed first (a Gaussian of this fraction of the image
+# width is subtracted), which removes the slow illumination drift between the background and the
+# frame and the comet-shaped shading halo beside a press, then thresholded.
+DEFAULT_CONTACT_THRESHOLD = 20.0 / 255.0
+CONTACT_HIGHPASS = 0.1
 
 _LUMA = (0.299, 0.587, 0.114)  # ITU-R BT.601
 
@@ -90,3 +98,69 @@ def force_proxy(frame, background, threshold: float = DEFAULT_RESIDUAL_THRESHOLD
     if isinstance(m, torch.Tensor):
         return m.flatten(-2).mean(-1)
     return m.reshape(*m.shape[:-2], -1).mean(-1)
+
+
+def _to_float_hwc(x) -> np.ndarray:
+    """numpy (H, W, 3) float32 in [0, 1] from uint8/float numpy or a torch (3, H, W) tensor."""
+    if isinstance(x, torch.Tensor):
+        x = x.detach().cpu().float().permute(1, 2, 0).numpy()
+    x = np.asarray(x)
+    return x.astype(np.float32) / 255.0 if x.dtype == np.uint8 else x.astype(np.float32)
+
+
+def contact_mask(
+    frame,
+    background,
+    threshold: float = DEFAULT_CONTACT_THRESHOLD,
+    highpass: float = CONTACT_HIGHPASS,
+    smooth: float = 0.005,
+) -> np.ndarray:
+    """Where the gel is touched in one frame: bool (H, W), the largest blob with its holes filled.
+
+    The signed difference to the background is high-passed (minus a Gaussian of `highpass` x width)
+    so slow lighting drift does not count, smoothed (`smooth` x width), maxed over channels and
+    thresholded; the largest connected blob is kept and filled (the flat centre of a pressed ball
+    looks like the background but is in contact). Empty when nothing passes the threshold. Meant for
+    local contacts: a flat press covering the whole pad is the force proxy's job, not the mask's.
+    """
+    import cv2
+
+    f, b = _to_float_hwc(frame), _to_float_hwc(background)
+    w = f.shape[1]
+    d = f - b
+    if highpass > 0:
+        d = d - cv2.GaussianBlur(d, (0, 0), highpass * w, borderType=cv2.BORDER_REFLECT)
+    r = np.abs(d).max(-1)
+    if smooth > 0:
+        r = cv2.GaussianBlur(r, (0, 0), max(smooth * w, 0.5))
+    m = (r > threshold).astype(np.uint8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+    if n <= 1:
+        return np.zeros(m.shape, dtype=bool)
+    blob = (labels == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))).astype(np.uint8)
+    # Fill holes: background components of the complement that do not touch the border.
+    n2, outside = cv2.connectedComponents(1 - blob, connectivity=4)
+    border = np.unique(np.concatenate([outside[0], outside[-1], outside[:, 0], outside[:, -1]]))
+    holes = ~np.isin(outside, border)
+    return blob.astype(bool) | holes
+
+
+def contact_centroid(mask) -> tuple[float, float] | None:
+    """(x, y) pixel centre of a contact mask, or None if empty.
+
+    The centre of the blob's core (points deeper than 60% of the deepest, by distance transform),
+    which ignores thin tails and halos that a plain centroid would follow.
+    """
+    import cv2
+
+    m = np.asarray(mask).astype(np.uint8)
+    if not m.any():
+        return None
+    dist = cv2.distanceTransform(np.pad(m, 1), cv2.DIST_L2, 5)[1:-1, 1:-1]
+    ys, xs = np.nonzero(dist >= 0.6 * dist.max())
+    return float(xs.mean()), float(ys.mean())
+
+
+def contact_area(mask) -> float:
+    """Fraction of the image covered by a contact mask."""
+    return float(np.asarray(mask, dtype=bool).mean())

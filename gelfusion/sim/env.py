@@ -324,6 +324,16 @@ class GelSightGripperEnv(gym.Env):
         )
         return np.maximum(self.gel_surface_dist - depth, 0.0)
 
+    def pad_pixel(self, side: str, point) -> tuple[float, float]:
+        """(column, row) where a world point projects on the `side` GelSight image (may be outside)."""
+        gh, gw = self.config.gel_size
+        cam = self.depth_cam[side]
+        local = self.data.cam_xmat[cam].reshape(3, 3).T @ (
+            np.asarray(point, float) - self.data.cam_xpos[cam]
+        )
+        pix = self.pad_size / gh  # metres per pixel: the orthographic view is pad_size tall
+        return gw / 2 + local[0] / pix - 0.5, gh / 2 - local[1] / pix - 0.5
+
     def _observation(self) -> dict[str, np.ndarray]:
         pos, R = self.tcp_pose()
         obs = {

@@ -35,7 +35,10 @@ class GelSightConfig:
         (0.2, 1.0, 0.25),
         (0.25, 0.2, 1.0),
     )
-    shading_gain: float = 140.0  # grey levels per unit change of n.l
+    shading_gain: float = 75.0  # grey levels per unit change of n.l (matched to the real frames)
+    # Uniform darkening per mm of indentation (the compressed membrane reflects less), so a flat
+    # press over the whole pad still changes the image a little, as a real gel does.
+    depth_gain: float = 12.0
     noise_std: float = 1.5  # grey levels, per pixel and channel (a webcam GelSight: ~1-2)
     background: str = "default"  # "default" (shipped image) or a path to an RGB image
     seed_offset: int = field(default=7919, repr=False)
@@ -80,7 +83,7 @@ class GelSightModel:
     ):
         self.config = config or GelSightConfig()
         self.height, self.width = height, width
-        self.pixel_m = pad_size_m / width  # metres per pixel
+        self.pixel_m = pad_size_m / height  # metres per pixel (the view is pad_size_m tall)
         self.background = load_background(self.config.background, height, width)
         self._bg_float = self.background.astype(np.float32)
         self.sigmas_px = [s * width for s in self.config.sigmas]
@@ -100,14 +103,16 @@ class GelSightModel:
     def normals(self, height: np.ndarray) -> np.ndarray:
         """(h, w, 3) unit normals of the pressed gel surface seen from the camera (z towards it)."""
         gy, gx = np.gradient(height / self.pixel_m)  # dimensionless slopes
-        n = np.stack([gx, gy, np.ones_like(gx)], -1)  # indentation goes away from the camera
+        # The membrane is pushed towards the camera by h: surface z = h(x, y) seen along -z.
+        n = np.stack([-gx, -gy, np.ones_like(gx)], -1)
         return n / np.linalg.norm(n, axis=-1, keepdims=True)
 
     def shade(self, height: np.ndarray) -> np.ndarray:
         """float (h, w, 3) change of colour relative to the flat gel."""
         n = self.normals(height)
         lambert = n @ self.light_dirs.T - self.light_dirs[:, 2]  # (h, w, lights), 0 when flat
-        return self.config.shading_gain * (lambert @ self.light_colors)  # (h, w, rgb)
+        dark = self.config.depth_gain * (height * 1e3)[..., None]  # (h, w, 1), grey levels
+        return self.config.shading_gain * (lambert @ self.light_colors) - dark  # (h, w, rgb)
 
     def render(self, penetration: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:
         """uint8 (h, w, 3) GelSight frame; `rng` adds sensor noise (None: noise-free)."""

@@ -94,7 +94,8 @@
   <equality>
     <!-- Compliant coupling to the pose target; solref is overwritten from SimConfig. -->
     <weld name="coupling" body1="target" body2="gripper" solref="0.02 1" solimp="0.9 0.95 0.001"/>
-    <joint name="finger_sync" joint1="left_finger" joint2="right_finger" polycoef="0 1 0 0 0"/>
+    <joint name="finger_sync" joint1="left_finger" joint2="right_finger" polycoef="0 1 0 0 0"
+           solref="0.004 1" solimp="0.95 0.99 0.001"/>
   </equality>
 
   <tendon>
