@@ -109,7 +109,9 @@ class FakeCamera:
         self._thread = threading.Thread(target=self._run, daemon=True)
 
     def _run(self):
-        while not self._stop.wait(1.0 / self.fps):
+        next_t = time.monotonic()
+        while not self._stop.wait(max(0.0, next_t - time.monotonic())):
+            next_t += 1.0 / self.fps  # paced on a grid, like a camera's clock
             if self.silence.is_set():
                 return
             self.buffer.push(np.zeros((24, 24, 3), np.uint8))
