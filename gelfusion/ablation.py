@@ -1,0 +1,301 @@
+"""The paper's ablation study in simulation (Fig. 5-7): one store, every variant trained and
+evaluated on the same test scenarios, a table and a bar chart with the failure-mode breakdown.
+
+Resumable at every level: the store is appended to by `collect`, a variant's training resumes
+from its `latest` checkpoint, and a variant with a `results.json` is not run again.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from gelfusion.evaluate import aggregate, evaluate, wilson_interval, write_json_atomic
+
+PAPER_VARIANTS = (
+    "gelfusion",
+    "vision_only",
+    "no_dynamic",
+    "concat_fusion",
+    "self_attention",
+    "long_horizon_3",
+)
+EXTRA_VARIANTS = {"insertion": ("tactile_resnet34", "tactile_vit")}
+
+
+def default_variants(task: str) -> tuple[str, ...]:
+    """The paper's six (Fig. 5c/6c/7c), plus the tactile backbones for insertion (Fig. 6d)."""
+    return PAPER_VARIANTS + EXTRA_VARIANTS.get(task, ())
+
+
+def machine_description() -> str:
+    import os
+
+    import torch
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    dev = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "no GPU"
+    return f"{cpu}, {os.cpu_count()} cores, {dev}, torch {torch.__version__}, Python {platform.python_version()}"
+
+
+def git_revision() -> str:
+    try:
+        rev = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            cwd=Path(__file__).parent,
+            check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            cwd=Path(__file__).parent,
+        ).stdout.strip()
+        return rev + ("-dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def collect_store(task: str, store: Path, demos: int, size: str, seed: int, workers: int) -> None:
+    """Run (or finish) `gelfusion collect` for the ablation's demonstrations."""
+    cmd = [
+        sys.executable,
+        "-m",
+        "gelfusion",
+        "collect",
+        "--task",
+        task,
+        "--episodes",
+        str(demos),
+        "--out",
+        str(store),
+        "--size",
+        size,
+        "--seed",
+        str(seed),
+        "--workers",
+        str(workers),
+    ]
+    proc = subprocess.run(cmd)
+    if proc.returncode != 0:
+        from gelfusion.errors import DatasetError
+
+        raise DatasetError(f"{store}: collection failed (exit {proc.returncode}): {' '.join(cmd)}")
+
+
+def run_variant(
+    task: str,
+    variant: str,
+    size: str,
+    store: Path,
+    run_dir: Path,
+    overrides: list[str],
+    trials: int | None,
+    workers: int,
+    progress: bool,
+) -> dict:
+    """Train (resuming if interrupted) and evaluate one variant; returns its results.json."""
+    from gelfusion.config import load_preset
+    from gelfusion.train import train
+
+    results_path = run_dir / "eval" / "results.json"
+    if results_path.is_file():
+        return json.loads(results_path.read_text())
+    timing_path = run_dir / "timing.json"
+    timing = json.loads(timing_path.read_text()) if timing_path.is_file() else {}
+    if not (run_dir / "policy" / "config.json").is_file() or not timing.get("train_done"):
+        cfg = load_preset(variant, size, overrides)
+        cfg.data.store = str(store.resolve())
+        resume = (run_dir / "checkpoints" / "latest").exists()
+        t0 = time.time()
+        train(
+            cfg,
+            store,
+            run_dir,
+            resume=resume,
+            overwrite=not resume and run_dir.exists(),
+            progress=progress,
+        )
+        timing["train_s"] = timing.get("train_s", 0.0) + time.time() - t0
+        timing["train_done"] = True
+        write_json_atomic(timing_path, timing)
+    t0 = time.time()
+    res = evaluate(
+        task,
+        {"kind": "policy", "policy": str((run_dir / "policy").resolve())},
+        run_dir / "eval",
+        size=size,
+        trials=trials,
+        workers=workers,
+        progress=progress,
+    )
+    timing["eval_s"] = time.time() - t0
+    write_json_atomic(timing_path, timing)
+    return res
+
+
+def summarise(task: str, variant: str, per_seed: list[dict], timings: list[dict]) -> dict:
+    """One row of ablation.json: pooled over seeds, with the per-seed rates."""
+    trials = sum(r["trials"] for r in per_seed)
+    succ = sum(r["successes"] for r in per_seed)
+    modes: dict[str, int] = {}
+    for r in per_seed:
+        for m, c in r["failure_modes"].items():
+            modes[m] = modes.get(m, 0) + c
+    lo, hi = wilson_interval(succ, trials)
+    return {
+        "variant": variant,
+        "task": task,
+        "seeds": len(per_seed),
+        "trials": trials,
+        "successes": succ,
+        "success_rate": succ / trials if trials else 0.0,
+        "success_rate_ci95": [lo, hi],
+        "success_rate_per_seed": [r["success_rate"] for r in per_seed],
+        "failure_modes": modes,
+        "train_s": sum(t.get("train_s", 0.0) for t in timings),
+        "eval_s": sum(t.get("eval_s", 0.0) for t in timings),
+    }
+
+
+def write_report(out: Path, rows: list[dict], header: dict) -> None:
+    """ablation.json, ablation.md and ablation.png (bars in the style of Fig. 5(c)/(d))."""
+    out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out / "ablation.json", rows)
+    modes = sorted({m for r in rows for m in r["failure_modes"]})
+    lines = [f"# Ablation: {header['task']} ({header['size']} size)", ""]
+    lines += [f"- {k}: {v}" for k, v in header.items() if k not in ("task", "size")]
+    lines += [
+        "",
+        "| variant | success | 95% CI | " + " | ".join(modes) + " | train min |",
+        "|---|---|---|" + "---|" * len(modes) + "---|",
+    ]
+    for r in rows:
+        lo, hi = r["success_rate_ci95"]
+        lines.append(
+            f"| {r['variant']} | {r['successes']}/{r['trials']} ({r['success_rate']:.0%}) | "
+            f"{lo:.0%}-{hi:.0%} | "
+            + " | ".join(str(r["failure_modes"].get(m, 0)) for m in modes)
+            + f" | {r['train_s'] / 60:.1f} |"
+        )
+    (out / "ablation.md").write_text("\n".join(lines) + "\n")
+    plot_ablation(rows, modes, out / "ablation.png", f"{header['task']} ({header['size']})")
+
+
+def plot_ablation(rows: list[dict], modes: list[str], path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    names = [r["variant"] for r in rows]
+    x = np.arange(len(rows))
+    fig, ax = plt.subplots(figsize=(1.2 * len(rows) + 2, 4))
+    bottom = np.array([r["success_rate"] for r in rows])
+    ax.bar(x, bottom, color="#4c9f50", label="success")
+    colours = plt.cm.Set2(np.linspace(0, 1, max(1, len(modes)))) if modes else []
+    for m, c in zip(modes, colours):
+        frac = np.array([r["failure_modes"].get(m, 0) / max(1, r["trials"]) for r in rows])
+        ax.bar(x, frac, bottom=bottom, color=c, label=m)
+        bottom = bottom + frac
+    for i, r in enumerate(rows):
+        ax.text(
+            i,
+            r["success_rate"] + 0.01,
+            f"{r['success_rate']:.0%}",
+            ha="center",
+            va="bottom",
+            fontsize=8,
+        )
+    ax.set_xticks(x, names, rotation=25, ha="right")
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("fraction of trials")
+    ax.set_title(f"Ablation: {title}")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def ablate(
+    task: str,
+    size: str = "small",
+    variants: tuple[str, ...] | None = None,
+    demos: int = 50,
+    seeds: int = 1,
+    work_dir: str | Path | None = None,
+    out_dir: str | Path | None = None,
+    overrides: list[str] | None = None,
+    trials: int | None = None,
+    workers: int = 1,
+    collect_seed: int = 0,
+    progress: bool = True,
+    command: str = "",
+) -> list[dict]:
+    """Collect (or reuse) the store, train + evaluate each variant x seed, write the report."""
+    from gelfusion.config import available_presets
+    from gelfusion.errors import ConfigError
+    from gelfusion.sim.tasks import get_task
+
+    get_task(task)
+    variants = tuple(variants or default_variants(task))
+    unknown = [v for v in variants if v not in available_presets()]
+    if unknown:
+        raise ConfigError(
+            f"unknown variant(s) {', '.join(unknown)}; available: {', '.join(available_presets())}"
+        )
+    work = Path(work_dir or Path("runs") / "ablate" / f"{task}_{size}")
+    out = Path(out_dir or Path("results") / task)
+    store = work / f"{task}_{demos}demos.zarr"
+    t_start = time.time()
+    collect_store(task, store, demos, size, collect_seed, workers)
+    rows = []
+    for variant in variants:
+        per_seed, timings = [], []
+        for k in range(seeds):
+            run_dir = work / variant / f"seed{k}"
+            res = run_variant(
+                task,
+                variant,
+                size,
+                store,
+                run_dir,
+                [*(overrides or []), f"train.seed={k}"],
+                trials,
+                workers,
+                progress,
+            )
+            per_seed.append(res)
+            timings.append(json.loads((run_dir / "timing.json").read_text()))
+        rows.append(summarise(task, variant, per_seed, timings))
+        header = {
+            "task": task,
+            "size": size,
+            "command": command or f"gelfusion ablate --task {task} --size {size}",
+            "git revision": git_revision(),
+            "machine": machine_description(),
+            "demonstrations": demos,
+            "seeds per variant": seeds,
+            "wall time of this invocation (min)": f"{(time.time() - t_start) / 60:.1f}",
+        }
+        write_report(
+            out, rows, header
+        )  # after every variant, so an interrupted study still reports
+    return rows
+
+
+__all__ = ["ablate", "aggregate", "default_variants"]

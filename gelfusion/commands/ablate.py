@@ -1,0 +1,62 @@
+"""`gelfusion ablate`: the paper's ablation study on a simulated task (resumable)."""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--task", required=True, help="wipe | insertion | chip_pick")
+    p.add_argument("--size", default="small", choices=["small", "paper"], help="network/image size")
+    p.add_argument(
+        "--variants",
+        nargs="+",
+        default=None,
+        help="presets to compare (default: the paper's six; insertion adds "
+        "tactile_resnet34 and tactile_vit)",
+    )
+    p.add_argument("--demos", type=int, default=50, help="expert demonstrations to collect/reuse")
+    p.add_argument("--seeds", type=int, default=1, help="training seeds per variant")
+    p.add_argument(
+        "--trials", type=int, default=None, help="evaluation trials (default: the paper's)"
+    )
+    p.add_argument(
+        "--steps", type=int, default=None, help="training steps per variant (default: preset)"
+    )
+    p.add_argument("--work", default=None, help="store and runs (default: runs/ablate/TASK_SIZE)")
+    p.add_argument("--out", default=None, help="report directory (default: results/TASK)")
+    p.add_argument("--workers", type=int, default=1, help="processes for collection and rollouts")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument(
+        "overrides", nargs="*", metavar="field=value", help="config overrides for every variant"
+    )
+
+
+def run(args) -> int:
+    from gelfusion.ablation import ablate
+
+    overrides = list(args.overrides)
+    if args.steps is not None:
+        overrides.append(f"train.max_steps={args.steps}")
+    rows = ablate(
+        args.task,
+        args.size,
+        tuple(args.variants) if args.variants else None,
+        demos=args.demos,
+        seeds=args.seeds,
+        work_dir=args.work,
+        out_dir=args.out,
+        overrides=overrides,
+        trials=args.trials,
+        workers=args.workers,
+        progress=not args.no_progress,
+        command="gelfusion " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
+    )
+    width = max(len(r["variant"]) for r in rows)
+    print(f"{'variant':<{width}}  success  failure modes")
+    for r in rows:
+        modes = ", ".join(f"{m} {c}" for m, c in r["failure_modes"].items() if c)
+        print(f"{r['variant']:<{width}}  {r['successes']:>2}/{r['trials']:<3}   {modes}")
+    return 0

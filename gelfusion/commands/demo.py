@@ -1,0 +1,89 @@
+"""`gelfusion demo`: the whole pipeline on the built-in default, in minutes on a CPU.
+
+Collects a few expert demonstrations of the simulated wiping task, trains the small GelFusion
+policy briefly, evaluates it on a few test scenarios and says where the report, plot and video
+went. A short demo training is NOT the paper's result: `gelfusion ablate` runs the study.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+# Tiny network for the test suite (`--tiny`): same structure, a fraction of the compute.
+TINY_OVERRIDES = [
+    "policy.camera_shape=[32,32]",
+    "policy.tactile_shape=[32,32]",
+    "policy.vision.embed_dim=32",
+    "policy.vision.depth=1",
+    "policy.vision.num_heads=2",
+    "policy.vision.patch_size=8",
+    "policy.tactile.resnet_width=8",
+    "policy.tactile.pool_head_dim=8",
+    "policy.unet.down_dims=[16,32]",
+    "policy.unet.step_embed_dim=16",
+    "policy.unet.n_groups=4",
+    "policy.diffusion.num_inference_steps=4",
+]
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--task", default="wipe", help="simulated task (default: wipe)")
+    p.add_argument("--out", default="demo_output", help="output directory (default: ./demo_output)")
+    p.add_argument("--episodes", type=int, default=10, help="expert demonstrations to collect")
+    p.add_argument("--steps", type=int, default=600, help="training steps (batch 32)")
+    p.add_argument("--trials", type=int, default=3, help="test scenarios to evaluate")
+    p.add_argument(
+        "--tiny", action="store_true", help="a tiny network (for tests; seconds, not minutes)"
+    )
+    p.add_argument("--no-video", action="store_true", help="skip the evaluation videos")
+
+
+def run(args) -> int:
+    from gelfusion.ablation import collect_store
+    from gelfusion.config import load_preset
+    from gelfusion.evaluate import evaluate, format_table
+    from gelfusion.train import train
+
+    out = Path(args.out)
+    store, run_dir = out / f"{args.task}_demos.zarr", out / "run"
+    t0 = time.time()
+    print(f"[1/3] collecting {args.episodes} expert demonstrations of '{args.task}' -> {store}")
+    collect_store(args.task, store, args.episodes, "small", seed=0, workers=1)
+    overrides = [
+        f"train.max_steps={args.steps}",
+        "train.batch_size=32",
+        "train.warmup_steps=50",
+        "train.checkpoint_every_steps=100",
+        *(TINY_OVERRIDES if args.tiny else []),
+    ]
+    cfg = load_preset("gelfusion", "small", overrides)
+    cfg.data.store = str(store.resolve())
+    resume = (run_dir / "checkpoints" / "latest").exists()
+    print(f"[2/3] training the small GelFusion policy for {args.steps} steps -> {run_dir}")
+    if not (run_dir / "policy" / "config.json").is_file() or resume:
+        train(cfg, store, run_dir, resume=resume, overwrite=not resume and run_dir.exists())
+    print(f"[3/3] evaluating on {args.trials} test scenarios")
+    video = None if args.no_video else out / "videos"
+    res = evaluate(
+        args.task,
+        {"kind": "policy", "policy": str((run_dir / "policy").resolve())},
+        out / "eval",
+        trials=args.trials,
+        video_dir=video,
+    )
+    print(format_table(res))
+    print(f"\ndone in {(time.time() - t0) / 60:.1f} min")
+    print(f"  report: {out / 'eval' / 'results.json'}")
+    print(f"  plot:   {out / 'eval' / 'attention.png'}")
+    if video:
+        print(f"  videos: {video}/")
+    print(
+        f"  policy: {run_dir / 'policy'}  (gelfusion eval --policy {run_dir / 'policy'} --task {args.task})"
+    )
+    print(
+        "note: this is a short demo training on a handful of demonstrations, not the paper's result;\n"
+        f"      run `gelfusion ablate --task {args.task}` for the ablation study (hours on a CPU)."
+    )
+    return 0
