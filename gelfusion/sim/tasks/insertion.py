@@ -38,9 +38,9 @@ PEG_MAX_RADIUS = 0.20  # "within 25 cm of the base", kept off the box corners
 # --- task thresholds ---
 INSERT_DEPTH = 0.02  # the peg's tip this far below the top surface counts as inserted
 TOUCH_FORCE = 1.0  # N: peg-box or gripper-box contact counts as a touch above this
-FORCE_LIMIT = 10.0  # N: pressing harder than this ...
+FORCE_LIMIT = 3.0  # N: pressing harder than this ...
 FORCE_LIMIT_TIME = 0.2  # s: ... for longer than this is a continuous collision (gel damage)
-DAMAGE_FORCE = 40.0  # N: a single impact above this is one too
+DAMAGE_FORCE = 30.0  # N: a single impact above this is one too
 ALIGN_ZONE = 0.010  # m: box contact with the peg this close to the hole is alignment contact
 TILT_LIMIT = np.deg2rad(30.0)  # peg tipped over or twisted out of the grasp
 DROP_STEPS = 5  # control steps the lifted peg may be out of hand outside the hole

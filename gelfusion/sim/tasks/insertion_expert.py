@@ -18,8 +18,8 @@ from gelfusion.sim.env import DOWN
 from gelfusion.sim.tasks import insertion as task
 
 OPEN_WIDTH = 0.045
-CLOSE_WIDTH = 0.010  # command below the 20 mm peg: the pads squeeze it
-GRASP_BELOW_TOP = 0.018  # TCP this far below the peg's top
+CLOSE_WIDTH = 0.0175  # a light grip (~1.5 N per pad): pushed on the rim, the peg slides in the gel
+GRASP_BELOW_TOP = 0.008  # TCP this far below the peg's top: its end lies inside the pads' view
 FAST, SLOW, INSERT_STEP = 0.04, 0.02, 0.0015  # m per control step
 TOUCH_DETECT = 0.8  # N, the privileged contact signal
 VISIBLE_SLIP = 0.005  # m the peg must slide in the grasp before the camera can tell
@@ -114,14 +114,14 @@ class Expert:
             if self._toward(self._tcp_for_tip(self.hole_estimate, task.BOX_TOP + HOVER), FAST):
                 self.phase = "lower"
         elif p == "lower":
-            if self._toward(self._tcp_for_tip(self.hole_estimate, task.BOX_TOP + 0.004), SLOW):
+            if self._toward(self._tcp_for_tip(self.hole_estimate, task.BOX_TOP + 0.012), SLOW):
                 self.phase = "align"
         elif p == "align":
             # servo the peg's tip (as the camera sees it before it hides the hole) onto the estimate
             if self._servo_tip(info, self.hole_estimate, task.BOX_TOP + 0.004):
                 self.phase = "insert"
         elif p == "insert":
-            if info["peg_tip"][2] < task.BOX_TOP - 2 * task.PLATE_HALF_THICK + 0.003:
+            if info["peg_tip"][2] < task.BOX_TOP - task.INSERT_DEPTH - 0.004:
                 self.phase, self.count = "release", 0
             elif self._touching(info) and info["peg_tip"][2] > task.BOX_TOP - 0.004:
                 # fine alignment: the contact tells the peg is on the rim; the offset it reveals
@@ -137,6 +137,7 @@ class Expert:
                 [0.0, 0.0, float(np.clip(lift, 0.0, 0.002)) + 0.001]
             )
             if lift < 0:
+                self._measure_grasp(info)  # the push may have slid the peg in the pads
                 self.phase = "align"
         elif p == "release":
             self.width = OPEN_WIDTH

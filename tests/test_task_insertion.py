@@ -1,0 +1,253 @@
+"""Peg insertion task: scene geometry, scenario sets, every outcome by hand-written actions, expert."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import gelfusion.sim.tasks  # noqa: F401  (registers the envs)
+from gelfusion.geometry import matrix_to_rot6d
+from gelfusion.sim.env import DOWN
+from gelfusion.sim.tasks import insertion as task
+from gelfusion.sim.tasks.insertion_expert import Expert
+
+ROT6D = np.asarray(matrix_to_rot6d(DOWN), dtype=np.float32).reshape(6)
+GRASP_Z = 2 * task.PEG_HALF_LENGTH - 0.008  # TCP height that holds the peg by its top
+TIP_BELOW_TCP = GRASP_Z  # the peg's tip hangs this far below the TCP once held
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = gym.make("gelfusion/Insertion-v0", render=False)
+    yield e
+    e.close()
+
+
+def scenario(**kw) -> task.Scenario:
+    base = dict(seed=1, category="fixed", peg_xy=(0.15, 0.0), box_xy=(-0.25, -0.25), box_yaw=0.0)
+    return task.Scenario(**{**base, **kw})
+
+
+class Driver:
+    """Hand-written actions: hold a TCP target and width for a number of control steps."""
+
+    def __init__(self, env, sc: task.Scenario):
+        self.env = env
+        self.obs, self.info = env.reset(options={"scenario": sc})
+        self.done = False
+
+    def hold(self, xyz, width: float, steps: int) -> dict:
+        action = np.concatenate([np.asarray(xyz, np.float32), ROT6D, [width]]).astype(np.float32)
+        for _ in range(steps):
+            if self.done:
+                break
+            self.obs, _, terminated, truncated, self.info = self.env.step(action)
+            self.done = terminated or truncated
+        return self.info
+
+    def pick(self, peg_xy) -> None:
+        self.hold([*peg_xy, GRASP_Z + 0.05], 0.045, 8)
+        self.hold([*peg_xy, GRASP_Z], 0.045, 10)
+        self.hold([*peg_xy, GRASP_Z], 0.0175, 5)
+        self.hold([*peg_xy, GRASP_Z + 0.1], 0.0175, 10)
+
+    def carry_over(self, xy, tip_height: float) -> None:
+        self.hold([*xy, task.BOX_TOP + 0.04 + TIP_BELOW_TCP], 0.0175, 20)
+        self.hold([*xy, task.BOX_TOP + tip_height + TIP_BELOW_TCP], 0.0175, 12)
+
+    def press_down(self, xy, to_tip_z: float, step: float = 0.0015) -> None:
+        z = self.info["peg_tip"][2]
+        while z > to_tip_z and not self.done:
+            z -= step
+            self.hold([*xy, z + TIP_BELOW_TCP], 0.0175, 1)
+
+
+# --- scene and scenarios --------------------------------------------------------------------
+def test_plate_boxes_cover_each_cell_except_its_hole():
+    rng = np.random.default_rng(0)
+    for _, (sides, inradius, rotation), frame_half in task.HOLES.values():
+        poly = task.regular_polygon(sides, inradius, rotation)
+        boxes = task.holed_cell(poly, frame_half)
+        pts = rng.uniform(-task.CELL_HALF, task.CELL_HALF, (3000, 2))
+        covered = np.zeros(len(pts), bool)
+        for c, half, yaw in boxes:
+            local = (pts - c) @ task.yaw_matrix(yaw)  # rows: points in the box frame
+            covered |= np.all(np.abs(local) <= half, axis=1)
+        edges = np.roll(poly, -1, axis=0) - poly
+        cross = edges[:, 0] * (pts[:, None, 1] - poly[:, 1]) - edges[:, 1] * (
+            pts[:, None, 0] - poly[:, 0]
+        )
+        in_hole = np.all(cross > 0, axis=1)
+        assert not np.any(covered & in_hole), "a plate box reaches into the hole"
+        assert np.all(covered | in_hole), "a gap in the plate outside the hole"
+
+
+def test_round_hole_clearance_is_a_few_millimetres_and_distractors_admit_the_peg():
+    assert 0.001 <= task.CLEARANCE <= 0.003
+    for name in ("square", "triangle"):
+        assert task.HOLES[name][1][1] > task.PEG_RADIUS  # the peg fits: wrong_hole is physical
+
+
+def test_test_scenarios_are_twelve_fixed_and_eight_random():
+    scs = task.test_scenarios()
+    fixed = [s for s in scs if s.category == "fixed"]
+    assert len(scs) == 20 and len(fixed) == 12 and sum(s.category == "random" for s in scs) == 8
+    combos = {(s.params["peg_angle_deg"], s.params["box_rotation_deg"]) for s in fixed}
+    assert combos == {(a, r) for a in (60, 0, -60) for r in (0, 90, 180, 270)}
+    assert len({s.seed for s in scs}) == 20
+
+
+def test_train_scenarios_follow_table2_and_the_one_third_contact_mix():
+    scs = task.train_scenarios(50, seed=0)
+    counts = {
+        c: sum(s.category == c for s in scs)
+        for c in ("rot0", "rot90", "rot180", "rot270", "random")
+    }
+    assert counts == {"rot0": 10, "rot90": 10, "rot180": 10, "rot270": 10, "random": 10}
+    assert sum(s.contact_corrected for s in scs) == 17
+    for s in scs:
+        if s.category != "random":
+            assert np.allclose(s.box_xy, task.TABLE2[int(s.category[3:])], atol=0.011)
+        assert np.hypot(*s.peg_xy) <= 0.25 and task._box_clear_of(s.peg_xy, s.box_xy)
+        err = np.hypot(*s.align_error)
+        assert (err > task.CLEARANCE) == s.contact_corrected
+
+
+def test_same_seed_gives_the_same_first_observation():
+    e = gym.make("gelfusion/Insertion-v0")
+    try:
+        a, _ = e.reset(seed=7)
+        b, _ = e.reset(seed=7)
+        c, _ = e.reset(seed=8)
+    finally:
+        e.close()
+    assert all(np.array_equal(a[k], b[k]) for k in a)
+    assert not np.array_equal(a["camera0_rgb"], c["camera0_rgb"])
+
+
+# --- outcomes by hand-written actions --------------------------------------------------------
+def test_aligned_insertion_and_release_succeeds(env):
+    sc = scenario()
+    d = Driver(env, sc)
+    hole = d.info["target_hole"]
+    d.pick(sc.peg_xy)
+    d.carry_over(hole, 0.01)
+    d.press_down(hole, task.BOX_TOP - task.INSERT_DEPTH - 0.004, step=0.003)
+    info = d.hold([*hole, d.info["peg_tip"][2] + TIP_BELOW_TCP], 0.045, 6)
+    assert info.get("success") is True and info["failure_mode"] is None
+
+
+def test_pressing_on_the_rim_is_a_continuous_collision(env):
+    sc = scenario()
+    d = Driver(env, sc)
+    beside = d.info["target_hole"] + np.array([0.004, 0.0])  # 4 mm off: the tip lands on the rim
+    d.pick(sc.peg_xy)
+    d.carry_over(beside, 0.01)
+    d.press_down(beside, task.BOX_TOP - 0.01)
+    assert d.info.get("failure_mode") == "continuous_collision" and not d.info["success"]
+
+
+def test_hitting_the_box_away_from_the_hole_is_a_transition_collision(env):
+    sc = scenario()
+    d = Driver(env, sc)
+    d.pick(sc.peg_xy)
+    solid = task.hole_centres(sc.box_xy, sc.box_yaw)["round"] + np.array([0.08, 0.08])
+    d.carry_over(solid, 0.01)
+    d.press_down(solid, task.BOX_TOP - 0.01, step=0.003)
+    assert d.info.get("failure_mode") == "transition_collision"
+
+
+def test_lowering_into_a_distractor_is_wrong_hole(env):
+    sc = scenario(box_yaw=np.pi / 2)
+    d = Driver(env, sc)
+    square = task.hole_centres(sc.box_xy, sc.box_yaw)["square"]
+    d.pick(sc.peg_xy)
+    d.carry_over(square, 0.01)
+    d.press_down(square, task.BOX_TOP - 0.015, step=0.003)
+    assert d.info.get("failure_mode") == "wrong_hole"
+
+
+def test_opening_the_gripper_in_the_air_is_a_grasp_failure(env):
+    sc = scenario()
+    d = Driver(env, sc)
+    d.pick(sc.peg_xy)
+    assert d.info["progress"]["lifted"] and d.info["held"]
+    d.hold([*sc.peg_xy, GRASP_Z + 0.1], 0.045, task.DROP_STEPS + 10)
+    assert d.info.get("failure_mode") == "grasp_failure"
+
+
+# --- the judge on plain state ----------------------------------------------------------------
+def held_state(tip, force=0.0, held=True, width=0.017) -> task.PegState:
+    return task.PegState(
+        peg_tip=np.asarray(tip, float),
+        peg_axis=np.array([0.0, 0.0, 1.0]),
+        held=held,
+        peg_box_force=force,
+        time_over_limit=0.1 if force > task.FORCE_LIMIT else 0.0,
+        gripper_box_force=0.0,
+        gripper_width=width,
+    )
+
+
+def test_force_over_the_limit_only_briefly_is_tolerated_but_sustained_is_not():
+    judge = task.InsertionJudge(scenario())
+    rim = np.array([*(judge.target + [0.003, 0.0]), task.BOX_TOP])
+    judge.update(held_state(rim + [0, 0, 0.1]))  # lifted
+    judge.update(held_state(rim, force=5.0))
+    judge.update(held_state(rim, force=0.5))
+    assert not judge.done and judge.touched
+    for _ in range(3):
+        judge.update(held_state(rim, force=5.0))
+    assert judge.failure_mode == "continuous_collision"
+
+
+def test_forceful_insertion_is_a_failure_even_if_the_peg_ends_in_the_hole():
+    judge = task.InsertionJudge(scenario())
+    top = np.array([*judge.target, task.BOX_TOP])
+    judge.update(held_state(top + [0, 0, 0.1]))
+    for z in (0.0, -0.001, -0.002):
+        judge.update(held_state(top + [0.002, 0, z], force=8.0))
+    judge.update(held_state(top + [0, 0, -0.03], held=False, width=0.045))
+    assert judge.done and not judge.success and judge.failure_mode == "continuous_collision"
+
+
+# --- the scripted expert ---------------------------------------------------------------------
+def run_expert(env, sc, privileged=True) -> tuple[dict, Expert]:
+    expert = Expert(privileged_contact=privileged, seed=0)
+    obs, info = env.reset(options={"scenario": sc})
+    expert.reset(env)
+    for _ in range(task.MAX_STEPS):
+        obs, _, terminated, truncated, info = env.step(expert.act(obs, info))
+        if terminated or truncated:
+            break
+    return info, expert
+
+
+def test_expert_succeeds_by_vision_alone_and_by_contact_correction(env):
+    scs = task.test_scenarios()
+    for sc in (scs[0], scs[2], scs[17]):  # visual, contact-corrected, random contact-corrected
+        info, expert = run_expert(env, sc)
+        assert info.get("success") is True, (sc, info.get("failure_mode"))
+        assert (expert.corrections > 0) == sc.contact_corrected
+
+
+def test_expert_without_touch_presses_on_the_rim_and_fails(env):
+    info, _ = run_expert(env, task.test_scenarios()[2], privileged=False)
+    assert info.get("success") is False and info["failure_mode"] == "continuous_collision"
+
+
+@pytest.mark.slow
+def test_expert_succeeds_on_at_least_95_percent_of_test_scenarios(env):
+    wins = [run_expert(env, sc)[0].get("success") is True for sc in task.test_scenarios()]
+    assert np.mean(wins) >= 0.95, wins
+
+
+@pytest.mark.slow
+def test_without_touch_the_expert_fails_clearly_more_often(env):
+    scs = task.test_scenarios()
+    touch = np.mean([run_expert(env, sc)[0].get("success") is True for sc in scs])
+    vision = np.mean(
+        [run_expert(env, sc, privileged=False)[0].get("success") is True for sc in scs]
+    )
+    assert vision <= touch - 0.2, (touch, vision)
