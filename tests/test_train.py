@@ -79,16 +79,12 @@ def train_args(store: Path, out: Path, *flags: str, overrides=(), preset="gelfus
     ]
 
 
-def run_subprocess(args: list[str], **kwargs) -> subprocess.Popen:
-    """`python -m gelfusion ...` with one thread, as every test process runs (reproducible)."""
+def run_subprocess(args: list[str], launcher=None) -> subprocess.Popen:
+    """`python -m gelfusion ...` (or `launcher ...`) with one thread per process: reproducible."""
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    launcher = launcher or [sys.executable, "-m", "gelfusion"]
     return subprocess.Popen(
-        [sys.executable, "-m", "gelfusion", *args],
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        **kwargs,
+        [*launcher, *args], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
     )
 
 

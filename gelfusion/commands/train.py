@@ -65,7 +65,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "overrides",
         nargs="*",
         metavar="field=value",
-        help="config overrides, e.g. train.lr=1e-4 policy.unet.down_dims=[32,64]",
+        help="config overrides, after the flags: train.lr=1e-4 policy.unet.down_dims=[32,64]",
     )
 
 
