@@ -267,3 +267,24 @@ def test_uncached_store_reads_per_sample_the_same_frames(textured):
     assert cached._frame_source == "cache" and direct._frame_source == "store"
     for i in (0, 17, 59):
         torch.testing.assert_close(cached[i]["obs"][CAMERA], direct[i]["obs"][CAMERA])
+
+
+def test_colour_jitter_with_zero_spread_is_identity_and_keeps_grey_grey():
+    from gelfusion.data.transforms import ColorJitter
+
+    x = torch.rand(2, 3, 8, 8)
+    torch.testing.assert_close(ColorJitter(0, 0, 0, 0)(x), x)
+    torch.manual_seed(0)
+    grey = torch.full((2, 3, 4, 4), 0.4)
+    y = ColorJitter(0.3, 0.4, 0.5, 0.08)(grey)
+    torch.testing.assert_close(y, y[:, :1].expand_as(y))  # brightness/contrast only on grey
+
+
+def test_colour_jitter_gives_every_frame_of_a_window_the_same_map():
+    from gelfusion.data.transforms import ColorJitter
+
+    torch.manual_seed(3)
+    frame = torch.rand(1, 3, 8, 8)
+    y = ColorJitter(0.3, 0.4, 0.5, 0.08)(frame.expand(2, 3, 8, 8).clone())
+    torch.testing.assert_close(y[0], y[1])
+    assert (y[0] - frame[0]).abs().max() > 1e-3

@@ -89,19 +89,56 @@ def random_crop_resize(x: torch.Tensor, ratio: float) -> torch.Tensor:
     return _crop_resize(x, top, left, ch, cw)
 
 
+# RGB <-> YIQ: hue is a rotation of the (I, Q) chroma plane, so a hue shift is linear in RGB.
+_RGB_TO_YIQ = torch.tensor(
+    [[0.299, 0.587, 0.114], [0.596, -0.274, -0.322], [0.211, -0.523, 0.312]], dtype=torch.float32
+)
+_YIQ_TO_RGB = torch.linalg.inv(_RGB_TO_YIQ)
+_GREY = _RGB_TO_YIQ[0]  # luma weights
+
+
+class ColorJitter:
+    """Brightness, contrast, saturation and hue jitter fused into one affine colour map per call
+    (shared by all frames given): ~20x faster than torchvision's HSV round trip, which made the
+    augmented loader slower than the trainer. Hue rotates chroma in YIQ by 2*pi*h, h ~ U(-hue, hue)
+    (torchvision shifts H in HSV; both turn the colour wheel by the same fraction)."""
+
+    def __init__(self, brightness: float, contrast: float, saturation: float, hue: float):
+        self.brightness, self.contrast, self.saturation, self.hue = (
+            brightness,
+            contrast,
+            saturation,
+            hue,
+        )
+
+    @staticmethod
+    def _factor(spread: float) -> float:
+        return float(torch.empty(()).uniform_(max(0.0, 1 - spread), 1 + spread))
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        """(T, 3, H, W) float in [0, 1] -> same, one random colour map for all T frames."""
+        b, c, s = (self._factor(v) for v in (self.brightness, self.contrast, self.saturation))
+        theta = float(torch.empty(()).uniform_(-self.hue, self.hue)) * 2 * np.pi
+        cos, sin = np.cos(theta), np.sin(theta)
+        rot = torch.tensor([[1, 0, 0], [0, cos, -sin], [0, sin, cos]], dtype=torch.float32)
+        sat = s * torch.eye(3) + (1 - s) * torch.outer(torch.ones(3), _GREY)  # blend with grey
+        M = _YIQ_TO_RGB @ rot @ _RGB_TO_YIQ @ sat * (b * c)  # (3, 3) colour map
+        mean_grey = (x.mean(dim=(0, 2, 3)) @ _GREY) * b  # contrast pivots on the mean luma
+        offset = (1 - c) * mean_grey  # grey is invariant under sat and hue: offset stays grey
+        y = torch.einsum("ij,tjhw->tihw", M, x) + offset
+        return y.clamp_(0, 1)
+
+
 class ImageTransform:
     """Frames of one key, (T, H, W, 3) uint8 at the target size -> (T, 3, H, W) float32 [0, 1]."""
 
     def __init__(self, key: str, aug: Augmentation):
-        from torchvision.transforms import v2
-
         self.tactile = key in TACTILE_KEYS
         self.aug = aug
         self.ratio = aug.crop_ratio if (aug.tactile_crop or not self.tactile) else 1.0
         self.jitter = None
         if not self.tactile:
-            # v2 samples one set of factors per call: all T frames get the same jitter.
-            self.jitter = v2.ColorJitter(aug.brightness, aug.contrast, aug.saturation, aug.hue)
+            self.jitter = ColorJitter(aug.brightness, aug.contrast, aug.saturation, aug.hue)
 
     def __call__(self, frames: np.ndarray, train: bool) -> torch.Tensor:
         x = to_tensor(frames)

@@ -1,0 +1,109 @@
+"""Samples per second of the training DataLoader for the `small` preset's sizes.
+
+A generated store (default 50 episodes x ~100 frames, wrist 96 px, tactile 64 px) is loaded by a
+SequenceDataset (T_o = 2, decoded-frame cache) and drained by a DataLoader (batch 64, 2 workers)
+with augmentation on (train) and off (val). The trainer consumes ~150-300 samples/s on this
+machine kind, so the loader must stay above that. Prints a table and the machine.
+
+    .venv/bin/python benchmarks/dataset.py [--episodes 50] [--stored-camera 96] [--repeats 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+from torch.utils.data import DataLoader
+
+from gelfusion.data.dataset import SequenceDataset
+from gelfusion.data.synthetic import make_synthetic_store
+from gelfusion.schema import CAMERA, GEL_LEFT, GEL_RIGHT
+
+TRAINER_RATE = (150, 300)  # samples/s the trainer consumes (DESIGN.md, small preset)
+
+
+def drain(loader: DataLoader, n_batches: int) -> float:
+    """Samples/s over n_batches, after the first batch (worker start-up excluded)."""
+    it = iter(loader)
+    next(it)
+    t0, n = time.perf_counter(), 0
+    for _, batch in zip(range(n_batches), it):
+        n += batch["action"].shape[0]
+    return n / (time.perf_counter() - t0)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--episodes", type=int, default=50)
+    p.add_argument(
+        "--stored-camera", type=int, default=96, help="stored wrist px (224: resize on load)"
+    )
+    p.add_argument("--stored-tactile", type=int, default=64)
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--batch-size", type=int, default=64)
+    p.add_argument("--batches", type=int, default=40)
+    p.add_argument("--repeats", type=int, default=3)
+    args = p.parse_args()
+
+    sizes = {CAMERA: (96, 96), GEL_LEFT: (64, 64), GEL_RIGHT: (64, 64)}
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "bench.zarr"
+        t0 = time.perf_counter()
+        make_synthetic_store(
+            path,
+            args.episodes,
+            (90, 111),
+            camera_size=(args.stored_camera,) * 2,
+            tactile_size=(args.stored_tactile,) * 2,
+        ).close()
+        t_write = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        train = SequenceDataset(path, sizes, n_obs_steps=2, val_ratio=0.1, seed=0)
+        t_load = time.perf_counter() - t0
+        val = train.get_validation_dataset()
+        rows = []
+        for name, ds in [("train (augment)", train), ("val (no augment)", val)]:
+            loader = DataLoader(
+                ds,
+                batch_size=args.batch_size,
+                shuffle=True,
+                num_workers=args.workers,
+                persistent_workers=args.workers > 0,
+                drop_last=False,
+            )
+            n_batches = min(args.batches, max(1, len(ds) // args.batch_size - 1))
+            rates = [drain(loader, n_batches) for _ in range(args.repeats)]
+            rows.append((name, len(ds), statistics.median(rates), min(rates), max(rates)))
+
+    frames = sum(len(e) for e in [train.current, val.current])
+    print(
+        f"machine: {platform.node()} {platform.machine()} {os.cpu_count()} cores, "
+        f"{platform.python_version()}, torch {torch.__version__}, load avg "
+        f"{', '.join(f'{x:.1f}' for x in os.getloadavg())}"
+    )
+    print(
+        f"store: {args.episodes} episodes, {frames} frames, wrist {args.stored_camera} px, "
+        f"tactile {args.stored_tactile} px stored; written in {t_write:.1f} s; "
+        f"dataset (decode + resize + cache) {t_load:.1f} s"
+    )
+    print(
+        f"loader: batch {args.batch_size}, {args.workers} workers, T_o=2, wrist 96 px, "
+        f"tactile 64 px; median of {args.repeats} runs"
+    )
+    print(
+        f"\n| split | samples | samples/s (median) | min | max | vs trainer {TRAINER_RATE[0]}-{TRAINER_RATE[1]}/s |"
+    )
+    print("|---|---|---|---|---|---|")
+    for name, n, med, lo, hi in rows:
+        verdict = f"{med / TRAINER_RATE[1]:.1f}x the upper rate"
+        print(f"| {name} | {n} | {med:.0f} | {lo:.0f} | {hi:.0f} | {verdict} |")
+
+
+if __name__ == "__main__":
+    main()
