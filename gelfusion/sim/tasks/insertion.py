@@ -1,9 +1,20 @@
 """Peg insertion (paper Sec. 4.2, Appendix C.2): grasp a peg, carry it to a puzzle box, insert it.
 
 The box has a round target hole (1.5 mm radial clearance) and square and triangular distractor
-holes the peg also fits into. Its pose follows the paper's Table 2. At the end the gripper and
-the peg hide the hole from the wrist camera, so the last millimetres of misalignment show up only
-as contact: the peg tilts and shifts in the gel pads' grasp when it lands on the rim.
+holes the peg also fits into; its pose follows the paper's Table 2. The peg (20 mm, 8 cm long) is
+held lightly by its upper end, which lies inside the pads' view. In the final phase the gripper
+and the peg hide the hole from the wrist camera, so the last millimetres of misalignment show up
+only as contact: a peg landing on the rim is pushed up and slides in the gel (its end moves in
+the GelSight image) while the camera sees nothing change until the slip is centimetre-sized.
+
+Outcomes (`InsertionJudge`, on privileged state after every control step):
+- success: the peg's tip 2 cm down the round hole, upright, released (pads open, no contact);
+- `continuous_collision`: peg-box force above 3 N for more than 0.2 s, or one impact above 30 N
+  (this also fails a forceful insertion that ends in the hole, as the paper counts it);
+- `transition_collision`: the gripper touches the box, or the peg does more than 1 cm from the hole;
+- `wrong_hole`: the peg touches or enters the square or triangular hole;
+- `grasp_failure`: the peg tips over, or is out of hand outside the hole after being lifted, or
+  was never lifted when time runs out. A timeout after lifting has failure_mode None.
 """
 
 from __future__ import annotations
@@ -138,13 +149,6 @@ def puzzle_box_xml(name: str = "puzzle_box") -> str:
                 f'size="{half[0]:.6f} {half[1]:.6f} {PLATE_HALF_THICK}" '
                 f'quat="{np.cos(yaw / 2):.8f} 0 0 {np.sin(yaw / 2):.8f}"/>'
             )
-        # a red ring marks the target hole to the camera (visual only)
-        cx, cy = HOLES["round"][0]
-        lines.append(
-            f'<geom name="{name}_mark" type="cylinder" contype="0" conaffinity="0" group="1" '
-            f'pos="{cx} {cy} {BOX_TOP + 0.0002}" size="{HOLE_INRADIUS + 0.004} 0.0002" '
-            'rgba="0.8 0.15 0.1 1"/>'
-        )
         _BOX_XML = "\n".join(lines)
     return f'<body name="{name}" mocap="true" pos="0.25 0.25 0">\n{_BOX_XML}\n</body>'
 
@@ -502,3 +506,20 @@ class InsertionEnv(GelSightGripperEnv):
             gripper_box_force=sum(self.contact_force(b, "puzzle_box") for b in GRIPPER_BODIES),
             gripper_width=self.gripper_width(),
         )
+
+
+from gelfusion.sim.tasks.insertion_expert import Expert  # noqa: E402  (the module's expert)
+
+__all__ = [
+    "CLEARANCE",
+    "FAILURE_MODES",
+    "MAX_STEPS",
+    "Expert",
+    "InsertionEnv",
+    "InsertionJudge",
+    "PegState",
+    "Scenario",
+    "sample_scenario",
+    "test_scenarios",
+    "train_scenarios",
+]
