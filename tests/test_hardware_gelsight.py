@@ -61,7 +61,7 @@ def test_background_is_averaged_saved_reloaded_and_gives_contact_features(tmp_pa
 
 
 def test_background_of_the_wrong_size_is_rejected(tmp_path):
-    cv2.imwrite(str(tmp_path / "bg.png"), np.zeros((10, 10, 3), np.uint8))
+    assert cv2.imwrite(str(tmp_path / "bg.png"), np.zeros((10, 10, 3), np.uint8))
     video = make_gel_video(tmp_path / "g.avi", n=2)
     with pytest.raises(ConfigError, match="background .* is 10x10"):
         GelSight(

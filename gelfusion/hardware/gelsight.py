@@ -49,7 +49,9 @@ class GelSight:
         self.config = config or GelSightConfig()
         capture.transform = self.process
         self.background: np.ndarray | None = None
-        if self.config.background:
+        # A configured but absent file is the state before the first calibration (`gelfusion
+        # sensors --capture-background` writes it); features then lack the background part.
+        if self.config.background and Path(self.config.background).exists():
             self.load_background(self.config.background)
 
     @property

@@ -137,6 +137,7 @@ def load_rig(spec: str) -> RigConfig:
         raise ConfigError(f"{path}: a hardware rig needs the main camera {schema.CAMERA!r}")
     if rig.rate_hz <= 0:
         raise ConfigError(f"{path}: rate_hz={rig.rate_hz} must be > 0")
+    rig.sync_config(), rig.safety_limits(), rig.runner_config()  # validate every section now
     return rig
 
 
@@ -188,10 +189,11 @@ class Rig:
         for key, c in self.config.cameras.items():
             cap = ThreadedCapture(c.device, key, c.width, c.height, c.fps, c.flush, loop=True)
             if c.gelsight is not None:
-                gs = _build(
-                    GelSightConfig, c.gelsight, f"{self.config.path}: cameras.{key}.gelsight"
-                )
-                cap = GelSight(cap, gs)
+                fields = dict(c.gelsight)
+                if fields.get("background"):  # relative to the rig file
+                    fields["background"] = str(self.config.resolve(fields["background"]))
+                where = f"{self.config.path}: cameras.{key}.gelsight"
+                cap = GelSight(cap, _build(GelSightConfig, fields, where))
             self.sources[key] = cap.start()
 
     def close(self) -> None:
