@@ -49,7 +49,7 @@ CONTROL_HZ = 10
 ERASER_STIFFNESS = 3000.0  # N/m of the spring between grasp and eraser (gel shear + grip give)
 ERASER_DAMPING = 25.0  # N s/m, about critical for the eraser's mass
 ERASER_MASS = 0.06
-HANDLE_TOP = -0.005  # m: the handle's upper edge at rest, inside the pads' view (they span +-12 mm)
+HANDLE_TOP = -0.007  # m: the handle's upper edge at rest, 5 mm inside the pads' view (+-12 mm)
 HANDLE_BOTTOM = 0.020
 HANDLE_HALF_WIDTH = 0.011  # m, half thickness of the handle at its top edge (between the pads)
 HANDLE_TAPER = 0.06  # the handle thickens by this per metre downwards on each side
@@ -63,7 +63,7 @@ GRIP_WIDTH = 2 * HANDLE_HALF_WIDTH - 0.004  # width command: squeezes the handle
 # --- task thresholds ---
 ERASE_FORCE = 4.0  # N: below this total pressing force the felt glides over the ink
 DAMAGE_FORCE = 12.0  # N: above this the gel is damaged ...
-SLIP_LIMIT = 0.004  # m: ... and the handle's edge is pushed out of the pads' view (= 12 N)
+SLIP_LIMIT = 0.0045  # m: ... or the handle's edge is pushed to the rim of the pads' view
 RESIDUAL_LIMIT = 0.10  # m of un-erased ink line: more is `floating`
 PASS_MARGIN = 0.03  # m: the pass is over once the eraser centre is this far right of the ink
 INK_POOL = 192  # visual ink segments pre-allocated in the model
