@@ -213,3 +213,30 @@ def test_every_validation_message_is_one_line(tmp_path):
     found = EpisodeStore(tmp_path / "wipe.zarr", validate=False).problems(required=("action",))
     assert len(found) == 3
     assert all("\n" not in p and p.startswith("wipe.zarr: ") for p in found)
+
+
+def test_writer_killed_during_the_first_episode_leaves_an_empty_store(tmp_path):
+    path, flag = tmp_path / "s.zarr", tmp_path / "flag"
+    EpisodeStore.create(path).close()
+    proc = multiprocessing.get_context("fork").Process(
+        target=_hanging_writer, args=(str(path), 6, str(flag))
+    )
+    proc.start()
+    deadline = time.monotonic() + 60
+    while not flag.exists():
+        assert proc.is_alive() and time.monotonic() < deadline
+        time.sleep(0.02)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.join()
+    store = EpisodeStore(path, mode="a")
+    assert store.n_episodes == 0 and store.keys == [] and store.meta_keys == []
+    store.append_episode(synthetic_episode(4, np.random.default_rng(0), (16, 16), None))
+    assert store.n_frames == 4
+
+
+def test_unknown_episode_meta_is_rejected(tmp_path):
+    store = EpisodeStore.create(tmp_path / "s.zarr")
+    ep = synthetic_episode(4, np.random.default_rng(0), (16, 16), None)
+    with pytest.raises(DatasetError, match=r"unknown episode meta \['operator'\]"):
+        store.append_episode(ep, {"task": "wipe", "operator": "me"})
+    assert store.n_episodes == 0

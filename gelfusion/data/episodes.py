@@ -294,9 +294,14 @@ class EpisodeStore:
         if "gelfusion" not in self.root.attrs:
             raise DatasetError(f"{self.name}: not created by gelfusion; import it into a new store")
         episode, n = self._prepare(episode)
-        meta = (
-            asdict(meta) if isinstance(meta, EpisodeMeta) else asdict(EpisodeMeta(**(meta or {})))
-        )
+        if not isinstance(meta, EpisodeMeta):
+            unknown = sorted(set(meta or {}) - set(META_DTYPES))
+            if unknown:
+                raise DatasetError(
+                    f"{self.name}: unknown episode meta {unknown} (fields: {', '.join(META_DTYPES)})"
+                )
+            meta = EpisodeMeta(**(meta or {}))
+        meta = asdict(meta)
         start = self.n_frames
         try:
             for k, v in episode.items():  # 1. frames beyond the committed length
