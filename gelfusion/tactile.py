@@ -108,6 +108,19 @@ def _to_float_hwc(x) -> np.ndarray:
     return x.astype(np.float32) / 255.0 if x.dtype == np.uint8 else x.astype(np.float32)
 
 
+def _lowpass(x: np.ndarray, sigma: float) -> np.ndarray:
+    """Gaussian blur of (H, W, C) float; wide kernels run on a downsampled copy (same result)."""
+    import cv2
+
+    k = max(1, int(sigma // 4))
+    if k == 1:
+        return cv2.GaussianBlur(x, (0, 0), sigma, borderType=cv2.BORDER_REFLECT)
+    h, w = x.shape[:2]
+    small = cv2.resize(x, (max(1, w // k), max(1, h // k)), interpolation=cv2.INTER_AREA)
+    small = cv2.GaussianBlur(small, (0, 0), sigma / k, borderType=cv2.BORDER_REFLECT)
+    return cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
+
+
 def contact_mask(
     frame,
     background,
@@ -129,7 +142,7 @@ def contact_mask(
     w = f.shape[1]
     d = f - b
     if highpass > 0:
-        d = d - cv2.GaussianBlur(d, (0, 0), highpass * w, borderType=cv2.BORDER_REFLECT)
+        d = d - _lowpass(d, highpass * w)
     r = np.abs(d).max(-1)
     if smooth > 0:
         r = cv2.GaussianBlur(r, (0, 0), max(smooth * w, 0.5))
