@@ -35,14 +35,19 @@ CHIP_THICKNESS = 0.0015
 CAP_RADIUS = 0.045  # in-plane radius of each end rim; > L/2 keeps the squeezed chip from yawing out
 CAP_HALF_CHORD = 0.011
 CAP_HALF_HEIGHT = 0.002
-CAP_NOMINAL = (0.025, 0.005)  # |y| and z of the caps' apexes in the MJCF; moved per chip at reset
-GEL_SOLREF = (-7000.0, -30.0)  # direct stiffness/damping of the gel-chip contact (mass-independent)
+# |y| and z of the caps' apexes in the MJCF: the largest chip. Caps are moved inwards per chip at
+# reset; they must stay inside the body's compiled bounding volume, or the midphase drops contacts.
+CAP_NOMINAL = (LENGTH_RANGE[1] / 2, SADDLE_RANGE[1])
+GEL_SOLREF = (
+    -7000.0,
+    -100.0,
+)  # direct stiffness/damping of the gel-chip contact (mass-independent)
 GEL_SOLIMP = (0.95, 0.95, 0.001, 0.5, 2.0)
 GEL_STIFFNESS = (
     2000.0  # N/m: normal force per metre of indentation that GEL_SOLREF gives (measured)
 )
-BREAK_FORCE = 2.0  # N on either pad: the chip cracks
-TARGET_FORCE = 1.7  # N: what the demonstrations squeeze with (85 % of the breaking force)
+BREAK_FORCE = 1.9  # N on either pad: the chip cracks (near the band's top, see TARGET_FORCE)
+TARGET_FORCE = 1.65  # N: the demonstrations squeeze with 87 % of the breaking force; the +-20 % proxy band is ~1.43-1.85 N
 BAND = 0.20  # success: force proxy within +-20 % of the demonstrations' mean (the paper's rule)
 # Mean force proxy (binarized residual mean, averaged over the two pads) at maximal deformation
 # over expert demonstrations on train_scenarios(50, seed=0); measured by
@@ -50,7 +55,7 @@ BAND = 0.20  # success: force proxy within +-20 % of the demonstrations' mean (t
 DEMO_FORCE_PROXY = {64: 0.0, 224: 0.0}
 # --- scene layout (world, z up, table at z = 0) ---
 STAND_TOP = 0.030  # the chip rests on a slim holder so the fingertips reach under its ends
-STAND_RADIUS = 0.006
+STAND_RADIUS = 0.010
 CHIP_XY = np.array([0.0, 0.0])
 PLATE_XY = np.array([0.16, 0.0])
 PLATE_RADIUS = 0.065
@@ -182,14 +187,14 @@ def chip_xml() -> str:
     )
     return f"""
     <geom name="chip_stand" type="cylinder" size="{STAND_RADIUS} {STAND_TOP / 2}"
-          pos="{CHIP_XY[0]} {CHIP_XY[1]} {STAND_TOP / 2}" rgba="0.55 0.57 0.6 1" friction="0.4"/>
+          pos="{CHIP_XY[0]} {CHIP_XY[1]} {STAND_TOP / 2}" rgba="0.55 0.57 0.6 1" friction="0.1"/>
     <geom name="plate" type="cylinder" size="{PLATE_RADIUS} {PLATE_TOP / 2}"
           pos="{PLATE_XY[0]} {PLATE_XY[1]} {PLATE_TOP / 2}" rgba="0.95 0.95 0.97 1"/>
     {rim}
     <body name="chip" pos="{CHIP_XY[0]} {CHIP_XY[1]} {STAND_TOP + 0.001}">
       <freejoint name="chip_free"/>
       <inertial pos="0 -0.012 0.002" mass="{m_half}" diaginertia="2e-7 1e-7 2e-7"/>
-      <geom name="chip_core" type="box" size="0.008 0.008 0.0008" friction="0.6" rgba="{rgba}" group="2"/>
+      <geom name="chip_core" type="box" size="0.008 0.008 0.0008" friction="0.1" rgba="{rgba}" group="2"/>
       <geom name="chip_end_a" type="mesh" mesh="chip_cap_a" pos="0 {-CAP_NOMINAL[0]} {CAP_NOMINAL[1]}" rgba="{rgba}" {contact}/>
       {"".join(facets[0])}
       <body name="chip_b">
@@ -448,3 +453,16 @@ class ChipPickEnv(GelSightGripperEnv):
 
     def task_reward(self, info: dict[str, Any]) -> float:
         return float(info.get("success", False))
+
+
+from gelfusion.sim.tasks.chip_pick_expert import Expert  # noqa: E402  (the module's expert)
+
+__all__ = [
+    "ChipPickEnv",
+    "Expert",
+    "FAILURE_MODES",
+    "MAX_STEPS",
+    "Scenario",
+    "test_scenarios",
+    "train_scenarios",
+]
