@@ -18,10 +18,8 @@ unless `resume` or `overwrite` is given, so a typo never mixes or deletes two ru
 
 from __future__ import annotations
 
-import json
 import logging
 import math
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -33,9 +31,12 @@ from gelfusion.config import ExperimentConfig, to_dict
 from gelfusion.errors import CheckpointError
 from gelfusion.training import checkpoint as ckpt
 from gelfusion.training.ema import EMA
+from gelfusion.training.logs import Meter, append_metrics, truncate_metrics
 from gelfusion.training.order import EpochBatches, SeededSamples
 from gelfusion.training.setup import (
     build_datasets,
+    check_batch_size,
+    check_logger,
     check_resume_config,
     prepare_run_dir,
     resolve_mixed_precision,
@@ -89,6 +90,7 @@ class Trainer:
 
         self.cfg, t = cfg, cfg.train
         self.run_dir, self.progress = Path(run_dir), progress
+        check_logger(t.log_backend)
         self.acc = acc = Accelerator(
             cpu=not torch.cuda.is_available(),  # CPU DDP (gloo) under torchrun / accelerate launch
             mixed_precision=resolve_mixed_precision(t.mixed_precision),
@@ -96,35 +98,21 @@ class Trainer:
             project_dir=str(self.run_dir),
             kwargs_handlers=[DistributedDataParallelKwargs(find_unused_parameters=False)],
         )
-        if t.batch_size % acc.num_processes:
-            from gelfusion.errors import ConfigError
-
-            raise ConfigError(
-                f"train.batch_size={t.batch_size} must be divisible by the "
-                f"{acc.num_processes} processes (it is the batch over all devices)"
-            )
+        check_batch_size(t.batch_size, acc.num_processes)
         self.train_ds, self.val_ds = build_datasets(cfg, Path(store))  # validates store vs preset
         prepare_run_dir(acc, cfg, self.run_dir, resume=resume, overwrite=overwrite)
 
         set_seed(t.seed)  # identical initial weights on every process
         self.policy = GelFusionPolicy(cfg.policy)
         self._fit_normalizer()
-        self.optimizer = torch.optim.AdamW(
-            self.policy.parameter_groups(
-                lr=t.lr, vision_lr=t.vision_lr, weight_decay=t.weight_decay
-            ),
-            lr=t.lr,
-            betas=t.betas,
-            eps=t.eps,
-            weight_decay=t.weight_decay,
-        )
+        groups = self.policy.parameter_groups(t.lr, t.vision_lr, t.weight_decay)
+        self.optimizer = torch.optim.AdamW(groups, lr=t.lr, betas=t.betas, eps=t.eps)
         self.steps_per_epoch = len(self._train_batches())
         self.total_steps = t.max_steps or t.epochs * self.steps_per_epoch
         self.epochs = math.ceil(self.total_steps / self.steps_per_epoch)
         if t.warmup_steps >= self.total_steps:
             log.warning(
-                "train.warmup_steps=%d >= the run's %d steps: the learning rate never "
-                "reaches train.lr",
+                "train.warmup_steps=%d >= the run's %d steps: lr never reaches train.lr",
                 t.warmup_steps,
                 self.total_steps,
             )
@@ -146,84 +134,67 @@ class Trainer:
 
     # ------------------------------------------------------------------------------ the loop
     def fit(self) -> TrainResult:
-        acc, t = self.acc, self.cfg.train
+        t = self.cfg.train
         self._start_logging()
-        bar = self._progress_bar()
-        train_loss = val_loss = None
-        loss_sum, attn_sum, n_logged, tic = torch.zeros((), device=acc.device), None, 0, time.time()
+        bar, meter, train_log, val_loss = self._progress_bar(), Meter(), {}, None
         while self.step < self.total_steps:
             self.loader.batch_sampler.set_epoch(self.epoch, start_batch=self.batch_in_epoch)
             for batch in self.loader:
-                batch = self._to_device(batch)
-                loss, info = self.model(batch)
-                acc.backward(loss)
-                if t.grad_clip is not None:
-                    acc.clip_grad_norm_(self.model.parameters(), t.grad_clip)
-                self.optimizer.step()
-                self.scheduler.step()
-                self.optimizer.zero_grad(set_to_none=True)
-                if self.ema is not None:
-                    self.ema.update(self.policy)
+                loss, info = self.train_step(self._to_device(batch))
                 self.step, self.batch_in_epoch = self.step + 1, self.batch_in_epoch + 1
-
-                loss_sum += loss.detach()
-                attn_sum = _add_attention(attn_sum, info)
-                n_logged += 1
+                meter.add(loss, info)
                 if self.step % t.log_every_steps == 0 or self.step == self.total_steps:
-                    train_loss = acc.reduce(loss_sum / n_logged, "mean").item()
-                    rate = n_logged * t.batch_size / (time.time() - tic)
-                    lr = self.scheduler.get_last_lr()[0]
-                    self._log(
-                        {
-                            "train/loss": train_loss,
-                            "train/lr": lr,
-                            "train/samples_per_s": rate,
-                            **self._attention_log("train", attn_sum, n_logged),
-                        }
-                    )
-                    bar.set_postfix(
-                        loss=f"{train_loss:.4f}", lr=f"{lr:.2e}", samples_s=f"{rate:.1f}"
-                    )
-                    loss_sum.zero_()
-                    attn_sum, n_logged, tic = None, 0, time.time()
+                    train_log = self._log_train(meter, bar)
                 bar.update(1)
-                end_of_epoch = self.batch_in_epoch == self.steps_per_epoch
-                if (
-                    t.checkpoint_every_steps
-                    and self.step % t.checkpoint_every_steps == 0
-                    and not end_of_epoch
-                    and self.step < self.total_steps
-                ):
-                    self._save(links=("latest",))
+                every = t.checkpoint_every_steps
+                if every and self.step % every == 0 and self.batch_in_epoch < self.steps_per_epoch:
+                    self._save(links=("latest",))  # (epoch ends are saved below)
                 if self.step >= self.total_steps:
                     break
-            # end of an epoch (or of the run): validate with the EMA weights, checkpoint
-            finished = self.step >= self.total_steps
-            if self.batch_in_epoch == self.steps_per_epoch:
+            if self.batch_in_epoch == self.steps_per_epoch:  # a whole epoch is done
                 self.epoch, self.batch_in_epoch = self.epoch + 1, 0
-            links = ("latest",) if finished or self.epoch % t.checkpoint_every == 0 else ()
-            if finished or self.epoch % t.val_every == 0:
-                val_loss = self.validate()
-                if val_loss is not None and (
-                    self.best_val_loss is None or val_loss < self.best_val_loss
-                ):
-                    self.best_val_loss = val_loss
-                    links = ("latest", "best")
-            if links:
-                self._save(links=links)
+            val_loss = self._end_of_epoch(finished=self.step >= self.total_steps)
         bar.close()
         self._check_replicas()
         policy_dir = self._export()
-        acc.end_training()
+        self.acc.end_training()
         return TrainResult(
             self.step,
             self.epoch,
-            train_loss,
+            train_log.get("train/loss"),
             val_loss,
             self.best_val_loss,
             self.run_dir,
             policy_dir,
         )
+
+    def train_step(self, batch: dict) -> tuple[torch.Tensor, dict]:
+        """One optimizer step on a device batch: loss (DDP, autocast), backward, clip, AdamW, LR, EMA."""
+        loss, info = self.model(batch)
+        self.acc.backward(loss)
+        if self.cfg.train.grad_clip is not None:
+            self.acc.clip_grad_norm_(self.model.parameters(), self.cfg.train.grad_clip)
+        self.optimizer.step()
+        self.scheduler.step()
+        self.optimizer.zero_grad(set_to_none=True)
+        if self.ema is not None:
+            self.ema.update(self.policy)
+        return loss, info
+
+    def _end_of_epoch(self, finished: bool) -> float | None:
+        """Validate (EMA) every `val_every` epochs; save `latest` every `checkpoint_every` epochs,
+        at the end, and whenever the validation loss improves (then also `best`)."""
+        t, val_loss = self.cfg.train, None
+        links = ("latest",) if finished or self.epoch % t.checkpoint_every == 0 else ()
+        if finished or self.epoch % t.val_every == 0:
+            val_loss = self.validate()
+            if val_loss is not None and (
+                self.best_val_loss is None or val_loss < self.best_val_loss
+            ):
+                self.best_val_loss, links = val_loss, ("latest", "best")
+        if links:
+            self._save(links=links)
+        return val_loss
 
     @torch.no_grad()
     def validate(self) -> float | None:
@@ -232,10 +203,9 @@ class Trainer:
             return None
         acc = self.acc
         policy = self.ema.model if self.ema is not None else self.policy
-        was_training = policy.training
+        was_training, meter = policy.training, Meter()
         policy.eval()
         total = torch.zeros(2, device=acc.device)  # [sum of loss * n, n]
-        attn_sum, n_batches = None, 0
         devices = [acc.device.index or 0] if acc.device.type == "cuda" else []
         with torch.random.fork_rng(devices=devices, device_type=acc.device.type):
             # the same noise every epoch, so validation losses compare; training RNG untouched
@@ -244,31 +214,25 @@ class Trainer:
                 batch = self._to_device(batch)
                 with acc.autocast():
                     loss, info = policy.compute_loss(batch)
-                n = next(iter(batch["obs"].values())).shape[0]
-                total += torch.stack([loss.float() * n, torch.tensor(float(n), device=acc.device)])
-                attn_sum = _add_attention(attn_sum, info)
-                n_batches += 1
+                n = float(batch["action"].shape[0])
+                total += torch.stack([loss.float() * n, torch.tensor(n, device=acc.device)])
+                meter.add(loss, info)
         policy.train(was_training)
         total = acc.reduce(total, "sum")
         val_loss = (total[0] / total[1]).item()
-        self._log(
-            {
-                "val/loss": val_loss,
-                "epoch": self.epoch,
-                **self._attention_log("val", attn_sum, n_batches),
-            }
-        )
+        attention = {k: v for k, v in meter.flush(acc, "val").items() if "attention" in k}
+        self._log({"val/loss": val_loss, "epoch": self.epoch, **attention})
         return val_loss
 
     # ------------------------------------------------------------------------------ data
     def _train_batches(self) -> EpochBatches:
-        acc = self.acc
+        acc, t = self.acc, self.cfg.train
         return EpochBatches(
             len(self.train_ds),
-            self.cfg.train.batch_size,
+            t.batch_size,
             rank=acc.process_index,
             world_size=acc.num_processes,
-            seed=self.cfg.train.seed,
+            seed=t.seed,
         )
 
     def _train_loader(self) -> DataLoader:
@@ -279,8 +243,8 @@ class Trainer:
             num_workers=workers,
             persistent_workers=workers > 0,
             pin_memory=self.acc.device.type == "cuda",
-            generator=torch.Generator().manual_seed(self.cfg.train.seed),  # not the global RNG
-        )
+            generator=torch.Generator().manual_seed(self.cfg.train.seed),
+        )  # not global
 
     def _val_loader(self) -> DataLoader:
         from torch.utils.data import Subset
@@ -318,22 +282,14 @@ class Trainer:
             self.acc.init_trackers("gelfusion", config=to_dict(self.cfg), init_kwargs=kwargs)
         else:  # purge_step hides events a killed run wrote after its last checkpoint
             self.acc.init_trackers("tb", init_kwargs={"tensorboard": {"purge_step": self.step}})
-        if self.acc.is_main_process:
-            log.info(
-                "%s/%s on %d x %s, %s; %d steps (%d epochs of %d), batch %d, %d train / %s "
-                "val windows",
-                self.cfg.preset,
-                self.cfg.size,
-                self.acc.num_processes,
-                self.acc.device.type,
-                self.acc.mixed_precision,
-                self.total_steps,
-                self.epochs,
-                self.steps_per_epoch,
-                self.cfg.train.batch_size,
-                len(self.train_ds),
-                len(self.val_ds) if self.val_ds is not None else 0,
-            )
+        acc, c = self.acc, self.cfg
+        val = len(self.val_ds) if self.val_ds is not None else 0
+        log.info(
+            f"{c.preset}/{c.size} on {acc.num_processes} x {acc.device.type}, "
+            f"{acc.mixed_precision}; {self.total_steps} steps ({self.epochs} epochs of "
+            f"{self.steps_per_epoch}), batch {c.train.batch_size}, {len(self.train_ds)} train / "
+            f"{val} val windows"
+        )
 
     def _progress_bar(self):
         from tqdm.auto import tqdm
@@ -346,22 +302,24 @@ class Trainer:
             disable=not (self.progress and self.acc.is_main_process),
         )
 
+    def _log_train(self, meter: Meter, bar) -> dict:
+        values = meter.flush(self.acc, "train", self.cfg.train.batch_size)
+        values["train/lr"] = self.scheduler.get_last_lr()[-1]  # the main group's
+        self._log(values)
+        bar.set_postfix(
+            loss=f"{values['train/loss']:.4f}",
+            lr=f"{values['train/lr']:.2e}",
+            samples_s=f"{values['train/samples_per_s']:.1f}",
+        )
+        return values
+
     def _log(self, values: dict) -> None:
-        """To the tracker and to metrics.jsonl (main process only)."""
+        """To the tracker (numbers) and to metrics.jsonl (everything); main process only."""
         self.acc.log(
             {k: v for k, v in values.items() if isinstance(v, int | float)}, step=self.step
         )
         if self.acc.is_main_process:
-            with open(self.run_dir / "metrics.jsonl", "a") as f:
-                f.write(json.dumps({"step": self.step, **values}) + "\n")
-
-    def _attention_log(self, prefix: str, total, n: int) -> dict:
-        if total is None or n == 0:
-            return {}
-        mean = self.acc.reduce(total / n, "mean").tolist()
-        return {
-            f"{prefix}/attention_{k}": v for k, v in zip(("W_V", "W_T_left", "W_T_right"), mean)
-        }
+            append_metrics(self.run_dir / "metrics.jsonl", self.step, values)
 
     # ------------------------------------------------------------------------------ state
     def _save(self, links: tuple[str, ...]) -> None:
@@ -422,7 +380,7 @@ class Trainer:
             )
             set_seed(self.cfg.train.seed + self.step, device_specific=True)
         if self.acc.is_main_process:
-            _truncate_metrics(self.run_dir / "metrics.jsonl", self.step)
+            truncate_metrics(self.run_dir / "metrics.jsonl", self.step)
             log.info("resumed from %s (step %d, epoch %d)", path, self.step, self.epoch)
 
     def _check_replicas(self) -> None:
@@ -453,28 +411,6 @@ class Trainer:
             shutil.rmtree(old, ignore_errors=True)
         self.acc.wait_for_everyone()
         return out
-
-
-def _add_attention(total: torch.Tensor | None, info: dict) -> torch.Tensor | None:
-    """Running sum of the batch-mean fusion weights [W_V, W_T^l, W_T^r] (None: no fusion)."""
-    weights = info.get("attention_weights")  # (3,) batch mean, fusion variants only
-    if weights is None:
-        return total
-    return weights.detach().float() if total is None else total + weights.detach().float()
-
-
-def _truncate_metrics(path: Path, step: int) -> None:
-    """Drop lines a killed run logged after the checkpoint it resumes from."""
-    if not path.exists():
-        return
-    keep = []
-    for line in path.read_text().splitlines():
-        try:
-            if json.loads(line)["step"] <= step:
-                keep.append(line + "\n")
-        except (json.JSONDecodeError, KeyError, TypeError):
-            continue  # a line cut short by the kill
-    path.write_text("".join(keep))
 
 
 def train(cfg: ExperimentConfig, store: str | Path, run_dir: str | Path, **kwargs) -> TrainResult:

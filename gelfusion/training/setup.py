@@ -52,6 +52,25 @@ def resolve_mixed_precision(choice: str) -> str:
     return choice
 
 
+def check_logger(backend: str) -> None:
+    """wandb is optional: asking for it without it installed is a one-line error, not a crash."""
+    import importlib.util
+
+    if backend == "wandb" and importlib.util.find_spec("wandb") is None:
+        raise ConfigError(
+            "train.log_backend='wandb' but wandb is not installed "
+            "(pip install 'gelfusion[wandb]', or use tensorboard)"
+        )
+
+
+def check_batch_size(batch_size: int, num_processes: int) -> None:
+    if batch_size % num_processes:
+        raise ConfigError(
+            f"train.batch_size={batch_size} must be divisible by the {num_processes} "
+            "processes (it is the batch over all devices)"
+        )
+
+
 # ----------------------------------------------------------------------------- configs
 def first_difference(a: Any, b: Any, path: str = "") -> tuple[str, Any, Any] | None:
     """The first dotted key where two nested dicts differ, with both values (None if equal)."""

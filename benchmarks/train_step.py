@@ -1,0 +1,240 @@
+"""Training-step speed and memory: the Trainer's step vs a plain reference step, fp32 vs bf16.
+
+    python benchmarks/train_step.py                       # small preset, batch 16, + paper at batch 2
+    python benchmarks/train_step.py --sizes small --batch-size 64 --steps 10
+
+The reference step is the same network and optimizer with nothing else: autocast, compute_loss,
+backward, AdamW. The Trainer step adds what `gelfusion train` does per step (accelerate's model
+wrapper and autocast, LR schedule, EMA update), so the difference is the trainer's overhead. Data
+loading is excluded (one batch, reused). Each configuration runs in its own process, so the peak
+resident memory (CPU) or the peak allocated GPU memory belongs to that configuration alone.
+Timings are medians over the measured steps; on a shared machine they are noisy (see load).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+IMAGE_SIZES = {"small": ((96, 96), (64, 64)), "paper": ((224, 224), (224, 224))}
+
+
+def child(size: str, precision: str, mode: str, batch: int, steps: int, warmup: int) -> dict:
+    """Build one configuration, time `steps` training steps after `warmup`, report as a dict."""
+    import torch
+
+    from gelfusion.config import load_preset
+    from gelfusion.data.synthetic import make_synthetic_store
+
+    tmp = Path(tempfile.mkdtemp(prefix="train_step_"))
+    camera, tactile = IMAGE_SIZES[size]
+    n_episodes = max(2, -(-batch // 20) + 1)
+    make_synthetic_store(
+        tmp / "store.zarr",
+        n_episodes=n_episodes,
+        episode_length=20,
+        camera_size=camera,
+        tactile_size=tactile,
+    ).close()
+    cfg = load_preset(
+        "gelfusion",
+        size,
+        [
+            f"train.mixed_precision={precision}",
+            f"train.batch_size={batch}",
+            "train.warmup_steps=0",
+            "data.val_ratio=0.0",
+            "data.cache_images=true",
+            "policy.vision.pretrained=false",
+        ],
+    )
+    cuda = torch.cuda.is_available()
+    device = torch.device("cuda" if cuda else "cpu")
+    if mode == "trainer":
+        from gelfusion.train import Trainer
+
+        trainer = Trainer(cfg, tmp / "store.zarr", tmp / "run", progress=False)
+        batch_data = trainer._to_device(next(iter(trainer.loader)))
+        params = sum(p.numel() for p in trainer.policy.parameters())
+
+        def step():
+            trainer.train_step(batch_data)
+    else:
+        from gelfusion.models.policy import GelFusionPolicy
+        from gelfusion.training.setup import build_datasets
+
+        train_ds, _ = build_datasets(cfg, tmp / "store.zarr")
+        torch.manual_seed(0)
+        policy = GelFusionPolicy(cfg.policy).to(device)
+        policy.fit_normalizer(train_ds.get_lowdim_batch())
+        t = cfg.train
+        optimizer = torch.optim.AdamW(
+            policy.parameter_groups(t.lr, t.vision_lr, t.weight_decay),
+            lr=t.lr,
+            betas=t.betas,
+            eps=t.eps,
+        )
+        loader = torch.utils.data.DataLoader(train_ds, batch_size=batch, shuffle=True)
+        from accelerate.utils import send_to_device
+
+        batch_data = send_to_device(next(iter(loader)), device)
+        params = sum(p.numel() for p in policy.parameters())
+        bf16 = precision == "bf16"
+
+        def step():
+            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
+                loss, _ = policy.compute_loss(batch_data)
+            loss.backward()
+            optimizer.step()
+            optimizer.zero_grad(set_to_none=True)
+
+    times = []
+    for i in range(warmup + steps):
+        if i == warmup and cuda:
+            torch.cuda.reset_peak_memory_stats()
+        tic = time.perf_counter()
+        step()
+        if cuda:
+            torch.cuda.synchronize()
+        if i >= warmup:
+            times.append(time.perf_counter() - tic)
+    median = statistics.median(times)
+    peak_mb = (
+        torch.cuda.max_memory_allocated() / 2**20
+        if cuda
+        else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    )  # KiB on Linux
+    return {
+        "size": size,
+        "precision": precision,
+        "mode": mode,
+        "batch": batch,
+        "params_m": params / 1e6,
+        "median_s": median,
+        "samples_per_s": batch / median,
+        "min_s": min(times),
+        "peak_mb": peak_mb,
+        "memory": "GPU allocated" if cuda else "RSS",
+    }
+
+
+def machine() -> str:
+    import torch
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    gpu = torch.cuda.get_device_name() if torch.cuda.is_available() else "no GPU"
+    return (
+        f"{cpu}, {os.cpu_count()} cores, torch {torch.__version__} ({torch.get_num_threads()} "
+        f"threads), {gpu}, python {platform.python_version()}"
+    )
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--sizes", nargs="+", default=["small", "paper"], choices=list(IMAGE_SIZES))
+    parser.add_argument("--batch-size", type=int, default=16, help="batch of the small preset")
+    parser.add_argument("--paper-batch-size", type=int, default=2, help="batch of the paper preset")
+    parser.add_argument("--steps", type=int, default=5, help="measured steps per configuration")
+    parser.add_argument("--warmup", type=int, default=2, help="unmeasured steps first")
+    parser.add_argument("--precisions", nargs="+", default=["no", "bf16"], choices=["no", "bf16"])
+    parser.add_argument("--json", type=Path, default=None, help="also write the rows here")
+    parser.add_argument("--child", nargs=6, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.child:
+        size, precision, mode, batch, steps, warmup = args.child
+        print(
+            "RESULT "
+            + json.dumps(child(size, precision, mode, int(batch), int(steps), int(warmup)))
+        )
+        return 0
+
+    rows = []
+    load_before = os.getloadavg()
+    for size in args.sizes:
+        batch = args.batch_size if size == "small" else args.paper_batch_size
+        for precision in args.precisions:
+            for mode in ("reference", "trainer"):
+                cmd = [
+                    sys.executable,
+                    __file__,
+                    "--child",
+                    size,
+                    precision,
+                    mode,
+                    str(batch),
+                    str(args.steps),
+                    str(args.warmup),
+                ]
+                proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+                found = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
+                if proc.returncode or not found:
+                    tail = (proc.stderr or proc.stdout).strip().splitlines()[-1:]
+                    print(f"{size} {precision} {mode}: failed ({tail})", file=sys.stderr)
+                    continue
+                rows.append(json.loads(found[0][len("RESULT ") :]))
+                r = rows[-1]
+                print(
+                    f"  done {size:5s} {precision:4s} {mode:9s} {r['samples_per_s']:8.1f} samples/s",
+                    file=sys.stderr,
+                )
+    print(f"machine: {machine()}")
+    print(
+        f"load average before/after: {load_before[0]:.1f} / {os.getloadavg()[0]:.1f} "
+        f"(shared machine: medians of {args.steps} steps after {args.warmup} warm-up)"
+    )
+    print()
+    print(
+        "| preset | params | batch | precision | step | median s/step | samples/s | peak memory |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(
+            f"| gelfusion/{r['size']} | {r['params_m']:.1f} M | {r['batch']} | "
+            f"{'fp32' if r['precision'] == 'no' else 'bf16'} | {r['mode']} | {r['median_s']:.3f} | "
+            f"{r['samples_per_s']:.1f} | {r['peak_mb']:.0f} MB {r['memory']} |"
+        )
+    overhead = []
+    for r in rows:
+        if r["mode"] != "trainer":
+            continue
+        ref = [
+            x
+            for x in rows
+            if x["mode"] == "reference"
+            and x["size"] == r["size"]
+            and x["precision"] == r["precision"]
+        ]
+        if ref:
+            overhead.append(
+                f"{r['size']} {r['precision']}: {100 * (r['median_s'] / ref[0]['median_s'] - 1):+.0f}%"
+            )
+    if overhead:
+        print("\ntrainer step time vs reference: " + ", ".join(overhead))
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
