@@ -88,10 +88,11 @@ def _sample(rng: np.random.Generator, seed: int, category: str, region: str) -> 
 
 
 def train_scenarios(n: int = 50, seed: int = 0) -> list[Scenario]:
-    """Demonstration scenarios in Table 1's proportions (exactly Table 1 for n = 50), shuffled."""
+    """Demonstration scenarios in Table 1's proportions (exactly Table 1 for n = 50, a stratified
+    pick of it for other n), shuffled."""
     rng = np.random.default_rng(seed)
     cells = [cell for cell, k in TABLE1.items() for _ in range(k)]  # 50 entries
-    picks = [cells[i % len(cells)] for i in range(n)]
+    picks = [cells[(i * len(cells) // n) % len(cells)] if n <= len(cells) else cells[i % len(cells)] for i in range(n)]
     order = rng.permutation(n)
     return [
         _sample(rng, seed * 100_003 + int(i), *picks[int(i)])
