@@ -27,8 +27,7 @@ def env():
 
 def grasp_width(env, sc: cp.Scenario, force: float) -> float:
     """Open-loop width command that squeezes `sc` with about `force` (uses its true stiffness)."""
-    compliance = 1 / env.config.gripper_kp + 2 / cp.GEL_STIFFNESS + 1 / sc.stiffness
-    return sc.length - force * compliance
+    return sc.length - force * (cp.GRASP_COMPLIANCE + 1 / sc.stiffness)
 
 
 def scripted(env, sc, width: float, release_xy=cp.PLATE_XY, max_steps=cp.MAX_STEPS):
@@ -40,7 +39,8 @@ def scripted(env, sc, width: float, release_xy=cp.PLATE_XY, max_steps=cp.MAX_STE
     lifted = grasp + [0, 0, 0.06]
     over = np.array([release_xy[0], release_xy[1], gz + 0.06])
     low = np.array([release_xy[0], release_xy[1], cp.PLATE_TOP + 0.035])
-    closing = np.linspace(0.08, width, 12)
+    near = max(sc.length + 0.003, width)
+    closing = [*np.linspace(0.08, near, 8), *np.linspace(near, width, 12)]  # fast, then gently
     plan = [(start + min(t / 6, 1) * (grasp - start), 0.08) for t in range(1, 12)]
     plan += [(grasp, w) for w in closing] + [(grasp, width)] * 3
     plan += [(grasp + min(t / 6, 1) * (lifted - grasp), width) for t in range(1, 10)]

@@ -46,13 +46,16 @@ GEL_SOLIMP = (0.95, 0.95, 0.001, 0.5, 2.0)
 GEL_STIFFNESS = (
     2000.0  # N/m: normal force per metre of indentation that GEL_SOLREF gives (measured)
 )
+# m/N: width command below the chip's length per newton of grip, for gripper + both gel contacts
+# (the chip's own 1/stiffness adds to it); fitted on privileged grasps, slope on 1/k = 1.00.
+GRASP_COMPLIANCE = 1.88e-3
 BREAK_FORCE = 1.9  # N on either pad: the chip cracks (near the band's top, see TARGET_FORCE)
 TARGET_FORCE = 1.65  # N: the demonstrations squeeze with 87 % of the breaking force; the +-20 % proxy band is ~1.43-1.85 N
 BAND = 0.20  # success: force proxy within +-20 % of the demonstrations' mean (the paper's rule)
 # Mean force proxy (binarized residual mean, averaged over the two pads) at maximal deformation
 # over expert demonstrations on train_scenarios(50, seed=0); measured by
 # `python -m gelfusion.sim.tasks.chip_pick_expert --calibrate` (see its docstring for the run).
-DEMO_FORCE_PROXY = {64: 0.0, 224: 0.0}
+DEMO_FORCE_PROXY = {64: 0.0607, 224: 0.0}
 # --- scene layout (world, z up, table at z = 0) ---
 STAND_TOP = 0.030  # the chip rests on a slim holder so the fingertips reach under its ends
 STAND_RADIUS = 0.010

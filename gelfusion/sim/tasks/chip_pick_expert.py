@@ -21,7 +21,7 @@ import numpy as np
 from gelfusion.geometry import matrix_to_rot6d
 from gelfusion.sim.env import DOWN
 from gelfusion.sim.tasks.chip_pick import (
-    GEL_STIFFNESS,
+    GRASP_COMPLIANCE,
     PLATE_TOP,
     PLATE_XY,
     STIFFNESS_RANGE,
@@ -33,8 +33,12 @@ RELEASE_ABOVE_PLATE = (
     0.035  # m: the TCP (the chip's ends) this far over the plate when the gripper opens
 )
 VISION_LENGTH_STD = 0.001  # m: error of the chip length read from the wrist image
-# Vision has no stiffness: assume the population's geometric mean.
-NOMINAL_STIFFNESS = float(np.sqrt(STIFFNESS_RANGE[0] * STIFFNESS_RANGE[1]))
+# Vision has no stiffness: assume the population's mean compliance E[1/k] (log-uniform k), the
+# width rule with the least squared error over the chips.
+NOMINAL_COMPLIANCE = float(
+    (1 / STIFFNESS_RANGE[0] - 1 / STIFFNESS_RANGE[1])
+    / np.log(STIFFNESS_RANGE[1] / STIFFNESS_RANGE[0])
+)
 FAST_STEP, SLOW_STEP, MAX_FORCE_STEP = 0.003, 0.0003, 0.0004  # m of width per control step
 
 
@@ -58,9 +62,9 @@ class Expert:
         self.phase, self.t = "descend", 0
         self.width = 0.08
         self.prev: tuple[float, float] | None = None  # (width command, force) at the last step
-        kp = self.env.config.gripper_kp
-        compliance = 1.0 / kp + 2.0 / GEL_STIFFNESS + 1.0 / NOMINAL_STIFFNESS
-        self.vision_width = self.length_seen - TARGET_FORCE * compliance
+        self.vision_width = self.length_seen - TARGET_FORCE * (
+            GRASP_COMPLIANCE + NOMINAL_COMPLIANCE
+        )
 
     def _action(self, pos, width) -> np.ndarray:
         return np.concatenate([np.asarray(pos, float), self.rot6d, [width]]).astype(np.float32)
