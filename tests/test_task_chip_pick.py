@@ -149,3 +149,11 @@ def test_privileged_expert_succeeds_on_the_test_set_and_vision_only_does_not():
     env.close()
     assert rates[True] >= 0.95
     assert rates[False] <= rates[True] - 0.3
+
+
+def test_unknown_gel_image_size_needs_a_measured_demo_proxy():
+    from gelfusion.errors import SimError
+    from gelfusion.sim.env import SimConfig
+
+    with pytest.raises(SimError, match="demonstration force proxy for 80 px"):
+        cp.ChipPickEnv(config=SimConfig(gel_size=(80, 80)))

@@ -55,7 +55,7 @@ BAND = 0.20  # success: force proxy within +-20 % of the demonstrations' mean (t
 # Mean force proxy (binarized residual mean, averaged over the two pads) at maximal deformation
 # over expert demonstrations on train_scenarios(50, seed=0); measured by
 # `python -m gelfusion.sim.tasks.chip_pick_expert --calibrate` (see its docstring for the run).
-DEMO_FORCE_PROXY = {64: 0.0607, 224: 0.0}
+DEMO_FORCE_PROXY = {64: 0.0607}
 # --- scene layout (world, z up, table at z = 0) ---
 STAND_TOP = 0.030  # the chip rests on a slim holder so the fingertips reach under its ends
 STAND_RADIUS = 0.010
@@ -305,9 +305,22 @@ class ChipPickEnv(GelSightGripperEnv):
         size: str = "small",
         render: bool = True,
         max_episode_steps: int = MAX_STEPS,
+        demo_force_proxy: float | None = None,
     ):
         if config is None:
             config = SimConfig.for_size(size, render=render, max_episode_steps=max_episode_steps)
+        gel_width = config.gel_size[1]
+        if demo_force_proxy is None and config.render and gel_width not in DEMO_FORCE_PROXY:
+            raise SimError(
+                f"ChipPickEnv: no demonstration force proxy for {gel_width} px GelSight images "
+                f"(known: {sorted(DEMO_FORCE_PROXY)}); measure it with `python -m "
+                "gelfusion.sim.tasks.chip_pick_expert --calibrate` and pass demo_force_proxy="
+            )
+        self._demo_proxy = (
+            demo_force_proxy
+            if demo_force_proxy is not None
+            else DEMO_FORCE_PROXY.get(gel_width, 1.0)
+        )
         super().__init__(config=config, render_mode=render_mode)
         m = self.model
         self.chip_body = self.body_id("chip")
@@ -381,7 +394,7 @@ class ChipPickEnv(GelSightGripperEnv):
 
     def demo_proxy(self) -> float:
         """The demonstrations' mean force proxy for this env's GelSight image size."""
-        return float(DEMO_FORCE_PROXY.get(self.config.gel_size[1], 0.0))
+        return float(self._demo_proxy)
 
     def _observation(self):
         obs = super()._observation()

@@ -163,7 +163,10 @@ def main(argv=None) -> int:
     p.add_argument("--vision", action="store_true", help="the vision-only expert")
     p.add_argument("--test", action="store_true", help="run the 10 test scenarios instead")
     args = p.parse_args(argv)
-    env = chip_pick.ChipPickEnv(size=args.size)
+    # calibrating: no band yet (NaN), so "success" means intact and delivered to the plate
+    env = chip_pick.ChipPickEnv(
+        size=args.size, demo_force_proxy=float("nan") if args.calibrate else None
+    )
     scen = (
         chip_pick.test_scenarios()
         if args.test
