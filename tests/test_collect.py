@@ -1,0 +1,122 @@
+"""`gelfusion collect` / `gelfusion render`: stores of successful demos, resuming, atomicity, video."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gelfusion import schema
+from gelfusion.cli import main
+from gelfusion.commands import collect as collect_cmd
+from gelfusion.data.episodes import EpisodeStore
+from gelfusion.errors import DatasetError
+from gelfusion.sim.tasks import wipe
+
+
+def test_collect_stores_successful_expert_episodes_in_the_schema(tmp_path):
+    out = tmp_path / "wipe.zarr"
+    summary = collect_cmd.collect("wipe", out, episodes=2, seed=0, progress=False)
+    assert summary["episodes"] == 2 and summary["kept"].total() == 2
+    store = EpisodeStore(out)
+    keys = {schema.CAMERA, schema.GEL_LEFT, schema.GEL_RIGHT, schema.EEF_POS, schema.EEF_ROT}
+    assert keys | {schema.GRIPPER, schema.ACTION, schema.TIMESTAMP} <= set(store.keys)
+    ep = store.get_episode(0)
+    assert ep[schema.CAMERA].shape[1:] == (96, 96, 3) and ep[schema.GEL_LEFT].shape[1:] == (
+        64,
+        64,
+        3,
+    )
+    assert ep[schema.ACTION].shape[1:] == (10,)
+    np.testing.assert_allclose(np.diff(ep[schema.TIMESTAMP]), 0.1)
+    meta = store.episode_meta(1)
+    assert meta["task"] == "wipe" and meta["success"] and meta["source"] == "sim-expert"
+    assert meta["seed"] == wipe.train_scenarios(2, seed=0)[1].seed
+
+
+def test_rerunning_appends_only_the_missing_episodes(tmp_path):
+    out = tmp_path / "wipe.zarr"
+    collect_cmd.collect("wipe", out, episodes=1, seed=0, progress=False)
+    first = EpisodeStore(out).get_episode(0)[schema.ACTION]
+    again = collect_cmd.collect("wipe", out, episodes=1, seed=0, progress=False)
+    assert again["new"] == 0 and again["episodes"] == 1
+    more = collect_cmd.collect("wipe", out, episodes=2, seed=0, progress=False)
+    assert more["new"] == 1 and more["episodes"] == 2
+    np.testing.assert_array_equal(EpisodeStore(out).get_episode(0)[schema.ACTION], first)
+
+
+def test_an_interrupted_collection_keeps_whole_episodes_and_resumes(tmp_path, monkeypatch):
+    out = tmp_path / "wipe.zarr"
+    real = collect_cmd.run_slot
+
+    def interrupted(env, module, planned, i, seed):
+        if i == 1:
+            raise KeyboardInterrupt
+        return real(env, module, planned, i, seed)
+
+    monkeypatch.setattr(collect_cmd, "run_slot", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        collect_cmd.collect("wipe", out, episodes=2, seed=0, progress=False)
+    store = EpisodeStore(out)  # validates: lengths agree with episode_ends
+    assert store.n_episodes == 1
+    monkeypatch.setattr(collect_cmd, "run_slot", real)
+    assert collect_cmd.collect("wipe", out, episodes=2, seed=0, progress=False)["episodes"] == 2
+
+
+def test_failed_demonstrations_are_discarded_and_replaced_by_the_same_kind(tmp_path, monkeypatch):
+    real = collect_cmd.record_episode
+    calls = []
+
+    def first_fails(env, expert, scenario):
+        episode, info = real(env, expert, scenario)
+        calls.append(scenario)
+        if len(calls) == 1:
+            info = {**info, "success": False, "failure_mode": "floating"}
+        return episode, info
+
+    monkeypatch.setattr(collect_cmd, "record_episode", first_fails)
+    summary = collect_cmd.collect("wipe", tmp_path / "w.zarr", episodes=1, seed=0, progress=False)
+    assert summary["episodes"] == 1 and summary["attempts"] == 2
+    assert summary["modes"] == {"floating": 1}
+    assert calls[0] != calls[1]
+    assert collect_cmd.scenario_key(calls[0]) == collect_cmd.scenario_key(calls[1])
+
+
+def test_resuming_with_another_seed_is_refused(tmp_path):
+    out = tmp_path / "wipe.zarr"
+    collect_cmd.collect("wipe", out, episodes=1, seed=0, progress=False)
+    with pytest.raises(DatasetError, match="seed"):
+        collect_cmd.collect("wipe", out, episodes=1, seed=1, progress=False)
+
+
+def test_cli_prints_expert_success_and_the_table(tmp_path, capsys):
+    rc = main(
+        [
+            "collect",
+            "--task",
+            "wipe",
+            "--episodes",
+            "1",
+            "--out",
+            str(tmp_path / "w.zarr"),
+            "--no-progress",
+        ]
+    )
+    out = capsys.readouterr().out
+    assert rc == 0
+    assert "expert success: 1/1" in out and "paper table" in out
+
+
+def test_render_writes_an_mp4_of_an_expert_episode(tmp_path):
+    import av
+
+    path = tmp_path / "wipe.mp4"
+    assert (
+        main(
+            ["render", "--task", "wipe", "--test-index", "0", "--out", str(path), "--height", "96"]
+        )
+        == 0
+    )
+    with av.open(str(path)) as container:
+        frames = [f for f in container.decode(video=0)]
+    assert len(frames) > 100
+    assert frames[0].width > 3 * 96  # wrist, two gels and the info strip side by side
