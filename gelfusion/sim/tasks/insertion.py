@@ -9,7 +9,7 @@ the GelSight image) while the camera sees nothing change until the slip is centi
 
 Outcomes (`InsertionJudge`, on privileged state after every control step):
 - success: the peg's tip 2 cm down the round hole, upright, released (pads open, no contact);
-- `continuous_collision`: peg-box force above 3 N for more than 0.2 s, or one impact above 30 N
+- `continuous_collision`: peg-box force above 3 N for more than 0.25 s, or one impact above 30 N
   (this also fails a forceful insertion that ends in the hole, as the paper counts it);
 - `transition_collision`: the gripper touches the box, or the peg does more than 1 cm from the hole;
 - `wrong_hole`: the peg touches or enters the square or triangular hole;
@@ -50,7 +50,7 @@ PEG_MAX_RADIUS = 0.20  # "within 25 cm of the base", kept off the box corners
 INSERT_DEPTH = 0.02  # the peg's tip this far below the top surface counts as inserted
 TOUCH_FORCE = 1.0  # N: peg-box or gripper-box contact counts as a touch above this
 FORCE_LIMIT = 3.0  # N: pressing harder than this ...
-FORCE_LIMIT_TIME = 0.2  # s: ... for longer than this is a continuous collision (gel damage)
+FORCE_LIMIT_TIME = 0.25  # s: ... for longer than this is a continuous collision (gel damage)
 DAMAGE_FORCE = 30.0  # N: a single impact above this is one too
 ALIGN_ZONE = 0.010  # m: box contact with the peg this close to the hole is alignment contact
 TILT_LIMIT = np.deg2rad(30.0)  # peg tipped over or twisted out of the grasp

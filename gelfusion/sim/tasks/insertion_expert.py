@@ -21,8 +21,8 @@ OPEN_WIDTH = 0.045
 CLOSE_WIDTH = 0.0175  # a light grip (~1.5 N per pad): pushed on the rim, the peg slides in the gel
 GRASP_BELOW_TOP = 0.008  # TCP this far below the peg's top: its end lies inside the pads' view
 FAST, SLOW, INSERT_STEP = 0.04, 0.02, 0.0015  # m per control step
-TOUCH_DETECT = 0.8  # N, the privileged contact signal
-VISIBLE_SLIP = 0.005  # m the peg must slide in the grasp before the camera can tell
+TOUCH_DETECT = 0.8  # N of peg-box force: the privileged contact signal
+VISIBLE_SLIP = 0.005  # m the peg must slide in the grasp before the wrist camera can tell
 HOVER = 0.04  # the peg's tip this far above the box top while carried
 RELEASE_STEPS, CLOSE_STEPS = 4, 5
 
@@ -84,10 +84,10 @@ class Expert:
         return np.array([*tip_xy, tip_z]) - self.tip_in_hand
 
     def _touching(self, info) -> bool:
-        if self.privileged_contact:
-            return info["peg_box_force"] > TOUCH_DETECT
         tcp = self.env.tcp_pose()[0]
         slip = (info["peg_tip"][2] - tcp[2]) - self.slip_ref  # peg pushed up in the grasp
+        if self.privileged_contact:
+            return info["peg_box_force"] > TOUCH_DETECT
         return slip > VISIBLE_SLIP
 
     # --- the script
