@@ -122,3 +122,34 @@ def test_sim_ball_press_resembles_the_real_one():
     sim_res = np.median(tactile.residual(frame, bg)[pen > 0]) * 255
     assert 0.75 < sim_size / np.mean(real_size) < 1.33, (sim_size, np.mean(real_size))
     assert 0.67 < sim_res / np.mean(real_res) < 1.5, (sim_res, np.mean(real_res))
+
+
+def test_sim_sensor_command_writes_the_figure(tmp_path, capsys):
+    from gelfusion.cli import main
+
+    out = tmp_path / "fig.png"
+    assert (
+        main(
+            [
+                "sim-sensor",
+                "--press",
+                "cube",
+                "--depth",
+                "1.0",
+                "--size",
+                "small",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    assert cv2.imread(str(out)) is not None
+    assert "peak normal force" in capsys.readouterr().out
+
+
+def test_sim_sensor_command_rejects_an_impossible_depth(capsys):
+    from gelfusion.cli import main
+
+    assert main(["sim-sensor", "--depth", "5"]) == 2
+    assert "ConfigError: --depth 5.0" in capsys.readouterr().err

@@ -19,14 +19,13 @@ def _probe_geoms(shape: str) -> str:
         return '<geom type="sphere" size="0.002" pos="0 -0.002 0" rgba="0.7 0.7 0.75 1"/>'
     if shape == "cube":  # 6 mm cube pressed face first, turned 30 degrees about the press axis
         return '<geom type="box" size="0.003 0.003 0.003" pos="0 -0.003 0" euler="0 0.5236 0" rgba="0.8 0.5 0.2 1"/>'
-    if (
-        shape == "screw"
-    ):  # M4 screw lying across the pad: 1.6 mm core with 0.7 mm-pitch thread ridges
+    if shape == "screw":  # M4-like screw across the pad: 1.4 mm core, 1 mm-pitch thread ridges
         ridges = "".join(
-            f'<geom type="cylinder" size="0.002 0.00018" pos="{x:.5f} -0.002 0" euler="0 1.5708 0" rgba="0.6 0.6 0.6 1"/>'
-            for x in [-0.0084 + 0.0007 * i for i in range(25)]
+            f'<geom type="cylinder" size="0.002 0.0002" pos="{x:.4f} -0.002 0" euler="0 1.5708 0" '
+            'rgba="0.6 0.6 0.6 1"/>'
+            for x in [-0.008 + 0.001 * i for i in range(17)]
         )
-        core = '<geom type="cylinder" size="0.0016 0.009" pos="0 -0.002 0" euler="0 1.5708 0" rgba="0.6 0.6 0.6 1"/>'
+        core = '<geom type="cylinder" size="0.0014 0.009" pos="0 -0.002 0" euler="0 1.5708 0" rgba="0.6 0.6 0.6 1"/>'
         return core + ridges
     from gelfusion.errors import ConfigError
 
@@ -55,12 +54,15 @@ def make_press_rig(shape: str = "sphere", size: str = "small", **config_override
             return self.width
 
         def randomize(self, rng):
+            # Heavy fingers keep the stiff width servo stable, so the probe sets the indentation.
+            for side in ("left", "right"):
+                self.model.body_mass[self.body_id(f"{side}_finger")] = 5.0
             self._probe = self.model.body_mocapid[self.body_id("probe")]
             self.data.mocap_pos[self._probe] = (0, 0, 1)
 
         def hold_action(self) -> np.ndarray:
             pos, _ = self.initial_pose(None)
-            return np.r_[pos, matrix_to_rot6d(DOWN), self.width].astype(np.float32)
+            return np.concatenate([pos, matrix_to_rot6d(DOWN), [self.width]]).astype(np.float32)
 
         def place_probe(self, depth: float, side: str = "left", x: float = 0.0, z: float = 0.0):
             """Tip at (x, z) on the pad (TCP frame, m), `depth` past the undeformed gel surface."""
@@ -84,8 +86,8 @@ def make_press_rig(shape: str = "sphere", size: str = "small", **config_override
     cfg = SimConfig.for_size(
         size,
         **{
-            "gripper_kp": 2e4,
-            "gripper_force_limit": 400.0,
+            "gripper_kp": 2e5,
+            "gripper_force_limit": 2000.0,
             "coupling_timeconst": 0.01,
             **config_overrides,
         },
@@ -93,7 +95,7 @@ def make_press_rig(shape: str = "sphere", size: str = "small", **config_override
     return PressRig(cfg)
 
 
-def press_sequence(depth_mm: float, steps: tuple[int, int, int, int, int] = (4, 4, 8, 4, 4)):
+def press_sequence(depth_mm: float, steps: tuple[int, int, int, int, int] = (4, 3, 8, 3, 4)):
     """Depth per control step (m): away, ramp in, hold, ramp out, away."""
     import numpy as np
 
@@ -158,7 +160,7 @@ def run(args) -> int:
     rig.close()
     frames = np.stack(frames)  # (T, h, w, 3) uint8
     fdyn = tactile.dynamic_features(frames)  # (T-1, 2)
-    ramp = 5  # a step inside the ramp-in: the difference between two frames while pressing
+    ramp = 5  # inside the ramp-in (steps 4-6): the difference between two frames while pressing
     diff = tactile.binarized_difference(frames[ramp - 1], frames[ramp])
     mask = tactile.contact_mask(frame_at_depth, frames[0])
 
