@@ -150,7 +150,7 @@ def test_deploy_runs_a_saved_policy_on_the_sim_rig_and_reports_timing(
             "--rig",
             "sim",
             "--seconds",
-            "2.5",
+            "2.0",
             "--inference-steps",
             "4",
             "--json",

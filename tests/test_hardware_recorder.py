@@ -74,10 +74,12 @@ def test_recorder_saves_stopped_episodes_and_drops_discarded_ones(tmp_path):
     assert store.n_episodes == 1 and report.discarded == ["discarded by the operator"]
     ep = store.get_episode(0)
     assert 8 <= len(ep[schema.ACTION]) <= 11  # 1 s at 10 Hz
-    np.testing.assert_allclose(
-        np.diff(ep[schema.TIMESTAMP]), 0.1, atol=0.025
-    )  # dataset rate from 30 Hz frames
-    np.testing.assert_allclose(np.diff(ep[schema.EEF_POS][:, 0]), 0.01, atol=0.003)  # 0.1 m/s
+    dt = np.diff(
+        ep[schema.TIMESTAMP]
+    )  # every third 30 Hz frame (loose: a contended CPU delays frames)
+    assert abs(np.median(dt) - 0.1) < 0.01 and np.all((dt > 0.05) & (dt < 0.15))
+    speed = np.diff(ep[schema.EEF_POS][:, 0]) / dt  # robot state interpolated at the frame times
+    np.testing.assert_allclose(speed, 0.1, rtol=0.05)
     np.testing.assert_allclose(ep[schema.ACTION][:, :3], ep[schema.EEF_POS], atol=1e-6)
     np.testing.assert_allclose(ep[schema.ACTION][:, 9:], ep[schema.GRIPPER], atol=1e-6)
     assert ep[schema.CAMERA].shape[1:] == (24, 24, 3)

@@ -144,6 +144,16 @@ class SlowPolicy:
 def run(policy, duration=1.2, silence=None, **config):
     robot = FollowingRobot()
     safe = SafeRobot(robot, LIMITS)
+    robot.sent_at = [safe._last_t]  # the filter's clock for each sent command (first: start)
+    send = safe.command
+
+    def recording_send(cmd, now=None, state=None):
+        sent = send(cmd, now, state)
+        if sent is not None:
+            robot.sent_at.append(now)
+        return sent
+
+    safe.command = recording_send
     with FakeCamera(schema.CAMERA, silence=silence) as cam:
         sync = Synchronizer({schema.CAMERA: cam.buffer}, PoseBuffer(), SyncConfig(tolerance_s=0.05))
         cfg = RunnerConfig(control_hz=100.0, image_sizes={schema.CAMERA: (24, 24)}, **config)
@@ -184,11 +194,10 @@ def test_actions_in_the_past_at_arrival_are_dropped_in_the_runner():
 def test_adversarial_policy_outputs_never_produce_out_of_bounds_commands(make):
     summary, robot = run(SlowPolicy(delay=0.05, make=make), duration=1.0)
     prev = np.array([0.0, 0.0, 0.1])
-    for c in robot.commands:
+    assert len(robot.sent_at) == len(robot.commands) + 1
+    for c, t0, t1 in zip(robot.commands, robot.sent_at[:-1], robot.sent_at[1:]):
         assert np.all(np.isfinite(c.pos)) and LIMITS.contains(c.pos)
-        assert (
-            np.linalg.norm(c.pos - prev) <= LIMITS.max_linear_speed * 0.1
-        )  # no tick is 100 ms long
+        assert np.linalg.norm(c.pos - prev) <= LIMITS.max_linear_speed * (t1 - t0) + 1e-9
         assert LIMITS.gripper_min <= c.gripper_width <= LIMITS.gripper_max
         prev = c.pos
 

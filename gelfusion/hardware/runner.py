@@ -41,9 +41,7 @@ class RunnerConfig:
     obs_dt: float = 0.1  # time between the T_o observation frames given to the policy
     n_obs_steps: int = 2  # T_o (wrist camera, proprioception)
     tactile_obs_steps: int = 2  # T_t (GelSight frames)
-    image_sizes: dict[str, tuple[int, int]] = field(
-        default_factory=lambda: {schema.CAMERA: (96, 96)}
-    )
+    image_sizes: dict[str, tuple[int, int]] = field(default_factory=dict)  # key -> policy (H, W)
     lowdim_keys: tuple[str, ...] = schema.PROPRIO_KEYS
     crop_ratio: float = 0.95  # centre crop as in evaluation (the dataset's eval-mode transform)
     exec_latency_s: float = 0.0  # command-to-motion latency of the robot (UMI action_exec_latency)
@@ -111,7 +109,7 @@ class RunnerReport:
     loop_periods: list[float] = field(default_factory=list)
     inference_latency: list[float] = field(default_factory=list)  # predict_action wall time
     obs_to_arrival: list[float] = field(default_factory=list)  # observation time -> chunk ready
-    invalid_observations: int = 0
+    invalid_window_polls: int = 0  # 5 ms polls that found no valid synchronised window
     commands_sent: int = 0
     stop_reason: str = ""
     warmup_s: float = 0.0  # the first (untimed by the watchdog) predict_action call
@@ -131,7 +129,7 @@ class RunnerReport:
             "chunks": schedule.stats.chunks,
             "late_chunks": schedule.stats.late_chunks,
             "dropped_actions": schedule.stats.dropped_actions,
-            "invalid_observations": self.invalid_observations,
+            "invalid_window_polls": self.invalid_window_polls,
             "commands_sent": safe.report.commands,
             "commands_rejected": dict(safe.report.rejected),
             "commands_clipped": dict(safe.report.clipped),
@@ -148,6 +146,11 @@ class Runner:
     ):
         if sync.robot is None:
             raise ConfigError("runner: the synchroniser needs a robot PoseBuffer")
+        if schema.CAMERA not in config.image_sizes:
+            raise ConfigError(
+                "runner: image_sizes has no wrist camera size; build the config with "
+                "RunnerConfig.with_policy(policy) or set image_sizes"
+            )
         self.policy, self.robot, self.sync, self.config = policy, robot, sync, config
         self.schedule = ActionSchedule(
             config.action_dt, config.exec_latency_s, config.ensemble, config.ensemble_decay
@@ -199,14 +202,19 @@ class Runner:
 
     def _infer_loop(self) -> None:
         cfg = self.config
+        last_obs_time = None
         try:
             while not self._stop.is_set():
                 started = time.monotonic()
                 window = self.observation_window()
                 if isinstance(window, str):
-                    self.report.invalid_observations += 1
+                    self.report.invalid_window_polls += 1
                     self._stop.wait(0.005)
                     continue
+                if window[-1].timestamp == last_obs_time:  # no new main frame since last chunk
+                    self._stop.wait(0.002)
+                    continue
+                last_obs_time = window[-1].timestamp
                 batch = to_policy_batch([w.data for w in window], cfg)
                 t_predict = time.monotonic()
                 out = self.policy.predict_action(batch)
