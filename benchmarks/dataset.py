@@ -29,13 +29,28 @@ TRAINER_RATE = (150, 300)  # samples/s the trainer consumes (DESIGN.md, small pr
 
 
 def drain(loader: DataLoader, n_batches: int) -> float:
-    """Samples/s over n_batches, after the first batch (worker start-up excluded)."""
+    """Samples/s over n_batches (across epochs if needed), after a first batch (worker start-up)."""
     it = iter(loader)
     next(it)
-    t0, n = time.perf_counter(), 0
-    for _, batch in zip(range(n_batches), it):
-        n += batch["action"].shape[0]
+    t0, n, done = time.perf_counter(), 0, 0
+    while done < n_batches:
+        for batch in it:
+            n += batch["action"].shape[0]
+            done += 1
+            if done == n_batches:
+                break
+        it = iter(loader)
     return n / (time.perf_counter() - t0)
+
+
+def cpu_ms_per_sample(ds, n: int = 300) -> float:
+    """CPU time of one sample in this process on one thread: independent of other users' load."""
+    torch.set_num_threads(1)
+    ds[0]
+    t0 = time.process_time()
+    for i in range(n):
+        ds[(i * 7919) % len(ds)]
+    return (time.process_time() - t0) / n * 1e3
 
 
 def main() -> None:
@@ -77,9 +92,9 @@ def main() -> None:
                 persistent_workers=args.workers > 0,
                 drop_last=False,
             )
-            n_batches = min(args.batches, max(1, len(ds) // args.batch_size - 1))
-            rates = [drain(loader, n_batches) for _ in range(args.repeats)]
-            rows.append((name, len(ds), statistics.median(rates), min(rates), max(rates)))
+            rates = [drain(loader, args.batches) for _ in range(args.repeats)]
+            cpu_ms = cpu_ms_per_sample(ds)
+            rows.append((name, len(ds), statistics.median(rates), min(rates), max(rates), cpu_ms))
 
     frames = sum(len(e) for e in [train.current, val.current])
     print(
@@ -97,12 +112,16 @@ def main() -> None:
         f"tactile 64 px; median of {args.repeats} runs"
     )
     print(
-        f"\n| split | samples | samples/s (median) | min | max | vs trainer {TRAINER_RATE[0]}-{TRAINER_RATE[1]}/s |"
+        f"\n| split | samples | loader samples/s (median) | min | max | CPU ms/sample | "
+        f"samples/s per free core | loader vs trainer {TRAINER_RATE[1]}/s |"
     )
-    print("|---|---|---|---|---|---|")
-    for name, n, med, lo, hi in rows:
-        verdict = f"{med / TRAINER_RATE[1]:.1f}x the upper rate"
-        print(f"| {name} | {n} | {med:.0f} | {lo:.0f} | {hi:.0f} | {verdict} |")
+    print("|---|---|---|---|---|---|---|---|")
+    for name, n, med, lo, hi, cpu_ms in rows:
+        print(
+            f"| {name} | {n} | {med:.0f} | {lo:.0f} | {hi:.0f} | {cpu_ms:.2f} | "
+            f"{1000 / cpu_ms:.0f} | {med / TRAINER_RATE[1]:.1f}x |"
+        )
+    print("\n(loader rates are wall-clock on a shared machine: see the load average above)")
 
 
 if __name__ == "__main__":
