@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import gelfusion.sim.tasks  # noqa: F401  (registers the envs)
+from gelfusion.errors import SimError
 from gelfusion.geometry import matrix_to_rot6d
 from gelfusion.sim.env import DOWN
 from gelfusion.sim.tasks import insertion as task
@@ -124,6 +125,21 @@ def test_same_seed_gives_the_same_first_observation():
         e.close()
     assert all(np.array_equal(a[k], b[k]) for k in a)
     assert not np.array_equal(a["camera0_rgb"], c["camera0_rgb"])
+
+
+def test_reset_rejects_a_scenario_of_the_wrong_type():
+    e = task.InsertionEnv(render=False)
+    with pytest.raises(SimError, match="Scenario"):
+        e.reset(options={"scenario": {"seed": 1}})
+
+
+def test_info_carries_privileged_state_and_the_outcome_only_at_the_end(env):
+    d = Driver(env, scenario())
+    for key in ("peg_tip", "peg_box_force", "gripper_box_force", "held", "target_hole", "progress"):
+        assert key in d.info
+    assert "success" not in d.info
+    d.pick(scenario().peg_xy)
+    assert d.info["progress"]["phase"] == "transport" and "success" not in d.info
 
 
 # --- outcomes by hand-written actions --------------------------------------------------------

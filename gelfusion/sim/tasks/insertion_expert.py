@@ -1,12 +1,15 @@
 """Scripted insertion demonstrator: visual coarse alignment, then contact-triggered fine alignment.
 
-It plays the paper's strategy (Appendix C.2): grasp the peg, carry it over the round hole as
-a camera would place it (the scenario's `align_error` is the visual estimate's error), lower it
-slowly and, if the peg lands on the rim instead of dropping in, lift a little, shift onto the
-hole and lower again. With `privileged_contact=True` the touch is read from the simulator's
-peg-box force (what the GelSight pads feel as the peg tilts and shifts in the grasp); with
-False it is replaced by what the wrist camera can see: the peg sliding up between the fingers,
-which only shows after a large, damaging push.
+It plays the paper's strategy (Appendix C.2): grasp the peg, carry it over the round hole where
+a camera would place it (the scenario's `align_error` is the visual estimate's error), servo the
+peg's tip onto that estimate while both are still in view, lower slowly and, if the peg lands on
+the rim instead of dropping in, lift off, shift onto the hole and lower again. The shift uses the
+true hole pose: the offset a real GelSight reveals through the peg's tilt and shear in the grasp.
+
+The contact signal: with `privileged_contact=True` it is the simulator's peg-box force (> 0.8 N),
+so the expert backs off within one control step. With False it is what the wrist camera can see:
+the peg sliding up between the fingers by 5 mm, which takes a push above the task's force limit
+for longer than it allows (`continuous_collision`), as the paper's vision-only policy did.
 """
 
 from __future__ import annotations
@@ -84,10 +87,10 @@ class Expert:
         return np.array([*tip_xy, tip_z]) - self.tip_in_hand
 
     def _touching(self, info) -> bool:
-        tcp = self.env.tcp_pose()[0]
-        slip = (info["peg_tip"][2] - tcp[2]) - self.slip_ref  # peg pushed up in the grasp
+        """Has the peg met the box? Privileged force, or the slip a camera could see."""
         if self.privileged_contact:
             return info["peg_box_force"] > TOUCH_DETECT
+        slip = (info["peg_tip"][2] - self.env.tcp_pose()[0][2]) - self.slip_ref
         return slip > VISIBLE_SLIP
 
     # --- the script
@@ -124,8 +127,7 @@ class Expert:
             if info["peg_tip"][2] < task.BOX_TOP - task.INSERT_DEPTH - 0.004:
                 self.phase, self.count = "release", 0
             elif self._touching(info) and info["peg_tip"][2] > task.BOX_TOP - 0.004:
-                # fine alignment: the contact tells the peg is on the rim; the offset it reveals
-                # (peg tilted and shifted in the pads) moves the estimate onto the hole
+                # fine alignment: the peg is on the rim, not in the hole; correct the estimate
                 self.phase, self.corrections = "back_off", self.corrections + 1
                 self.hole_estimate = self.hole.copy()
             else:  # slowly until the tip is past the rim, then faster down the hole
