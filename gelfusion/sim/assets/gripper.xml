@@ -23,7 +23,7 @@
     <quality shadowsize="0" offsamples="0"/>
     <global offwidth="640" offheight="640" fovy="45"/>
     <map znear="0.005" zfar="5"/>
-    <headlight ambient="0.35 0.35 0.35" diffuse="0.5 0.5 0.5" specular="0.1 0.1 0.1"/>
+    <headlight ambient="0.3 0.3 0.3" diffuse="0.3 0.3 0.3" specular="0.05 0.05 0.05"/>
   </visual>
 
   <default>
@@ -48,7 +48,7 @@
   </asset>
 
   <worldbody>
-    <light name="sun" directional="true" pos="0 0 2" dir="0.2 0.3 -1" diffuse="0.6 0.6 0.6"
+    <light name="sun" directional="true" pos="0 0 2" dir="0.2 0.3 -1" diffuse="0.45 0.45 0.45"
            specular="0.1 0.1 0.1" castshadow="false"/>
     <geom name="ground" type="plane" size="2 2 0.05" material="ground" contype="1" conaffinity="1"/>
 
@@ -60,8 +60,8 @@
       <site name="tcp" pos="0 0 0" size="0.003" rgba="1 0 0 0.5" group="5"/>
       <geom name="palm" class="gripper" type="box" pos="0 0 -0.066" size="0.018 0.06 0.011"/>
       <geom name="wrist" class="gripper" type="cylinder" pos="0 0 -0.095" size="0.03 0.018"/>
-      <geom name="camera_mount" class="gripper" type="box" pos="0.045 0 -0.095" size="0.016 0.014 0.012"/>
-      <camera name="wrist" pos="0.055 0 -0.1" xyaxes="0 1 0 0.9397 0 0.3420" fovy="90"/>
+      <geom name="camera_mount" class="gripper" type="box" pos="0.05 0 -0.105" size="0.02 0.014 0.008"/>
+      <camera name="wrist" pos="0.062 0 -0.095" xyaxes="0 1 0 0.9397 0 0.3420" fovy="90"/>
 
       <body name="left_finger" gravcomp="1">
         <inertial pos="0 0.01 -0.02" mass="0.05" diaginertia="1e-5 1e-5 1e-5"/>
