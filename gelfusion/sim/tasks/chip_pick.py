@@ -175,11 +175,14 @@ def chip_xml() -> str:
     )
     rgba = " ".join(str(c) for c in CHIP_RGBA)
     facets = {0: [], 1: []}
-    for n, (u, _v, _du, _dv) in enumerate(CELLS):
+    a, b = LENGTH_RANGE[1] / 2, LENGTH_RANGE[1] * WIDTH_RATIO_RANGE[1] / 2
+    for n, (u, v, _du, _dv) in enumerate(CELLS):
         half = 0 if u < 0 else 1
+        # placed off the body origin: a geom compiled at the origin is flagged "same frame as the
+        # body" and MuJoCo would then ignore the per-chip geom_pos written at reset
         facets[half].append(
             f'<geom name="chip_facet{n}" type="box" size="0.003 0.003 {CHIP_THICKNESS / 2}" group="1" '
-            f'contype="0" conaffinity="0" rgba="{rgba}" mass="0"/>'
+            f'pos="{b * v:.4f} {a * u:.4f} 0.001" contype="0" conaffinity="0" rgba="{rgba}" mass="0"/>'
         )
     m_half = CHIP_MASS / 2
     rim = "".join(
@@ -381,6 +384,7 @@ class ChipPickEnv(GelSightGripperEnv):
         a, b, h = sc.length / 2 - 0.001, sc.width / 2, sc.saddle
         du, dv = 2.0 / FACETS_U, 2.0 / FACETS_V
         for g, (u, v, _, _) in zip(self.facet_geoms, CELLS):
+            m.geom_sameframe[g] = 0  # the pose below is used (see chip_xml)
             m.geom_pos[g] = (b * v, a * u, h * (u * u - v * v))
             m.geom_size[g] = (0.55 * b * dv, 0.55 * a * du, CHIP_THICKNESS / 2)
             n = np.array([2 * h * v / b, -2 * h * u / a, 1.0])
