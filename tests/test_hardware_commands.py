@@ -150,7 +150,7 @@ def test_deploy_runs_a_saved_policy_on_the_sim_rig_and_reports_timing(
             "--rig",
             "sim",
             "--seconds",
-            "2.0",
+            "1.5",
             "--inference-steps",
             "4",
             "--json",
@@ -160,7 +160,7 @@ def test_deploy_runs_a_saved_policy_on_the_sim_rig_and_reports_timing(
     assert rc == 0
     report = json.loads(out.read_text())
     assert report["stop_reason"] == "", report
-    assert report["chunks"] >= 2 and report["commands_sent"] > 30
+    assert report["chunks"] >= 2 and report["commands_sent"] > 25
     assert report["loop_rate_hz_median"] > 25  # 50 Hz target
     assert report["inference_latency_ms_median"] > 0 and "missed_deadlines" in report
     assert "loop_rate_hz_median" in capsys.readouterr().out

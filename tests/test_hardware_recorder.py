@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 import signal
 import struct
-import subprocess
 import sys
-import textwrap
+import threading
 import time
 from pathlib import Path
 
@@ -102,24 +102,20 @@ def test_episode_with_unsynchronised_streams_is_not_saved(tmp_path):
     assert "unsynchronised" in report.discarded[0] and report.invalid_steps > 0
 
 
-CRASH_SCRIPT = textwrap.dedent(
-    """
-    import os, signal, sys, threading
-    sys.path.insert(0, {tests!r})
-    from test_hardware_recorder import record, Command
-    from gelfusion.data.episodes import EpisodeStore
-    store = EpisodeStore.create({path!r})
-    threading.Timer(1.3, lambda: os.kill(os.getpid(), signal.SIGKILL)).start()  # mid-episode 2
+def _record_then_die(path: str) -> None:
+    """Child process: save one episode, start a second, and get SIGKILLed in the middle of it."""
+    store = EpisodeStore.create(path)
+    threading.Timer(1.2, lambda: os.kill(os.getpid(), signal.SIGKILL)).start()
     record(store, [(0.05, Command.START), (0.6, Command.STOP), (0.7, Command.START)], timeout=10.0)
-    """
-)
 
 
 def test_a_crash_loses_only_the_episode_in_progress(tmp_path):
     path = tmp_path / "teleop.zarr"
-    script = CRASH_SCRIPT.format(tests=str(Path(__file__).parent), path=str(path))
-    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, timeout=60)
-    assert proc.returncode == -signal.SIGKILL, proc.stderr.decode()[-2000:]
+    # fork: the child inherits the imported modules (a fresh interpreter spends seconds on torch)
+    child = multiprocessing.get_context("fork").Process(target=_record_then_die, args=(str(path),))
+    child.start()
+    child.join(30.0)
+    assert child.exitcode == -signal.SIGKILL
     store = EpisodeStore(path, mode="a")  # reopening for writing repairs any partial append
     assert store.n_episodes == 1
     assert 4 <= store.episode_lengths()[0] <= 7
