@@ -240,3 +240,17 @@ def test_unknown_episode_meta_is_rejected(tmp_path):
     with pytest.raises(DatasetError, match=r"unknown episode meta \['operator'\]"):
         store.append_episode(ep, {"task": "wipe", "operator": "me"})
     assert store.n_episodes == 0
+
+
+@pytest.mark.parametrize("kind", ["empty_dir", "not_a_zip", "group_without_meta"])
+def test_something_that_is_not_an_episode_store_is_one_line_error(tmp_path, kind):
+    path = tmp_path / ("x.zip" if kind == "not_a_zip" else "x.zarr")
+    if kind == "not_a_zip":
+        path.write_text("hello")
+    elif kind == "empty_dir":
+        path.mkdir()
+    else:
+        zarr.open_group(path, mode="w", zarr_format=2).require_group("data")
+    with pytest.raises(DatasetError, match=r"^x\.(zip|zarr): ") as e:
+        EpisodeStore(path)
+    assert "\n" not in str(e.value)

@@ -93,8 +93,12 @@ class EpisodeStore:
         self._store = _open_zarr_store(self.path, mode)
         try:
             self.root = zarr.open_group(self._store, mode="r" if mode == "r" else "r+")
-        except (FileNotFoundError, zarr.errors.GroupNotFoundError, ValueError) as e:
-            raise DatasetError(f"{self.name}: not a zarr episode store ({e})") from None
+        except (FileNotFoundError, zarr.errors.GroupNotFoundError):
+            raise DatasetError(f"{self.name}: not a zarr episode store (no zarr group)") from None
+        except (zipfile.BadZipFile, ValueError, OSError) as e:  # broken zip or metadata
+            raise DatasetError(
+                f"{self.name}: cannot open as zarr ({type(e).__name__}: {e})"
+            ) from None
         if "meta" not in self.root or "episode_ends" not in self.root["meta"]:
             raise DatasetError(f"{self.name}: meta/episode_ends is missing (not an episode store)")
         self.zarr_format = self.root.metadata.zarr_format
