@@ -27,7 +27,7 @@ def env():
 
 def grasp_width(env, sc: cp.Scenario, force: float) -> float:
     """Open-loop width command that squeezes `sc` with about `force` (uses its true stiffness)."""
-    return sc.length - force * (cp.GRASP_COMPLIANCE + 1 / sc.stiffness)
+    return sc.length - force * (env.grasp_compliance() + 1 / sc.stiffness)
 
 
 def scripted(env, sc, width: float, release_xy=cp.PLATE_XY, max_steps=cp.MAX_STEPS):

@@ -10,6 +10,10 @@ with force the same way for every chip. The chip is two rigid halves on a sprung
 (its compliance); it breaks (visibly darkens and collapses) when a pad's normal force exceeds
 BREAK_FORCE. Success, as the paper measures it: the force proxy at maximal deformation is within
 20 % of the demonstrations' mean (DEMO_FORCE_PROXY), the chip is intact and lands on the plate.
+
+Failure modes: `broken` (too forceful: the chip cracked, or the proxy is over the band),
+`too_gentle` (proxy under the band, or the chip slipped out of the closed fingers), and
+`missed_plate` (a grasp in the band, but the chip ends elsewhere or is still held at MAX_STEPS).
 """
 
 from __future__ import annotations
@@ -38,24 +42,21 @@ CAP_HALF_HEIGHT = 0.002
 # |y| and z of the caps' apexes in the MJCF: the largest chip. Caps are moved inwards per chip at
 # reset; they must stay inside the body's compiled bounding volume, or the midphase drops contacts.
 CAP_NOMINAL = (LENGTH_RANGE[1] / 2, SADDLE_RANGE[1])
-GEL_SOLREF = (
-    -7000.0,
-    -100.0,
-)  # direct stiffness/damping of the gel-chip contact (mass-independent)
+# Gel-chip contact (the caps have priority over the pad): direct stiffness and damping, so the
+# indentation per newton does not depend on the chip's 4 g mass as a time-constant solref would;
+# the damping keeps the chip from tipping on its holder when the pads first touch it.
+GEL_SOLREF = (-7000.0, -100.0)
 GEL_SOLIMP = (0.95, 0.95, 0.001, 0.5, 2.0)
-GEL_STIFFNESS = (
-    2000.0  # N/m: normal force per metre of indentation that GEL_SOLREF gives (measured)
-)
-# m/N: width command below the chip's length per newton of grip, for gripper + both gel contacts
-# (the chip's own 1/stiffness adds to it); fitted on privileged grasps, slope on 1/k = 1.00.
-GRASP_COMPLIANCE = 1.88e-3
+GEL_STIFFNESS = 1450.0  # N/m: normal force per metre of indentation GEL_SOLREF gives (measured)
 BREAK_FORCE = 1.9  # N on either pad: the chip cracks (near the band's top, see TARGET_FORCE)
-TARGET_FORCE = 1.65  # N: the demonstrations squeeze with 87 % of the breaking force; the +-20 % proxy band is ~1.43-1.85 N
+# N: the demonstrations squeeze with 87 % of the breaking force; at 64 px the +-20 % proxy band
+# spans about 1.43-1.85 N (the proxy grows faster than linearly with force).
+TARGET_FORCE = 1.65
 BAND = 0.20  # success: force proxy within +-20 % of the demonstrations' mean (the paper's rule)
 # Mean force proxy (binarized residual mean, averaged over the two pads) at maximal deformation
 # over expert demonstrations on train_scenarios(50, seed=0); measured by
 # `python -m gelfusion.sim.tasks.chip_pick_expert --calibrate` (see its docstring for the run).
-DEMO_FORCE_PROXY = {64: 0.0607}
+DEMO_FORCE_PROXY = {64: 0.0608}
 # --- scene layout (world, z up, table at z = 0) ---
 STAND_TOP = 0.030  # the chip rests on a slim holder so the fingertips reach under its ends
 STAND_RADIUS = 0.010
@@ -395,6 +396,12 @@ class ChipPickEnv(GelSightGripperEnv):
             m.geom_rgba[g] = CHIP_RGBA
         m.geom_rgba[self.core_geom] = CHIP_RGBA
         m.jnt_stiffness[self.flex_joint] = sc.stiffness
+
+    def grasp_compliance(self) -> float:
+        """m/N: width command below the chip's length per newton of grip, without the chip's own
+        1/stiffness: the width servo and both gel contacts in series. A fit on privileged grasps
+        gives 1.884 mm/N and slope 1.00 on 1/k, against 1.879 mm/N from this formula (kp 2000)."""
+        return 1.0 / self.config.gripper_kp + 2.0 / GEL_STIFFNESS
 
     def demo_proxy(self) -> float:
         """The demonstrations' mean force proxy for this env's GelSight image size."""

@@ -21,7 +21,6 @@ import numpy as np
 from gelfusion.geometry import matrix_to_rot6d
 from gelfusion.sim.env import DOWN
 from gelfusion.sim.tasks.chip_pick import (
-    GRASP_COMPLIANCE,
     PLATE_TOP,
     PLATE_XY,
     STIFFNESS_RANGE,
@@ -62,9 +61,8 @@ class Expert:
         self.phase, self.t = "descend", 0
         self.width = 0.08
         self.prev: tuple[float, float] | None = None  # (width command, force) at the last step
-        self.vision_width = self.length_seen - TARGET_FORCE * (
-            GRASP_COMPLIANCE + NOMINAL_COMPLIANCE
-        )
+        compliance = self.env.grasp_compliance() + NOMINAL_COMPLIANCE  # what it knows of the hand
+        self.vision_width = self.length_seen - TARGET_FORCE * compliance
 
     def _action(self, pos, width) -> np.ndarray:
         return np.concatenate([np.asarray(pos, float), self.rot6d, [width]]).astype(np.float32)
