@@ -1,11 +1,12 @@
 """Scripted wiping demonstrator: find the board by touch, then one left-to-right pass at a set force.
 
-With `privileged_contact=True` it seeks contact with the true board force and regulates the force
-during the pass (a force-feedback admittance loop, as a teleoperator feeling the board would).
-With `privileged_contact=False` the force signal is replaced by what the wrist camera could give:
-a board-plane estimate with a height error of several millimetres and a slope error, from which it
-computes the press depth open loop. The xy path (following the ink) is the same in both modes,
-since the ink is visible.
+Both modes approach fast to 1.5 cm above a vision estimate of the board plane (height error of
+several millimetres, slope error of ~0.5 degrees: a uniform white board gives the wrist camera
+little depth) and follow the ink's path, which is visible. They differ only in the contact signal:
+with `privileged_contact=True` the expert descends slowly until the true board force says contact,
+then regulates that force over the pass (an admittance loop, as a teleoperator feeling the board);
+with `privileged_contact=False` it presses to the depth that would give the target force if the
+estimate were right, open loop.
 """
 
 from __future__ import annotations
@@ -68,11 +69,11 @@ class Expert:
         self.press = 0.0  # m below the (estimated) surface the felt is commanded
 
     def board_height(self, x: float) -> float:
-        """Where the expert believes the surface is at board x: true (touch) or estimated (vision)."""
-        z = self.env.surface_height(x)
-        if not self.privileged_contact:
-            z += self.height_error + self.slope_error * (x - self.x_start)
-        return z
+        """The surface height the expert believes at board x: the vision estimate of the board plane
+        (true plane + height and slope errors). Both modes use it; touch corrects it by force."""
+        return (
+            self.env.surface_height(x) + self.height_error + self.slope_error * (x - self.x_start)
+        )
 
     def _path_y(self, x: float) -> float:
         return float(np.interp(x, self.xs, self.ys))
@@ -93,7 +94,9 @@ class Expert:
             goal_z = self.board_height(self.x) + self._felt_bottom + hover
             z = self.cmd[2] + np.clip(goal_z - self.cmd[2], -0.05 * dt, 0.05 * dt)
             self.press = self.board_height(self.x) + self._felt_bottom - z
-            if n <= step and abs(goal_z - z) < 1e-4:
+            if self.privileged_contact and force > CONTACT_FORCE:  # the board is higher than seen
+                self.phase = "settle"
+            elif n <= step and abs(goal_z - z) < 1e-4:
                 self.phase = "descend"
         elif self.phase == "descend":
             self.press += 0.01 * dt
