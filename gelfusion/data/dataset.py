@@ -22,7 +22,7 @@ from torch.utils.data import Dataset
 
 from gelfusion.data.episodes import EpisodeStore
 from gelfusion.data.transforms import Augmentation, ImageTransform, resize_frames, window_indices
-from gelfusion.errors import DatasetError
+from gelfusion.errors import ConfigError, DatasetError
 from gelfusion.geometry import axis_angle_to_rot6d
 from gelfusion.schema import (
     ACTION,
@@ -94,15 +94,15 @@ class SequenceDataset(Dataset):
         cache_bytes: keep decoded, resized frames in memory when they fit in this many bytes.
         """
         if split not in ("train", "val"):
-            raise ValueError(f"{split=} must be 'train' or 'val'")
+            raise ConfigError(f"{split=} must be 'train' or 'val'")
         for name, v in [("n_obs_steps", n_obs_steps), ("action_horizon", action_horizon)]:
             if v < 1:
-                raise ValueError(f"{name}={v} must be >= 1")
+                raise ConfigError(f"{name}={v} must be >= 1")
         if obs_stride < 1:
-            raise ValueError(f"{obs_stride=} must be >= 1")
+            raise ConfigError(f"{obs_stride=} must be >= 1")
         unknown = [k for k in image_sizes if k not in IMAGE_KEYS]
         if unknown:
-            raise ValueError(f"image_sizes has non-image keys {unknown}; images are {IMAGE_KEYS}")
+            raise ConfigError(f"image_sizes has non-image keys {unknown}; images are {IMAGE_KEYS}")
         self.store_path = Path(store.path if isinstance(store, EpisodeStore) else store)
         self.image_sizes = {k: (int(v[0]), int(v[1])) for k, v in image_sizes.items()}
         self.lowdim_keys = list(lowdim_keys)
@@ -129,7 +129,11 @@ class SequenceDataset(Dataset):
                 )
         else:
             self.actions = derive_actions(st, derived_action_offset)
-            log.info("%s: no action key; actions derived from the next eef poses", st.name)
+            log.info(
+                "%s: no action key; actions derived from eef poses (offset %d)",
+                st.name,
+                derived_action_offset,
+            )
 
         self.val_mask = split_episodes(st.n_episodes, val_ratio, seed)
         episodes = np.flatnonzero(self.val_mask if split == "val" else ~self.val_mask)

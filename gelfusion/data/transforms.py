@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 import torch
 
-from gelfusion.errors import ObservationError
+from gelfusion.errors import ConfigError, ObservationError
 from gelfusion.schema import SCHEMA, TACTILE_KEYS
 
 
@@ -38,7 +38,7 @@ class Augmentation:
 
     def __post_init__(self) -> None:
         if not 0.5 <= self.crop_ratio <= 1.0:
-            raise ValueError(f"{self.crop_ratio=} must be in [0.5, 1]")
+            raise ConfigError(f"{self.crop_ratio=} must be in [0.5, 1]")
 
 
 def resize_frames(frames: np.ndarray, size: tuple[int, int]) -> np.ndarray:
