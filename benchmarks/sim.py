@@ -27,15 +27,71 @@ def parse() -> argparse.Namespace:
     return p.parse_args()
 
 
-def main() -> None:
-    args = parse()
-    os.environ.setdefault("LP_NUM_THREADS", str(args.threads))  # Mesa's software rasteriser
-    import cv2
+def measure(size: str, steps: int, repeats: int):
+    """(size, (wrist px, pad px), wall steps/s, CPU steps/s, {part: CPU s per step})."""
     import mujoco
     import numpy as np
 
     from gelfusion import schema
     from gelfusion.commands.sim_sensor import make_press_rig
+
+    rig = make_press_rig("sphere", size)
+    rig.reset(seed=0)
+    depths = 1e-3 * (0.5 + 0.5 * np.sin(np.arange(steps) / 5.0))  # pressing and releasing
+    wall, cpu = [], []
+    for _ in range(repeats):
+        t0, c0 = time.perf_counter(), time.process_time()
+        for d in depths:
+            rig.press(float(d))
+        wall.append(steps / (time.perf_counter() - t0))
+        cpu.append(steps / (time.process_time() - c0))
+    # Breakdown of one step in process CPU time (ms), each part timed alone on the current state.
+    (ch, cw), (gh, gw) = rig.config.camera_size, rig.config.gel_size
+    views = [(rig.wrist_cam, rig._wrist_opt, cw, ch, "rgb")] + [
+        (rig.depth_cam[s], rig._depth_opt[s], gw, gh, "depth") for s in ("left", "right")
+    ]
+    renderer = rig._renderer_()
+    rng = np.random.default_rng(0)
+    pens = {}
+
+    def physics():
+        mujoco.mj_step(rig.model, rig.data, nstep=rig.config.substeps)
+
+    def gl():
+        _, *d = renderer.views(rig.data, views)
+        pens.update(
+            {s: np.maximum(rig.gel_surface_dist - x, 0) for s, x in zip(("left", "right"), d)}
+        )
+
+    def sensor():
+        for s in ("left", "right"):
+            rig.gel_models[s].render(pens[s], rng)
+
+    parts = {}
+    for name, fn in [
+        ("physics (50 x 2 ms)", physics),
+        ("GL: wrist RGB + 2 gel depths, one readback", gl),
+        ("2 GelSight images (spread, shade, noise)", sensor),
+    ]:
+        c0 = time.process_time()
+        for _ in range(50):
+            fn()
+        parts[name] = (time.process_time() - c0) / 50
+    parts["rest (python: action, contacts, info)"] = max(
+        0.0, 1.0 / statistics.median(cpu) - sum(parts.values())
+    )
+    obs, _ = rig.press(1e-3)
+    shape = (obs[schema.CAMERA].shape[0], obs[schema.GEL_LEFT].shape[0])
+    rig.close()
+    return size, shape, statistics.median(wall), statistics.median(cpu), parts
+
+
+def main() -> None:
+    args = parse()
+    os.environ.setdefault("LP_NUM_THREADS", str(args.threads))  # Mesa's software rasteriser
+    import cv2
+    import mujoco
+
 
     cv2.setNumThreads(args.threads)
     print(
@@ -43,53 +99,20 @@ def main() -> None:
         f"threads={args.threads}, mujoco {mujoco.__version__}, MUJOCO_GL={os.environ.get('MUJOCO_GL', '(auto)')}"
     )
     print("note: timings on a shared machine are noisy; medians of the repeats are shown.\n")
-    rows = []
-    for size in args.sizes:
-        rig = make_press_rig("sphere", size)
-        rig.reset(seed=0)
-        depths = 1e-3 * (0.5 + 0.5 * np.sin(np.arange(args.steps) / 5.0))  # pressing and releasing
-        rates = []
-        for _ in range(args.repeats):
-            t0 = time.perf_counter()
-            for d in depths:
-                rig.press(float(d))
-            rates.append(args.steps / (time.perf_counter() - t0))
-        # Breakdown of one step (ms), each part timed alone on the current state.
-        n = 50
-        parts = {}
-        t0 = time.perf_counter()
-        for _ in range(n):
-            mujoco.mj_step(rig.model, rig.data, nstep=rig.config.substeps)
-        parts["physics (50 x 2 ms)"] = (time.perf_counter() - t0) / n
-        t0 = time.perf_counter()
-        for _ in range(n):
-            rig.render()
-        parts["wrist RGB render"] = (time.perf_counter() - t0) / n
-        t0 = time.perf_counter()
-        for _ in range(n):
-            pens = {s: rig.penetration_map(s) for s in ("left", "right")}
-        parts["2 gel depth renders"] = (time.perf_counter() - t0) / n
-        rng = np.random.default_rng(0)
-        t0 = time.perf_counter()
-        for _ in range(n):
-            for s in ("left", "right"):
-                rig.gel_models[s].render(pens[s], rng)
-        parts["2 GelSight images (spread, shade, noise)"] = (time.perf_counter() - t0) / n
-        obs, _ = rig.press(1e-3)
-        shape = (obs[schema.CAMERA].shape[0], obs[schema.GEL_LEFT].shape[0])
-        rig.close()
-        rows.append((size, shape, statistics.median(rates), parts))
+    rows = [measure(size, args.steps, args.repeats) for size in args.sizes]
 
-    print(f"{'size':<6} {'wrist px':>8} {'pad px':>6} {'steps/s':>8} {'x real time (10 Hz)':>20}")
-    for size, (cam, gel), rate, _ in rows:
-        print(f"{size:<6} {cam:>8} {gel:>6} {rate:>8.1f} {rate / 10:>20.1f}")
-    for size, _, rate, parts in rows:
-        total = sum(parts.values())
-        print(
-            f"\n{size}: per-step breakdown (sum {total * 1e3:.2f} ms; measured step {1e3 / rate:.2f} ms)"
-        )
+    print(
+        f"{'size':<6} {'wrist px':>8} {'pad px':>6} {'steps/s wall':>12} {'steps/s CPU':>11} {'x real time':>11}"
+    )
+    for size, (cam, gel), rate, cpu_rate, _ in rows:
+        print(f"{size:<6} {cam:>8} {gel:>6} {rate:>12.1f} {cpu_rate:>11.1f} {rate / 10:>11.1f}")
+    print(
+        "(steps/s CPU = steps per second of this process's CPU time: the uncontended one-core rate)"
+    )
+    for size, _, _, cpu_rate, parts in rows:
+        print(f"\n{size}: per-step CPU time {1e3 / cpu_rate:.2f} ms")
         for name, t in sorted(parts.items(), key=lambda kv: -kv[1]):
-            print(f"  {name:<42} {t * 1e3:7.2f} ms  {100 * t / total:5.1f}%")
+            print(f"  {name:<44} {t * 1e3:7.2f} ms  {100 * t * cpu_rate:5.1f}%")
 
 
 if __name__ == "__main__":

@@ -311,7 +311,9 @@ class GelSightGripperEnv(gym.Env):
     # ------------------------------------------------------------------ observations
     def _renderer_(self) -> MultiCameraRenderer:
         if self._renderer is None:
-            w = max(self.config.camera_size[1], self.config.gel_size[1])
+            w = (
+                self.config.camera_size[1] + 2 * self.config.gel_size[1]
+            )  # side by side, one readback
             h = max(self.config.camera_size[0], self.config.gel_size[0])
             self._renderer = MultiCameraRenderer(self.model, w, h)
         return self._renderer
@@ -343,9 +345,15 @@ class GelSightGripperEnv(gym.Env):
         }
         self._last_pen = None
         if self.config.render:
-            pens = {s: self.penetration_map(s) for s in SIDES}
+            (ch, cw), (gh, gw) = self.config.camera_size, self.config.gel_size
+            wrist, *depths = self._renderer_().views(
+                self.data,
+                [(self.wrist_cam, self._wrist_opt, cw, ch, "rgb")]
+                + [(self.depth_cam[s], self._depth_opt[s], gw, gh, "depth") for s in SIDES],
+            )
+            pens = {s: np.maximum(self.gel_surface_dist - d, 0.0) for s, d in zip(SIDES, depths)}
             self._last_pen = pens
-            obs[schema.CAMERA] = self.render()
+            obs[schema.CAMERA] = wrist
             obs[schema.GEL_LEFT] = self.gel_models["left"].render(pens["left"], self._noise_rng)
             obs[schema.GEL_RIGHT] = self.gel_models["right"].render(pens["right"], self._noise_rng)
         return obs

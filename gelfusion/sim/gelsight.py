@@ -94,6 +94,7 @@ class GelSightModel:
             [np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.full(3, np.sin(el))], -1
         ).astype(np.float32)
         self.light_colors = np.asarray(self.config.light_colors, dtype=np.float32)  # (lights, rgb)
+        self._noise_bank: np.ndarray | None = None  # (16, h, w, 3) float32, made on first use
 
     def height_map(self, penetration: np.ndarray) -> np.ndarray:
         """Gel surface displacement (m) after clipping and elastomer spreading."""
@@ -117,8 +118,31 @@ class GelSightModel:
     def render(self, penetration: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:
         """uint8 (h, w, 3) GelSight frame; `rng` adds sensor noise (None: noise-free)."""
         img = self._bg_float
-        if penetration.max() > 0:
-            img = img + self.shade(self.height_map(penetration))
+        pen = np.clip(penetration.astype(np.float32), 0.0, self.config.max_indentation)
+        rows, cols = np.nonzero(np.any(pen > 0, axis=1)), np.nonzero(np.any(pen > 0, axis=0))
+        if rows[0].size:
+            # Only the contact's neighbourhood changes: spread and shade a crop around it, with a
+            # margin of 3.5 x the pyramid's combined blur (the rest is exactly the background).
+            m = int(np.ceil(3.5 * np.sqrt(sum(s * s for s in self.sigmas_px)))) + 2
+            y0, y1 = max(0, rows[0][0] - m), min(self.height, rows[0][-1] + m + 1)
+            x0, x1 = max(0, cols[0][0] - m), min(self.width, cols[0][-1] + m + 1)
+            img = img.copy()
+            img[y0:y1, x0:x1] += self.shade(spread(pen[y0:y1, x0:x1], self.sigmas_px))
         if rng is not None and self.config.noise_std > 0:
-            img = img + rng.normal(0.0, self.config.noise_std, img.shape).astype(np.float32)
+            img = img + self._noise(rng)
         return np.clip(img + 0.5, 0, 255).astype(np.uint8)
+
+    def _noise(self, rng: np.random.Generator) -> np.ndarray:
+        """Per-pixel Gaussian noise, drawn from a fixed bank of frames (x 4 flips) by `rng`.
+
+        Generating 224 x 224 x 3 normals per frame costs more than the rest of the sensor model;
+        64 distinct patterns are indistinguishable from fresh noise for a policy.
+        """
+        if self._noise_bank is None:
+            bank_rng = np.random.default_rng(self.config.seed_offset)
+            shape = (16, self.height, self.width, 3)
+            self._noise_bank = (
+                bank_rng.standard_normal(shape, dtype=np.float32) * self.config.noise_std
+            )
+        i, flip = rng.integers(len(self._noise_bank)), rng.integers(4)
+        return self._noise_bank[i, :: (1 - 2 * (flip & 1)), :: (1 - (flip & 2))]

@@ -76,13 +76,15 @@ class MultiCameraRenderer:
         self._camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
         self._closed = False
 
-    def _render(self, data, camera_id: int, option: mujoco.MjvOption, width: int, height: int):
+    def _render(
+        self, data, camera_id: int, option: mujoco.MjvOption, width: int, height: int, x: int = 0
+    ):
         self._camera.fixedcamid = camera_id
         mujoco.mjv_updateScene(
             self.model, data, option, None, self._camera, mujoco.mjtCatBit.mjCAT_ALL, self.scene
         )
         self._ctx.make_current()
-        rect = mujoco.MjrRect(0, 0, width, height)
+        rect = mujoco.MjrRect(x, 0, width, height)
         mujoco.mjr_render(rect, self.scene, self.context)
         return rect
 
@@ -93,22 +95,51 @@ class MultiCameraRenderer:
         mujoco.mjr_readPixels(out, None, rect, self.context)
         return out[::-1]  # OpenGL rows start at the bottom
 
-    def depth(self, data, camera_id: int, option: mujoco.MjvOption, width: int, height: int):
-        """float32 (height, width) metric distance along the camera axis (ortho or perspective)."""
-        rect = self._render(data, camera_id, option, width, height)
-        raw = np.empty((height, width), dtype=np.float32)
-        mujoco.mjr_readPixels(None, raw, rect, self.context)
+    def views(
+        self, data, views: list[tuple[int, mujoco.MjvOption, int, int, str]]
+    ) -> list[np.ndarray]:
+        """Several cameras side by side in one framebuffer, read back once (one GL sync, not n).
+
+        views: (camera_id, option, width, height, "rgb" | "depth"); returns the images in order,
+        uint8 (h, w, 3) or float32 (h, w) metric depth, as `rgb` / `depth` do one at a time.
+        """
+        x = 0
+        for cam, option, w, h, _ in views:
+            self._render(data, cam, option, w, h, x)
+            x += w
+        H = max(v[3] for v in views)
+        rgb = np.empty((H, x, 3), np.uint8) if any(v[4] == "rgb" for v in views) else None
+        depth = np.empty((H, x), np.float32) if any(v[4] == "depth" for v in views) else None
+        mujoco.mjr_readPixels(rgb, depth, mujoco.MjrRect(0, 0, x, H), self.context)
+        out, x = [], 0
+        for cam, _, w, h, kind in views:  # a view drawn at y = 0 fills the first h rows read
+            if kind == "rgb":
+                out.append(rgb[:h, x : x + w][::-1].copy())
+            else:
+                out.append(self._metric(depth[:h, x : x + w][::-1], cam))
+            x += w
+        return out
+
+    def _metric(self, z_buffer: np.ndarray, camera_id: int) -> np.ndarray:
+        """Reversed-Z depth buffer values -> metres along the camera axis."""
         extent = self.model.stat.extent
         near = np.float64(self.model.vis.map.znear * extent)
         far = np.float64(self.model.vis.map.zfar * extent)
-        z = raw[::-1].astype(np.float64)
+        z = z_buffer.astype(np.float64)
         if self.model.cam_projection[camera_id] == mujoco.mjtProjection.mjPROJ_ORTHOGRAPHIC:
-            metric = far - z * (far - near)  # reversed-Z, linear
+            metric = far - z * (far - near)  # linear
         else:
             c = -(far + near) / (far - near)
             d = -(2.0 * far * near) / (far - near)
             metric = (-0.5 * d) / (z + (-0.5 * c - 0.5))
         return metric.astype(np.float32)
+
+    def depth(self, data, camera_id: int, option: mujoco.MjvOption, width: int, height: int):
+        """float32 (height, width) metric distance along the camera axis (ortho or perspective)."""
+        rect = self._render(data, camera_id, option, width, height)
+        raw = np.empty((height, width), dtype=np.float32)
+        mujoco.mjr_readPixels(None, raw, rect, self.context)
+        return self._metric(raw[::-1], camera_id)
 
     def close(self) -> None:
         if self._closed:
