@@ -244,3 +244,12 @@ def test_watchdog_stops_the_robot_when_the_policy_hangs():
         release.set()
         runner._thread.join(3.0)
     assert not runner._thread.is_alive()
+
+
+def test_a_policy_that_only_outputs_nan_is_stopped_by_the_watchdog():
+    summary, robot = run(
+        SlowPolicy(delay=0.05, make=lambda s, k: np.full((16, 10), np.nan)), duration=3.0
+    )
+    assert summary["rejected_chunks"] >= 3 and summary["chunks"] == 0
+    assert "policy late" in summary["stop_reason"] and robot.stopped.is_set()
+    assert all(np.all(np.isfinite(c.pos)) for c in robot.commands)

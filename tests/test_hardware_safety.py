@@ -158,3 +158,11 @@ def test_robot_outside_the_workspace_refuses_to_start():
 def test_inverted_workspace_box_is_a_config_error():
     with pytest.raises(ConfigError, match="workspace_min"):
         SafetyLimits(workspace_min=(0, 0, 1), workspace_max=(1, 1, 0.5))
+
+
+def test_a_pause_does_not_license_one_long_jump():
+    robot = RecordingRobot()
+    safe = SafeRobot(robot, LIMITS)
+    sent = safe.command(cmd(pos=(0.2, 0.0, 0.1)), now=safe._last_t + 10.0)  # 10 s without commands
+    step = np.linalg.norm(sent.pos - [0, 0, 0.1])
+    assert step == pytest.approx(LIMITS.max_linear_speed * LIMITS.max_command_dt_s)

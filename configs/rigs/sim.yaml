@@ -24,6 +24,6 @@ safety:
   gripper_min: 0.0
   gripper_max: 0.09
   max_gripper_force: 40.0   # N (the sim's finger actuator limit)
-  sensor_timeout_s: 0.5
-  robot_timeout_s: 0.5
+  sensor_timeout_s: 1.0     # loose: the simulator shares a (possibly busy) CPU with the policy
+  robot_timeout_s: 1.0
   policy_timeout_s: 5.0     # CPU inference of a small preset takes ~0.1-1 s

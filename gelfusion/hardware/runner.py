@@ -129,6 +129,7 @@ class RunnerReport:
             "chunks": schedule.stats.chunks,
             "late_chunks": schedule.stats.late_chunks,
             "dropped_actions": schedule.stats.dropped_actions,
+            "rejected_chunks": schedule.stats.rejected_chunks,
             "invalid_window_polls": self.invalid_window_polls,
             "commands_sent": safe.report.commands,
             "commands_rejected": dict(safe.report.rejected),
@@ -230,10 +231,10 @@ class Runner:
                     raise ConfigError(
                         f"policy returned actions of shape {actions.shape}, expected (B, H, 10)"
                     )
-                self.schedule.add_chunk(window[-1].timestamp, actions[0], arrival)
                 self.report.inference_latency.append(arrival - t_predict)
                 self.report.obs_to_arrival.append(arrival - window[-1].timestamp)
-                self._last_chunk = arrival
+                if self.schedule.add_chunk(window[-1].timestamp, actions[0], arrival) > 0:
+                    self._last_chunk = arrival  # a rejected (NaN/inf) chunk is not a sign of life
                 rest = cfg.inference_period_s - (time.monotonic() - started)
                 if rest > 0:
                     self._stop.wait(rest)

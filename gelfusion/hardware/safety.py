@@ -35,6 +35,7 @@ class SafetyLimits:
     sensor_timeout_s: float = 0.3  # newest frame of any camera older than this -> stop
     robot_timeout_s: float = 0.1  # newest robot state older than this -> stop
     policy_timeout_s: float = 2.0  # no new action chunk for this long -> stop
+    max_command_dt_s: float = 0.1  # longest gap credited to the speed limits (see SafetyFilter)
 
     def __post_init__(self):
         lo, hi = np.asarray(self.workspace_min, float), np.asarray(self.workspace_max, float)
@@ -91,7 +92,9 @@ class SafetyFilter:
         if not np.all(np.isfinite(values)):
             report.rejected["non-finite"] += 1
             return None
-        dt = max(dt, 1e-4)
+        # A pause (warm-up, a stalled loop) must not license one long jump: the step allowed
+        # after any gap is at most what max_command_dt_s of motion at the speed limits covers.
+        dt = min(max(dt, 1e-4), L.max_command_dt_s)
         pos = np.clip(cmd.pos, L.workspace_min, L.workspace_max)
         if not np.allclose(pos, cmd.pos):
             report.clipped["workspace"] += 1

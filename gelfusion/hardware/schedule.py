@@ -66,6 +66,7 @@ class ChunkStats:
     chunks: int = 0
     late_chunks: int = 0  # chunks whose every action was already in the past at arrival
     dropped_actions: int = 0  # actions dropped because they were due before arrival + latency
+    rejected_chunks: int = 0  # chunks with NaN/inf values, never scheduled
 
 
 class ActionSchedule:
@@ -97,7 +98,13 @@ class ActionSchedule:
             )
 
     def add_chunk(self, obs_time: float, actions: np.ndarray, arrival: float) -> int:
-        """Schedule a (H,10) chunk predicted from an observation at obs_time; returns actions kept."""
+        """Schedule a (H,10) chunk predicted from an observation at obs_time; returns actions kept
+        (0 for a chunk with non-finite values, which is rejected whole)."""
+        actions = np.asarray(actions, np.float64)
+        if not np.all(np.isfinite(actions)):  # keep the schedule valid; the watchdog sees silence
+            with self._lock:
+                self.stats.rejected_chunks += 1
+            return 0
         times = obs_time + self.action_dt * np.arange(len(actions))
         keep = times >= arrival + self.exec_latency_s
         with self._lock:
