@@ -253,3 +253,27 @@ def test_a_policy_that_only_outputs_nan_is_stopped_by_the_watchdog():
     assert summary["rejected_chunks"] >= 3 and summary["chunks"] == 0
     assert "policy late" in summary["stop_reason"] and robot.stopped.is_set()
     assert all(np.all(np.isfinite(c.pos)) for c in robot.commands)
+
+
+def test_an_exception_in_the_control_loop_stops_the_robot_first():
+    class DyingRobot(FollowingRobot):
+        calls = 0
+
+        def get_state(self):
+            self.calls += 1
+            if self.calls > 40:
+                raise KeyboardInterrupt
+            return super().get_state()
+
+    robot = DyingRobot()
+    safe = SafeRobot(robot, LIMITS)
+    with FakeCamera(schema.CAMERA) as cam:
+        sync = Synchronizer({schema.CAMERA: cam.buffer}, PoseBuffer())
+        runner = Runner(
+            SlowPolicy(0.01), safe, sync, RunnerConfig(image_sizes={schema.CAMERA: (24, 24)})
+        )
+        with pytest.raises(KeyboardInterrupt):
+            runner.run(5.0)
+        runner._thread.join(3.0)
+    assert robot.stopped.is_set() and "KeyboardInterrupt" in safe.report.stopped
+    assert not runner._thread.is_alive()

@@ -78,10 +78,7 @@ def run(args: argparse.Namespace) -> int:
         sync = Synchronizer(rig.buffers, PoseBuffer(), rig_config.sync_config())
         runner = Runner(runner_policy, safe, sync, cfg)
         try:
-            summary = runner.run(args.seconds)
-        except KeyboardInterrupt:
-            safe.stop("operator interrupt (Ctrl-C)")
-            raise
+            summary = runner.run(args.seconds)  # Ctrl-C inside stops the robot at once
         finally:
             if not safe.stopped:  # hold the final pose
                 safe.stop("deploy finished")

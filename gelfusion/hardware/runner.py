@@ -244,7 +244,11 @@ class Runner:
     def run(
         self, duration_s: float, watchdog_bounds: dict[str, float] | None = None
     ) -> dict[str, Any]:
-        """Run for duration_s seconds (or until stopped); returns the summary dict."""
+        """Run for duration_s seconds (or until stopped); returns the summary dict.
+
+        Any exception in the loop (Ctrl-C included) stops the robot first. A normal end leaves
+        the robot holding its last target; `SafeRobot.stop` halts it.
+        """
         cfg, lim = self.config, self.robot.limits
         bounds = {f"camera {k}": lim.sensor_timeout_s for k in self.sync.cameras}
         bounds |= {"robot state": lim.robot_timeout_s, "policy": lim.policy_timeout_s}
@@ -279,6 +283,9 @@ class Runner:
                         deadline = after
                 else:
                     time.sleep(deadline - after)
+        except BaseException as e:  # Ctrl-C, a dead robot or sensor: halt before anything else
+            self.robot.stop(f"control loop: {type(e).__name__}: {e}")
+            raise
         finally:
             self._stop.set()
             self._thread.join(timeout=lim.policy_timeout_s)
@@ -293,10 +300,7 @@ class Runner:
         return self.report.summary(self.schedule, self.robot)
 
     def _tick(self, now: float, watchdog: Watchdog) -> None:
-        state = self.robot.get_state()
-        self.sync.robot.push(
-            PoseSample(state.timestamp, state.pos, state.rotvec, state.gripper_width)
-        )
+        state = self._push_robot_state()
         watchdog.feed("robot state", state.timestamp)
         for key, buf in self.sync.cameras.items():
             t = buf.newest_time()
