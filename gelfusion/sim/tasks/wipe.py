@@ -149,6 +149,11 @@ class WipeEnv(GelSightGripperEnv):
         self.ink_geoms = np.array([self.geom_id(f"ink_{k}") for k in range(INK_POOL)])
         self.scenario: Scenario | None = None
 
+    @property
+    def max_steps(self) -> int:
+        """Control steps before truncation (what evaluation loops read)."""
+        return self.config.max_episode_steps
+
     # ------------------------------------------------------------------ scene
     def scene_fragments(self) -> dict[str, str]:
         w, h = BOARD_SIZE[0] / 2, BOARD_SIZE[1] / 2
