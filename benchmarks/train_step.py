@@ -52,7 +52,7 @@ def child(size: str, precision: str, mode: str, batch: int, steps: int, warmup: 
         "gelfusion",
         size,
         [
-            f"train.mixed_precision={precision}",
+            f"train.mixed_precision='{precision}'",  # quoted: YAML reads no as false
             f"train.batch_size={batch}",
             "train.warmup_steps=0",
             "data.val_ratio=0.0",
@@ -100,16 +100,17 @@ def child(size: str, precision: str, mode: str, batch: int, steps: int, warmup: 
             optimizer.step()
             optimizer.zero_grad(set_to_none=True)
 
-    times = []
+    times, cpu_times = [], []
     for i in range(warmup + steps):
         if i == warmup and cuda:
             torch.cuda.reset_peak_memory_stats()
-        tic = time.perf_counter()
+        tic, cpu_tic = time.perf_counter(), time.process_time()
         step()
         if cuda:
             torch.cuda.synchronize()
         if i >= warmup:
             times.append(time.perf_counter() - tic)
+            cpu_times.append(time.process_time() - cpu_tic)  # core-seconds, all threads
     median = statistics.median(times)
     peak_mb = (
         torch.cuda.max_memory_allocated() / 2**20
@@ -125,6 +126,7 @@ def child(size: str, precision: str, mode: str, batch: int, steps: int, warmup: 
         "median_s": median,
         "samples_per_s": batch / median,
         "min_s": min(times),
+        "cpu_s": statistics.median(cpu_times),
         "peak_mb": peak_mb,
         "memory": "GPU allocated" if cuda else "RSS",
     }
@@ -155,8 +157,8 @@ def main() -> int:
     parser.add_argument("--sizes", nargs="+", default=["small", "paper"], choices=list(IMAGE_SIZES))
     parser.add_argument("--batch-size", type=int, default=16, help="batch of the small preset")
     parser.add_argument("--paper-batch-size", type=int, default=2, help="batch of the paper preset")
-    parser.add_argument("--steps", type=int, default=5, help="measured steps per configuration")
-    parser.add_argument("--warmup", type=int, default=2, help="unmeasured steps first")
+    parser.add_argument("--steps", type=int, default=3, help="measured steps per configuration")
+    parser.add_argument("--warmup", type=int, default=1, help="unmeasured steps first")
     parser.add_argument("--precisions", nargs="+", default=["no", "bf16"], choices=["no", "bf16"])
     parser.add_argument("--json", type=Path, default=None, help="also write the rows here")
     parser.add_argument("--child", nargs=6, help=argparse.SUPPRESS)
@@ -212,12 +214,10 @@ def main() -> int:
         print(
             f"| gelfusion/{r['size']} | {r['params_m']:.1f} M | {r['batch']} | "
             f"{'fp32' if r['precision'] == 'no' else 'bf16'} | {r['mode']} | {r['median_s']:.3f} | "
-            f"{r['samples_per_s']:.1f} | {r['peak_mb']:.0f} MB {r['memory']} |"
+            f"{r['samples_per_s']:.1f} | {r['cpu_s']:.2f} | {r['peak_mb']:.0f} MB {r['memory']} |"
         )
     overhead = []
     for r in rows:
-        if r["mode"] != "trainer":
-            continue
         ref = [
             x
             for x in rows
@@ -225,10 +225,10 @@ def main() -> int:
             and x["size"] == r["size"]
             and x["precision"] == r["precision"]
         ]
-        if ref:
-            overhead.append(
-                f"{r['size']} {r['precision']}: {100 * (r['median_s'] / ref[0]['median_s'] - 1):+.0f}%"
-            )
+        if r["mode"] == "trainer" and ref:
+            wall = 100 * (r["median_s"] / ref[0]["median_s"] - 1)
+            cpu = 100 * (r["cpu_s"] / ref[0]["cpu_s"] - 1)
+            overhead.append(f"{r['size']} {r['precision']}: wall {wall:+.0f}%, CPU {cpu:+.0f}%")
     if overhead:
         print("\ntrainer step time vs reference: " + ", ".join(overhead))
     if args.json:

@@ -116,8 +116,8 @@ class Trainer:
                 t.warmup_steps,
                 self.total_steps,
             )
-        self.scheduler = get_scheduler(
-            t.lr_schedule,
+        self.scheduler = get_scheduler(  # diffusers' "constant" would skip the warm-up
+            "constant_with_warmup" if t.lr_schedule == "constant" else t.lr_schedule,
             self.optimizer,
             num_warmup_steps=t.warmup_steps,
             num_training_steps=self.total_steps,

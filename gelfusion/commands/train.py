@@ -18,6 +18,9 @@ directory is refused unless --resume (continue it, same config) or --overwrite (
 config, checkpoints, logs and exported policy, then start again). Progress goes to
 RUN_DIR/tb (TensorBoard; train.log_backend=wandb for wandb) and RUN_DIR/metrics.jsonl; the EMA
 policy is exported to RUN_DIR/policy (GelFusionPolicy.from_pretrained(RUN_DIR/policy)).
+Checkpoints: RUN_DIR/checkpoints/latest every train.checkpoint_every epochs (and every
+train.checkpoint_every_steps steps when set), at the end, and `best` by EMA validation loss.
+A kill at any moment + --resume gives the same weights as an uninterrupted run.
 Note: `accelerate launch --cpu --num_processes 2` starts ONE process (accelerate needs MPI for
 that); on CPUs use torchrun or `accelerate launch --multi_gpu` as above.
 """
@@ -47,7 +50,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--out", required=True, metavar="RUN_DIR", help="run directory")
     length = parser.add_mutually_exclusive_group()
-    length.add_argument("--epochs", type=int, default=None, help="passes over the training set")
+    length.add_argument(
+        "--epochs",
+        type=int,
+        default=None,
+        help="passes over the training set (default: the preset's, 50)",
+    )
     length.add_argument(
         "--steps", type=int, default=None, help="optimizer steps (instead of epochs)"
     )
