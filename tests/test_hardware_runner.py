@@ -277,3 +277,11 @@ def test_an_exception_in_the_control_loop_stops_the_robot_first():
         runner._thread.join(3.0)
     assert robot.stopped.is_set() and "KeyboardInterrupt" in safe.report.stopped
     assert not runner._thread.is_alive()
+
+
+def test_switching_chunks_keeps_the_sampled_target_continuous_with_exec_latency():
+    s = ActionSchedule(action_dt=0.1, exec_latency_s=0.08)
+    s.add_chunk(obs_time=0.0, actions=chunk([0, 0, 0.1]), arrival=0.0)
+    before = s.sample(0.5 + 0.08).pos  # what the control loop sends just before the new chunk
+    s.add_chunk(obs_time=0.4, actions=chunk([0.2, 0, 0.1]), arrival=0.5)
+    np.testing.assert_allclose(s.sample(0.5 + 0.08).pos, before, atol=1e-4)

@@ -115,7 +115,8 @@ class ActionSchedule:
                 times = np.array([arrival + self.exec_latency_s + self.action_dt])
                 actions, keep = actions[-1:], np.array([True])
             new = actions_to_waypoints(times[keep], actions[keep])
-            anchor_t = min(arrival, new.times[0] - 1e-6)
+            # start where the control loop samples now (arrival + latency): continuous target
+            anchor_t = min(arrival + self.exec_latency_s, new.times[0] - 1e-6)
             anchor = self._sample_locked(anchor_t)
             if anchor is not None:  # start from the current target, not from a jump
                 new = Waypoints(
