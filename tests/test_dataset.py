@@ -136,7 +136,7 @@ def test_missing_requested_key_is_a_dataset_error(tmp_path):
 
 
 def test_derived_actions_are_the_next_poses_in_10d(derived):
-    ds = dataset(derived)
+    ds = dataset(derived, image_sizes={})
     lowdim = ds.get_lowdim_batch()
     act = lowdim["action"][6]  # window at global frame 6 (episode 1: frames 5..12)
     assert act[:, 0].int().tolist() == list(range(7, 13)) + [12] * 10
@@ -151,7 +151,7 @@ def test_relative_to_last_observed_pose_puts_the_window_origin_at_identity(deriv
     """The last obs frame is the action window's time origin: with UMI's convention (offset 0)
     action[0] maps to identity; with next-pose actions (offset 1) action[0] is pose t+1 seen
     from pose t, the same relative motion the obs frames show."""
-    ds = dataset(derived, n_obs_steps=2, derived_action_offset=offset)
+    ds = dataset(derived, image_sizes={}, n_obs_steps=2, derived_action_offset=offset)
     b = ds.get_lowdim_batch()
     pos, rot = b["obs"][EEF_POS].double(), b["obs"][EEF_ROT].double()
     T_ref = pose_to_matrix(pos[:, -1], rot[:, -1])  # (N, 4, 4) last observed pose
@@ -176,7 +176,7 @@ def test_relative_to_last_observed_pose_puts_the_window_origin_at_identity(deriv
 
 
 def test_lowdim_batch_matches_the_samples(indexed):
-    ds = dataset(indexed, n_obs_steps=3, obs_stride=2)
+    ds = dataset(indexed, image_sizes={}, n_obs_steps=3, obs_stride=2)
     b = ds.get_lowdim_batch()
     assert b["action"].shape == (len(ds), 16, 10)
     for i in (0, 6, len(ds) - 1):
@@ -187,17 +187,15 @@ def test_lowdim_batch_matches_the_samples(indexed):
 
 
 def test_split_is_by_episode_disjoint_and_fixed_by_seed(textured):
-    train = SequenceDataset(textured, {CAMERA: (24, 24)}, val_ratio=0.34, seed=3)
+    def split(seed, **kw):  # low-dim only: the split does not depend on images
+        return SequenceDataset(textured, {}, val_ratio=0.34, seed=seed, **kw)
+
+    train = split(3)
     val = train.get_validation_dataset()
     assert len(val.episodes) == 2 and len(train.episodes) == 4
     assert set(train.episodes).isdisjoint(val.episodes)
-    again = SequenceDataset(textured, {CAMERA: (24, 24)}, val_ratio=0.34, seed=3, split="val")
-    assert again.episodes.tolist() == val.episodes.tolist()
-    seeds = {
-        tuple(SequenceDataset(textured, {CAMERA: (24, 24)}, val_ratio=0.34, seed=s).episodes)
-        for s in range(6)
-    }
-    assert len(seeds) > 1
+    assert split(3, split="val").episodes.tolist() == val.episodes.tolist()
+    assert len({tuple(split(s).episodes) for s in range(6)}) > 1
     assert not val.augment and train.augment
 
 

@@ -12,8 +12,15 @@ from gelfusion.data.synthetic import make_synthetic_store
 from gelfusion.schema import CAMERA, GEL_LEFT
 
 
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    path = tmp_path_factory.mktemp("inspect") / "wipe.zarr"
+    make_synthetic_store(path, 3, 8, camera_size=(16, 16), tactile_size=(12, 12)).close()
+    return path
+
+
 @pytest.fixture
-def store(tmp_path):
+def fresh_store(tmp_path):
     make_synthetic_store(tmp_path / "wipe.zarr", 3, 8, camera_size=(16, 16), tactile_size=(12, 12))
     return tmp_path / "wipe.zarr"
 
@@ -37,9 +44,9 @@ def test_table_shows_keys_rate_and_check_ok(store, capsys):
     assert "gel_right_rgb" in out and "check        ok" in out
 
 
-def test_check_reports_corruption_as_one_line_and_exit_2(store, capsys):
-    zarr.open_array(store / "data" / GEL_LEFT, mode="r+").resize((20, 12, 12, 3))
-    assert main(["inspect", str(store), "--check"]) == 2
+def test_check_reports_corruption_as_one_line_and_exit_2(fresh_store, capsys):
+    zarr.open_array(fresh_store / "data" / GEL_LEFT, mode="r+").resize((20, 12, 12, 3))
+    assert main(["inspect", str(fresh_store), "--check"]) == 2
     err = capsys.readouterr().err.strip()
     assert (
         err == "DatasetError: wipe.zarr: data/gel_left_rgb has 20 frames, meta/episode_ends says 24"
