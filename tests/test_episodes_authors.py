@@ -127,3 +127,31 @@ def test_authors_zip_loads_for_training_resized_with_derived_actions(authors_zip
     # action[0] of the window at frame 3 is the pose of frame 4 (the next pose)
     np.testing.assert_allclose(sample["action"][0, :3].numpy(), arrays[EEF_POS][4], atol=1e-6)
     np.testing.assert_allclose(sample["action"][0, 9].item(), 0.05, atol=1e-6)
+
+
+def test_authors_zip_imports_into_an_appendable_store(authors_zip, tmp_path):
+    from gelfusion.data.convert import import_store
+    from gelfusion.data.synthetic import synthetic_episode
+
+    path, arrays = authors_zip
+    with EpisodeStore(path) as src:
+        decoded = src.read(CAMERA)
+    store = import_store(path, tmp_path / "mine.zarr", task="wipe")
+    assert store.episode_ends.tolist() == list(np.cumsum(LENGTHS))
+    assert store.array(EEF_POS).dtype == np.float32 and store.array(DIFF_INTENSITY).shape[1:] == (
+        2,
+    )
+    np.testing.assert_array_equal(store.read(CAMERA), decoded)  # no second lossy pass
+    assert store.episode_meta(1) == {
+        "task": "wipe",
+        "seed": -1,
+        "success": True,
+        "source": "import:replay_buffer.zip",
+    }
+    ep = synthetic_episode(4, np.random.default_rng(0), (IMAGE_PX, IMAGE_PX), (IMAGE_PX, IMAGE_PX))
+    ep.pop("timestamp")
+    for key in (DEMO_START_POSE, DEMO_END_POSE):
+        ep[key] = np.zeros((4, 6), np.float32)
+    ep[DIFF_INTENSITY] = np.zeros((4, 2), np.float32)
+    store.append_episode(ep, {"task": "wipe", "source": "sim-expert"})
+    assert store.n_episodes == 3
