@@ -265,6 +265,10 @@ def test_uncached_store_reads_per_sample_the_same_frames(textured):
     assert cached._frame_source == "cache" and direct._frame_source == "store"
     for i in (0, 17, 59):
         torch.testing.assert_close(cached[i]["obs"][CAMERA], direct[i]["obs"][CAMERA])
+    # forked workers open their own store handle (zarr resets its IO thread after fork)
+    loader = DataLoader(direct, batch_size=20, num_workers=2)
+    batches = list(loader)
+    torch.testing.assert_close(batches[0]["obs"][CAMERA][17], cached[17]["obs"][CAMERA])
 
 
 def test_colour_jitter_with_zero_spread_is_identity_and_keeps_grey_grey():

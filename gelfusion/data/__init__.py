@@ -5,9 +5,10 @@
 """
 
 from gelfusion.data.codecs import register_codecs
+from gelfusion.data.convert import import_store
 from gelfusion.data.episodes import EpisodeMeta, EpisodeStore
 
-__all__ = ["EpisodeMeta", "EpisodeStore", "SequenceDataset", "register_codecs"]
+__all__ = ["EpisodeMeta", "EpisodeStore", "SequenceDataset", "import_store", "register_codecs"]
 
 
 def __getattr__(name: str):
