@@ -2,7 +2,7 @@
 
 The demonstrations follow the task's `train_scenarios(n, seed)` (the paper's tables). As in the
 paper, only successful demonstrations are kept: a failed one is discarded, counted, and its slot
-is retried with a fresh scenario of the same kind (category, and region where the task has one),
+is retried with a fresh scenario of the same kind (see `scenario_key`),
 so the stored mix keeps the table's proportions. Slot i always gets the same scenario sequence,
 so a rerun of the same command appends exactly the missing episodes (resumable); each episode is
 appended atomically (an interrupted run leaves only whole episodes).
@@ -41,8 +41,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def scenario_key(sc) -> tuple:
-    """What a replacement must share with a failed scenario: its category (and region, if any)."""
-    return (sc.category, getattr(sc, "region", None))
+    """What a replacement must share with a failed scenario: its category, plus the wiping region
+    or the insertion's visual / contact-corrected kind where the scenario has one."""
+    corrected = getattr(sc, "contact_corrected", None)
+    kind = None if corrected is None else ("contact" if corrected else "visual")
+    return (sc.category, getattr(sc, "region", None), kind)
 
 
 def slot_scenario(module, planned: list, i: int, attempt: int, seed: int):
