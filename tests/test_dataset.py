@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from torch.utils.data import DataLoader
+from torch.utils.data import DataLoader, Subset
 
 from gelfusion.data.dataset import SequenceDataset
 from gelfusion.data.episodes import EpisodeStore
@@ -266,9 +266,9 @@ def test_uncached_store_reads_per_sample_the_same_frames(textured):
     for i in (0, 17, 59):
         torch.testing.assert_close(cached[i]["obs"][CAMERA], direct[i]["obs"][CAMERA])
     # forked workers open their own store handle (zarr resets its IO thread after fork)
-    loader = DataLoader(direct, batch_size=20, num_workers=2)
+    loader = DataLoader(Subset(direct, range(24)), batch_size=12, num_workers=2)
     batches = list(loader)
-    torch.testing.assert_close(batches[0]["obs"][CAMERA][17], cached[17]["obs"][CAMERA])
+    torch.testing.assert_close(batches[1]["obs"][CAMERA][5], cached[17]["obs"][CAMERA])
 
 
 def test_colour_jitter_with_zero_spread_is_identity_and_keeps_grey_grey():
