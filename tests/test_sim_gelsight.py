@@ -153,3 +153,28 @@ def test_sim_sensor_command_rejects_an_impossible_depth(capsys):
 
     assert main(["sim-sensor", "--depth", "5"]) == 2
     assert "ConfigError: --depth 5.0" in capsys.readouterr().err
+
+
+def _ball_cap(size: int, pad_m: float, depth: float, radius: float = 0.002) -> np.ndarray:
+    """Penetration (m) of a sphere pressed `depth` into the centre of a square pad image."""
+    yy, xx = (np.mgrid[:size, :size] - (size - 1) / 2) * (pad_m / size)
+    return np.clip(depth - (xx**2 + yy**2) / (2 * radius), 0, None).astype(np.float32)
+
+
+def test_taxim_optics_render_the_real_background_and_a_real_like_press():
+    pytest.importorskip("taxim")
+    if not (REAL / "background.png").exists():
+        pytest.skip("real GelSight fixture missing")
+    from gelfusion.sim.gelsight import GelSightConfig
+
+    model = GelSightModel(224, 224, 0.024, GelSightConfig(optics="taxim"))
+    real_bg = cv2.resize(
+        cv2.imread(str(REAL / "background.png"))[:, :, ::-1],
+        (224, 224),
+        interpolation=cv2.INTER_AREA,
+    )
+    assert np.abs(model.background.astype(int) - real_bg).mean() < 1.0  # the same real sensor
+    np.testing.assert_array_equal(model.render(np.zeros((224, 224), np.float32)), model.background)
+    pen = _ball_cap(224, 0.024, 1.27e-3)
+    res = tactile.residual(model.render(pen), model.background)[pen > 0] * 255
+    assert 25 < np.median(res) < 60  # the real presses: 32-41 grey levels inside the contact

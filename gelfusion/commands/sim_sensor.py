@@ -127,6 +127,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--out", default="sim_sensor.png", help="figure path (PNG)")
     parser.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
+    parser.add_argument(
+        "--optics",
+        choices=("lambert", "taxim"),
+        default="lambert",
+        help="lambert: 3 LEDs over the normals (default); taxim: Taxim's real calibration (pip install taxim)",
+    )
     parser.epilog = (
         "Example: gelfusion sim-sensor --press sphere --depth 1.2 --out docs/sim_sensor.png. "
         "Static frame, binarized difference while pressing, and F_dyn (mean and variance) over a "
@@ -146,7 +152,9 @@ def run(args) -> int:
 
     if not 0.0 < args.depth <= 2.0:
         raise ConfigError(f"--depth {args.depth}: expected an indentation in (0, 2] mm")
-    rig = make_press_rig(args.press, args.size)
+    from gelfusion.sim.gelsight import GelSightConfig
+
+    rig = make_press_rig(args.press, args.size, gelsight=GelSightConfig(optics=args.optics))
     rig.reset(seed=args.seed)
     frames, forces, pen_at_depth, frame_at_depth = [], [], None, None
     depths = press_sequence(args.depth)

@@ -10,6 +10,7 @@ a flat gel reproduces the background exactly. Sensor noise is Gaussian per pixel
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -40,22 +41,92 @@ class GelSightConfig:
     # press over the whole pad still changes the image a little, as a real gel does.
     depth_gain: float = 12.0
     noise_std: float = 1.5  # grey levels, per pixel and channel (a webcam GelSight: ~1-2)
-    background: str = "default"  # "default" (shipped image) or a path to an RGB image
+    # "default": the shipped image (lambert optics) or the real sensor's frame (taxim optics);
+    # "taxim": the real background from the taxim package; or a path to an RGB image.
+    background: str = "default"
+    # "lambert": three LEDs over the normals (dependency-free); "taxim": Taxim's calibrated
+    # per-bin polynomial lookup of a real GelSight (optional, needs `pip install taxim`).
+    optics: str = "lambert"
+    taxim_sensor: str = "gelsight"  # calibration folder in the taxim package (or "gelsight_mini")
     seed_offset: int = field(default=7919, repr=False)
 
 
-def load_background(spec: str, height: int, width: int) -> np.ndarray:
+def taxim_calibration(sensor: str = "gelsight") -> Path:
+    """Folder of a calibration shipped by the MIT-licensed `taxim` package (optional extra)."""
+    import importlib.util
+
+    from gelfusion.errors import SimError
+
+    spec = importlib.util.find_spec("taxim")
+    if spec is None or spec.origin is None:
+        raise SimError(
+            "GelSightConfig optics/background 'taxim' needs the taxim package: pip install taxim"
+        )
+    folder = Path(spec.origin).parent / "calib" / sensor
+    if not (folder / "polycalib.npz").exists():
+        raise SimError(f"{folder}: no taxim calibration {sensor!r} (expected polycalib.npz there)")
+    return folder
+
+
+def load_background(
+    spec: str, height: int, width: int, taxim_sensor: str = "gelsight"
+) -> np.ndarray:
     """uint8 (height, width, 3) background of the undeformed gel, resized from an RGB image."""
     from gelfusion.errors import SimError
 
-    path = ASSETS / "gel_background.png" if spec == "default" else Path(spec)
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise SimError(
-            f"{path}: cannot read the GelSight background image (expected an RGB PNG/JPEG)"
-        )
-    img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    if spec == "taxim":  # the real sensor's no-contact frame, RGB
+        img = np.load(taxim_calibration(taxim_sensor) / "dataPack.npz")["f0"]
+    else:
+        path = ASSETS / "gel_background.png" if spec == "default" else Path(spec)
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if img is None:
+            raise SimError(
+                f"{path}: cannot read the GelSight background image (expected an RGB PNG/JPEG)"
+            )
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
     return cv2.resize(img, (width, height), interpolation=cv2.INTER_AREA)
+
+
+class TaximOptics:
+    """Taxim's calibrated optics: colour change per pixel from a table indexed by the surface
+    slope (magnitude x direction bins), each entry a quadratic polynomial in the pixel position.
+
+    The pad image is mapped onto the calibrated sensor's pixel grid; the flat-gel entry is
+    subtracted so an untouched gel gives the background exactly.
+    """
+
+    def __init__(self, height: int, width: int, sensor: str = "gelsight"):
+        folder = taxim_calibration(sensor)
+        table = np.load(folder / "polycalib.npz")
+        # (mag bin, dir bin, rgb, 6); taxim stores the channels as b, g, r under r, g, b names
+        self.table = np.stack([table["grad_b"], table["grad_g"], table["grad_r"]], axis=2).astype(
+            np.float32
+        )
+        self.bins = self.table.shape[0]
+        full = json.loads((folder / "params.json").read_text())["sensor"]
+        ys = np.arange(height, dtype=np.float32) * (full["h"] / height)
+        xs = np.arange(width, dtype=np.float32) * (full["w"] / width)
+        yy, xx = np.meshgrid(ys, xs, indexing="ij")
+        self.features = np.stack(
+            [xx * xx, yy * yy, xx * yy, xx, yy, np.ones_like(xx)], -1
+        )  # (h, w, 6)
+        flat_dir = int(np.floor(np.pi / (2 * np.pi / (self.bins - 1))))
+        self.flat = self.features @ self.table[0, flat_dir].T  # (h, w, 3)
+
+    def shade(
+        self, slope_row: np.ndarray, slope_col: np.ndarray, y0: int = 0, x0: int = 0
+    ) -> np.ndarray:
+        """float (h, w, 3) grey-level change for slopes (dh/drow, dh/dcol) of a crop at (y0, x0)."""
+        h, w = slope_row.shape
+        mag = np.arctan(np.hypot(slope_row, slope_col))
+        direction = np.where(mag > 0, np.arctan2(slope_row, slope_col), 0.0)
+        i_mag = np.clip((mag / (0.5 * np.pi / (self.bins - 1))).astype(int), 0, self.bins - 1)
+        i_dir = np.clip(
+            ((direction + np.pi) / (2 * np.pi / (self.bins - 1))).astype(int), 0, self.bins - 1
+        )
+        feat = self.features[y0 : y0 + h, x0 : x0 + w]
+        coeff = self.table[i_mag, i_dir]  # (h, w, 3, 6)
+        return np.einsum("hwcf,hwf->hwc", coeff, feat) - self.flat[y0 : y0 + h, x0 : x0 + w]
 
 
 def spread(penetration: np.ndarray, sigmas_px: list[float]) -> np.ndarray:
@@ -84,7 +155,14 @@ class GelSightModel:
         self.config = config or GelSightConfig()
         self.height, self.width = height, width
         self.pixel_m = pad_size_m / height  # metres per pixel (the view is pad_size_m tall)
-        self.background = load_background(self.config.background, height, width)
+        from gelfusion.errors import SimError
+
+        cfg = self.config
+        if cfg.optics not in ("lambert", "taxim"):
+            raise SimError(f"GelSightConfig.optics={cfg.optics!r}: expected 'lambert' or 'taxim'")
+        self.taxim = TaximOptics(height, width, cfg.taxim_sensor) if cfg.optics == "taxim" else None
+        bg = "taxim" if cfg.background == "default" and self.taxim is not None else cfg.background
+        self.background = load_background(bg, height, width, cfg.taxim_sensor)
         self._bg_float = self.background.astype(np.float32)
         self.sigmas_px = [s * width for s in self.config.sigmas]
         el = np.deg2rad(self.config.light_elevation_deg)
@@ -108,11 +186,14 @@ class GelSightModel:
         n = np.stack([-gx, -gy, np.ones_like(gx)], -1)
         return n / np.linalg.norm(n, axis=-1, keepdims=True)
 
-    def shade(self, height: np.ndarray) -> np.ndarray:
-        """float (h, w, 3) change of colour relative to the flat gel."""
+    def shade(self, height: np.ndarray, y0: int = 0, x0: int = 0) -> np.ndarray:
+        """float (h, w, 3) change of colour relative to the flat gel (a crop at (y0, x0))."""
+        dark = self.config.depth_gain * (height * 1e3)[..., None]  # (h, w, 1), grey levels
+        if self.taxim is not None:
+            slope_row, slope_col = np.gradient(height / self.pixel_m)
+            return self.taxim.shade(slope_row, slope_col, y0, x0) - dark
         n = self.normals(height)
         lambert = n @ self.light_dirs.T - self.light_dirs[:, 2]  # (h, w, lights), 0 when flat
-        dark = self.config.depth_gain * (height * 1e3)[..., None]  # (h, w, 1), grey levels
         return self.config.shading_gain * (lambert @ self.light_colors) - dark  # (h, w, rgb)
 
     def render(self, penetration: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:
@@ -127,7 +208,7 @@ class GelSightModel:
             y0, y1 = max(0, rows[0][0] - m), min(self.height, rows[0][-1] + m + 1)
             x0, x1 = max(0, cols[0][0] - m), min(self.width, cols[0][-1] + m + 1)
             img = img.copy()
-            img[y0:y1, x0:x1] += self.shade(spread(pen[y0:y1, x0:x1], self.sigmas_px))
+            img[y0:y1, x0:x1] += self.shade(spread(pen[y0:y1, x0:x1], self.sigmas_px), y0, x0)
         if rng is not None and self.config.noise_std > 0:
             img = img + self._noise(rng)
         return np.clip(img + 0.5, 0, 255).astype(np.uint8)
