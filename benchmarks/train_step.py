@@ -38,6 +38,8 @@ def child(size: str, precision: str, mode: str, batch: int, steps: int, warmup: 
     from gelfusion.config import load_preset
     from gelfusion.data.synthetic import make_synthetic_store
 
+    torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", torch.get_num_threads())))
+
     tmp = Path(tempfile.mkdtemp(prefix="train_step_"))
     camera, tactile = IMAGE_SIZES[size]
     n_episodes = max(2, -(-batch // 20) + 1)
@@ -132,7 +134,7 @@ def child(size: str, precision: str, mode: str, batch: int, steps: int, warmup: 
     }
 
 
-def machine() -> str:
+def machine(threads: int) -> str:
     import torch
 
     cpu = platform.processor() or platform.machine()
@@ -145,8 +147,8 @@ def machine() -> str:
         pass
     gpu = torch.cuda.get_device_name() if torch.cuda.is_available() else "no GPU"
     return (
-        f"{cpu}, {os.cpu_count()} cores, torch {torch.__version__} ({torch.get_num_threads()} "
-        f"threads), {gpu}, python {platform.python_version()}"
+        f"{cpu}, {os.cpu_count()} cores, torch {torch.__version__} ({threads} "
+        f"thread(s) per run), {gpu}, python {platform.python_version()}"
     )
 
 
@@ -157,9 +159,16 @@ def main() -> int:
     parser.add_argument("--sizes", nargs="+", default=["small", "paper"], choices=list(IMAGE_SIZES))
     parser.add_argument("--batch-size", type=int, default=16, help="batch of the small preset")
     parser.add_argument("--paper-batch-size", type=int, default=2, help="batch of the paper preset")
-    parser.add_argument("--steps", type=int, default=3, help="measured steps per configuration")
+    parser.add_argument("--steps", type=int, default=5, help="measured steps per configuration")
     parser.add_argument("--warmup", type=int, default=1, help="unmeasured steps first")
     parser.add_argument("--precisions", nargs="+", default=["no", "bf16"], choices=["no", "bf16"])
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch/OpenMP threads per run (1: least disturbed by other work; with "
+        "more threads than free cores, OpenMP spin-waits inflate every number)",
+    )
     parser.add_argument("--json", type=Path, default=None, help="also write the rows here")
     parser.add_argument("--child", nargs=6, help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -188,7 +197,8 @@ def main() -> int:
                     str(args.steps),
                     str(args.warmup),
                 ]
-                proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+                env = {**os.environ, "OMP_NUM_THREADS": str(args.threads)}
+                proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env=env)
                 found = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
                 if proc.returncode or not found:
                     tail = (proc.stderr or proc.stdout).strip().splitlines()[-1:]
@@ -200,7 +210,7 @@ def main() -> int:
                     f"  done {size:5s} {precision:4s} {mode:9s} {r['samples_per_s']:8.1f} samples/s",
                     file=sys.stderr,
                 )
-    print(f"machine: {machine()}")
+    print(f"machine: {machine(args.threads)}")
     print(
         f"load average before/after: {load_before[0]:.1f} / {os.getloadavg()[0]:.1f} "
         f"(shared machine: medians of {args.steps} steps after {args.warmup} warm-up)"

@@ -404,7 +404,7 @@ class Trainer:
             tmp, old = self.run_dir / ".policy.tmp", self.run_dir / ".policy.old"
             shutil.rmtree(tmp, ignore_errors=True)
             shutil.rmtree(old, ignore_errors=True)
-            policy.save_pretrained(tmp)
+            policy.save_pretrained(tmp, experiment_config=self.cfg)
             if out.exists():
                 os.replace(out, old)
             os.replace(tmp, out)

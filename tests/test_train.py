@@ -300,3 +300,12 @@ def test_out_of_range_hyper_parameter_is_one_line(store, tmp_path, capsys, overr
     _one_line_error(
         capsys, train_args(store, tmp_path / "run", overrides=[override]), "ConfigError", field
     )
+
+
+def test_wandb_requested_but_not_installed_is_one_line(store, tmp_path, capsys):
+    import importlib.util
+
+    if importlib.util.find_spec("wandb") is not None:
+        pytest.skip("wandb is installed here")
+    args = train_args(store, tmp_path / "run", overrides=["train.log_backend=wandb"])
+    _one_line_error(capsys, args, "ConfigError", "wandb")
