@@ -92,7 +92,6 @@ def main() -> None:
     import cv2
     import mujoco
 
-
     cv2.setNumThreads(args.threads)
     print(
         f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores visible, "
