@@ -49,15 +49,13 @@ class SlidingRobot:
         pass
 
 
-def record(store, events, timeout=3.0, extra_camera=None):
+def record(store, events, timeout=3.0, extra_camera=None, log=lambda message: None):
     with FakeCamera(schema.CAMERA) as cam:
         cameras = {schema.CAMERA: cam.buffer}
         if extra_camera is not None:
             cameras[schema.GEL_LEFT] = extra_camera.buffer
         sync = Synchronizer(cameras, PoseBuffer(), SyncConfig(tolerance_s=0.05))
-        rec = Recorder(
-            sync, store, SlidingRobot(), ScriptedInput(events), rate_hz=10.0, log=lambda m: None
-        )
+        rec = Recorder(sync, store, SlidingRobot(), ScriptedInput(events), rate_hz=10.0, log=log)
         return rec.run(timeout_s=timeout)
 
 
@@ -105,8 +103,13 @@ def test_episode_with_unsynchronised_streams_is_not_saved(tmp_path):
 def _record_then_die(path: str) -> None:
     """Child process: save one episode, start a second, and get SIGKILLed in the middle of it."""
     store = EpisodeStore.create(path)
-    threading.Timer(1.2, lambda: os.kill(os.getpid(), signal.SIGKILL)).start()
-    record(store, [(0.05, Command.START), (0.6, Command.STOP), (0.7, Command.START)], timeout=10.0)
+
+    def die_during_episode_2(message: str) -> None:
+        if message.startswith("recording episode 1"):  # episode 0 is saved by now
+            threading.Timer(0.3, lambda: os.kill(os.getpid(), signal.SIGKILL)).start()
+
+    events = [(0.05, Command.START), (0.6, Command.STOP), (0.7, Command.START)]
+    record(store, events, timeout=20.0, log=die_during_episode_2)
 
 
 def test_a_crash_loses_only_the_episode_in_progress(tmp_path):

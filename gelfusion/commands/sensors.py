@@ -24,7 +24,13 @@ rig file), or to OUT/<key>_background.png if none is set.
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.epilog = EPILOG
-    parser.add_argument("--config", required=True, help="rig YAML, or a built-in rig name (sim)")
+    parser.add_argument(
+        "--config",
+        "--rig",
+        dest="config",
+        required=True,
+        help="rig YAML, or a built-in rig name (sim)",
+    )
     parser.add_argument("--seconds", type=float, default=3.0, help="measurement time (default 3)")
     parser.add_argument(
         "--out", default="sensor_check", help="folder for one PNG per stream (default sensor_check)"
