@@ -4,8 +4,8 @@ The eraser is held from reset. The board's height (and a slight slope along the 
 episode and the board is uniform white, so the wrist camera cannot tell how far down it is: the
 policy must find contact (Stage 1) and keep the pressing force in a working band over the whole
 pass (Stage 2). The eraser hangs in the grasp on a spring (the gel's shear plus the grip's give):
-pressing pushes it up between the pads, so the GelSight images show the handle's edge moving up
-and the tapered handle pressing deeper; past `SLIP_LIMIT` the edge leaves the pads' view, the
+pressing pushes it up between the pads, so the GelSight images show the handle's edge moving
+towards the palm and the tapered handle pressing deeper (more contact area); past `SLIP_LIMIT` the edge leaves the pads' view, the
 paper's overpressure. Ink points under a pressing felt sub-pad are erased only while the total
 force is in [ERASE_FORCE, DAMAGE_FORCE]; more than 10 cm of ink left is `floating`.
 """
@@ -25,8 +25,8 @@ from gelfusion.sim.tasks.wipe_scenarios import (
     INK_WIDTH,
     TABLE1,
     Scenario,
-    _sample,
     ink_strokes,
+    sample_scenario,
     test_scenarios,
     train_scenarios,
 )
@@ -42,7 +42,7 @@ __all__ = [
 ]
 
 FAILURE_MODES = ("floating", "overpressure")
-MAX_STEPS = 200  # 20 s at 10 Hz; the expert needs ~130-170
+MAX_STEPS = 200  # 20 s at 10 Hz; the expert needs 118-143 on the training and test sets
 CONTROL_HZ = 10
 
 # --- eraser (TCP frame: +z from the wrist towards the fingertips, fingers along +-y) ---
@@ -52,13 +52,13 @@ ERASER_MASS = 0.06
 HANDLE_TOP = -0.007  # m: the handle's upper edge at rest, 5 mm inside the pads' view (+-12 mm)
 HANDLE_BOTTOM = 0.020
 HANDLE_HALF_WIDTH = 0.011  # m, half thickness of the handle at its top edge (between the pads)
-HANDLE_TAPER = 0.06  # the handle thickens by this per metre downwards on each side
+HANDLE_TAPER = 0.06  # m/m: each side of the handle thickens by 0.6 mm per cm downwards
 FELT_HALF = (0.025, 0.06)  # m: the felt is 5 cm along the pass by 12 cm across it
 FELT_TOP, FELT_BOTTOM = 0.020, 0.040  # m, TCP z of the felt block's faces
 SUBPADS = (2, 4)  # the felt's contact face is split into 2 x 4 sub-pads (local pressure)
 # The felt-board contact is frictionless (condim 1): with MuJoCo's soft contacts, felt friction
 # made the pressing force chatter in a 60-80 ms sawtooth (+-2 N) that no real eraser shows.
-GRIP_WIDTH = 2 * HANDLE_HALF_WIDTH - 0.004  # width command: squeezes the handle with ~4 N
+GRIP_WIDTH = 2 * HANDLE_HALF_WIDTH - 0.004  # width command: ~3 N on each pad (measured)
 
 # --- task thresholds ---
 ERASE_FORCE = 4.0  # N: below this total pressing force the felt glides over the ink
@@ -210,7 +210,7 @@ class WipeEnv(GelSightGripperEnv):
         cells = list(TABLE1)
         p = np.array([TABLE1[c] for c in cells], float)
         cat, region = cells[rng.choice(len(cells), p=p / p.sum())]
-        return _sample(rng, int(rng.integers(2**31)), cat, region)
+        return sample_scenario(rng, int(rng.integers(2**31)), cat, region)
 
     def board_point(self, xy: np.ndarray) -> np.ndarray:
         """World position(s) of board-frame surface point(s) (..., 2) -> (..., 3)."""

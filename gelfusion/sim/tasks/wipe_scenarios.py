@@ -59,7 +59,8 @@ class Scenario:
         return asdict(self)
 
 
-def _sample(rng: np.random.Generator, seed: int, category: str, region: str) -> Scenario:
+def sample_scenario(rng: np.random.Generator, seed: int, category: str, region: str) -> Scenario:
+    """A random scenario of one Table 1 cell (or "shape"/"any"): board pose, start height, ink."""
     lo, hi = REGIONS.get(region, (-0.10, 0.10))
     length = float(rng.uniform(0.36, 0.42))
     x0 = float(rng.uniform(-0.25, 0.25 - length))
@@ -92,10 +93,13 @@ def train_scenarios(n: int = 50, seed: int = 0) -> list[Scenario]:
     pick of it for other n), shuffled."""
     rng = np.random.default_rng(seed)
     cells = [cell for cell, k in TABLE1.items() for _ in range(k)]  # 50 entries
-    picks = [cells[(i * len(cells) // n) % len(cells)] if n <= len(cells) else cells[i % len(cells)] for i in range(n)]
+    picks = [
+        cells[(i * len(cells) // n) % len(cells)] if n <= len(cells) else cells[i % len(cells)]
+        for i in range(n)
+    ]
     order = rng.permutation(n)
     return [
-        _sample(rng, seed * 100_003 + int(i), *picks[int(i)])
+        sample_scenario(rng, seed * 100_003 + int(i), *picks[int(i)])
         for i in order  # seeds distinct per episode
     ]
 
@@ -107,9 +111,9 @@ def test_scenarios() -> list[Scenario]:
     rng = np.random.default_rng(TEST_SEED)
     out = []
     for i, region in enumerate(["top", "middle", "bottom"] * 5):
-        out.append(_sample(rng, TEST_SEED + i, "line", region))
+        out.append(sample_scenario(rng, TEST_SEED + i, "line", region))
     for i, shape in enumerate(("sine", "zigzag", "arc", "arrow", "sine")):
-        sc = _sample(rng, TEST_SEED + 15 + i, "shape", "any")
+        sc = sample_scenario(rng, TEST_SEED + 15 + i, "shape", "any")
         sc.shape = shape  # one of each kind (sine twice) rather than five random picks
         out.append(sc)
     return out
