@@ -37,13 +37,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args) -> int:
     from gelfusion.ablation import ablate
 
-    overrides = list(args.overrides)
+    # `--variants a b x.y=z`: argparse gives trailing overrides to --variants; a name has no '='.
+    names = [v for v in args.variants or [] if "=" not in v]
+    overrides = [v for v in args.variants or [] if "=" in v] + list(args.overrides)
     if args.steps is not None:
         overrides.append(f"train.max_steps={args.steps}")
     rows = ablate(
         args.task,
         args.size,
-        tuple(args.variants) if args.variants else None,
+        tuple(names) or None,
         demos=args.demos,
         seeds=args.seeds,
         work_dir=args.work,

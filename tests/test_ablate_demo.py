@@ -1,0 +1,103 @@
+"""`gelfusion ablate` resumes (finished variants are skipped after a kill) and `gelfusion demo`
+runs end to end, both at a tiny network size."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+from gelfusion.cli import main
+from gelfusion.commands.demo import TINY_OVERRIDES
+
+TINY_TRAIN = [*TINY_OVERRIDES, "train.batch_size=8", "train.warmup_steps=1", "data.val_ratio=0.0"]
+
+
+def _ablate_cmd(work, out, variants):
+    return [
+        sys.executable,
+        "-m",
+        "gelfusion",
+        "ablate",
+        "--task",
+        "chip_pick",
+        "--demos",
+        "2",
+        "--trials",
+        "1",
+        "--steps",
+        "3",
+        "--work",
+        str(work),
+        "--out",
+        str(out),
+        "--no-progress",
+        "--variants",
+        *variants,
+        *TINY_TRAIN,
+    ]
+
+
+def test_ablate_killed_and_rerun_skips_finished_variants(tmp_path):
+    work, out = tmp_path / "work", tmp_path / "out"
+    variants = ["gelfusion", "vision_only"]
+    first = work / "gelfusion" / "seed0" / "eval" / "results.json"
+    proc = subprocess.Popen(
+        _ablate_cmd(work, out, variants),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    try:
+        deadline = time.time() + 600
+        while not first.exists() and proc.poll() is None and time.time() < deadline:
+            time.sleep(0.2)
+        assert first.exists(), "the first variant never finished"
+        os.killpg(proc.pid, signal.SIGKILL)  # mid-way through the second variant (or just after)
+    finally:
+        proc.wait()
+    stamp = first.stat().st_mtime_ns
+    done = subprocess.run(
+        _ablate_cmd(work, out, variants), capture_output=True, text=True, timeout=600
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert first.stat().st_mtime_ns == stamp, "a finished variant was evaluated again"
+    rows = json.loads((out / "ablation.json").read_text())
+    assert [r["variant"] for r in rows] == variants
+    for r in rows:
+        assert {"variant", "trials", "success_rate", "failure_modes"} <= set(r)
+        assert r["trials"] == 1
+    assert (out / "ablation.png").stat().st_size > 0
+    assert "| gelfusion |" in (out / "ablation.md").read_text()
+
+
+def test_ablate_rejects_unknown_variant(tmp_path, capsys):
+    code = main(["ablate", "--task", "wipe", "--variants", "gelfusoin", "--work", str(tmp_path)])
+    assert code == 2
+    assert "gelfusoin" in capsys.readouterr().err
+
+
+def test_demo_runs_end_to_end_at_tiny_size(tmp_path, capsys):
+    code = main(
+        [
+            "demo",
+            "--tiny",
+            "--episodes",
+            "2",
+            "--steps",
+            "3",
+            "--trials",
+            "1",
+            "--out",
+            str(tmp_path),
+        ]
+    )
+    assert code == 0
+    text = capsys.readouterr().out
+    assert "not the paper's result" in text
+    res = json.loads((tmp_path / "eval" / "results.json").read_text())
+    assert res["task"] == "wipe" and res["trials"] == 1
+    assert (tmp_path / "eval" / "attention.png").is_file()
+    assert list((tmp_path / "videos").glob("*.mp4"))
+    assert (tmp_path / "run" / "policy" / "config.json").is_file()
