@@ -54,9 +54,11 @@ BREAK_FORCE = 1.9  # N on either pad: the chip cracks (near the band's top, see 
 TARGET_FORCE = 1.65
 BAND = 0.20  # success: force proxy within +-20 % of the demonstrations' mean (the paper's rule)
 # Mean force proxy (binarized residual mean, averaged over the two pads) at maximal deformation
-# over expert demonstrations on train_scenarios(50, seed=0); measured by
-# `python -m gelfusion.sim.tasks.chip_pick_expert --calibrate` (see its docstring for the run).
-DEMO_FORCE_PROXY = {64: 0.0608}
+# over the privileged expert's demonstrations on train_scenarios(50, seed=0), per GelSight image
+# width (the fraction of pixels over the threshold depends on the resolution); measured with
+# `python -m gelfusion.sim.tasks.chip_pick_expert --calibrate --size small|paper` on the sensor
+# model of 2026-12-13 (tactile threshold 20/255): 50/50 delivered, std 0.0005 / 0.0004 (cv < 1 %).
+DEMO_FORCE_PROXY = {64: 0.0608, 224: 0.0474}
 # --- scene layout (world, z up, table at z = 0) ---
 STAND_TOP = 0.030  # the chip rests on a slim holder so the fingertips reach under its ends
 STAND_RADIUS = 0.010
