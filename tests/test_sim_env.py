@@ -162,3 +162,13 @@ def test_unsupported_gl_backend_is_reported(monkeypatch):
     monkeypatch.setenv("MUJOCO_GL", "vulkan")
     with pytest.raises(SimError, match="MUJOCO_GL='vulkan'"):
         open_gl_context(8, 8)
+
+
+def test_gymnasium_env_checker_passes(board_env):
+    import warnings
+
+    from gymnasium.utils.env_checker import check_env
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*symmetric and normalized.*")  # absolute poses
+        check_env(board_env, skip_render_check=True)

@@ -136,8 +136,12 @@ class GelSightGripperEnv(gym.Env):
         ch, cw = self.config.camera_size
         gh, gw = self.config.gel_size
         img = lambda h, w: spaces.Box(0, 255, (h, w, 3), np.uint8)  # noqa: E731
-        vec = lambda n: spaces.Box(-np.inf, np.inf, (n,), np.float32)  # noqa: E731
-        obs = {schema.EEF_POS: vec(3), schema.EEF_ROT: vec(3), schema.GRIPPER: vec(1)}
+        vec = lambda n, lim: spaces.Box(-lim, lim, (n,), np.float32)  # noqa: E731
+        obs = {
+            schema.EEF_POS: vec(3, 5.0),  # m, far beyond any scene
+            schema.EEF_ROT: vec(3, np.pi),  # axis-angle, angle in [0, pi]
+            schema.GRIPPER: spaces.Box(-0.005, MAX_WIDTH + 0.005, (1,), np.float32),  # soft limits
+        }
         if self.config.render:
             obs = {
                 schema.CAMERA: img(ch, cw),
