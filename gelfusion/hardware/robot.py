@@ -3,7 +3,8 @@
 A robot reads its end-effector state with a host monotonic timestamp, accepts an end-effector
 pose target plus a gripper width (and grip force limit), and stops. Implementations:
 
-- `"sim"`: `gelfusion.hardware.simrig.SimRobot`, the MuJoCo floating GelSight gripper.
+- `"sim"` (built into the rig loader): `gelfusion.hardware.simrig.SimRobot`, the MuJoCo
+  floating GelSight gripper.
 - Vendor adapters (e.g. the paper's Fairino FR5 at 100 Hz): not shipped, since the vendor SDK is
   not available to test against. Write a class with the three methods below, then either call
   `register_robot("fr5", factory)` before building the rig, or expose it as a Python entry point

@@ -183,7 +183,9 @@ class SimWorld:
 
 class SimRobot:
     """`Robot` on the simulated gripper: the pose target goes to the env's mocap, width to its
-    finger actuator; state is the TCP pose the env measures."""
+    finger actuator; state is the TCP pose the env measures and, as gripper force, the mean pad
+    normal force. The commanded grip force is not applied: the sim's finger actuator has its
+    own fixed force range (`SimConfig.gripper_force_limit`)."""
 
     def __init__(self, world: SimWorld):
         self.world = world
