@@ -285,3 +285,11 @@ def test_switching_chunks_keeps_the_sampled_target_continuous_with_exec_latency(
     before = s.sample(0.5 + 0.08).pos  # what the control loop sends just before the new chunk
     s.add_chunk(obs_time=0.4, actions=chunk([0.2, 0, 0.1]), arrival=0.5)
     np.testing.assert_allclose(s.sample(0.5 + 0.08).pos, before, atol=1e-4)
+
+
+def test_a_chunk_that_arrives_after_its_last_action_counts_as_late():
+    # 16 actions 20 ms apart span 0.3 s; inference takes 0.4 s: every chunk is entirely past
+    summary, robot = run(SlowPolicy(delay=0.4), duration=1.5, action_dt=0.02)
+    assert summary["late_chunks"] >= 1 and summary["late_chunks"] == summary["chunks"]
+    assert summary["dropped_actions"] == 16 * summary["chunks"]
+    assert robot.commands[-1].pos[0] > 0.0  # still heads for each chunk's last action

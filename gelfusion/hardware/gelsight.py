@@ -145,6 +145,7 @@ class GelSight:
         background), and the dynamic channel [mean, var] against the previous frame."""
         out: dict[str, object] = {}
         if self.background is not None:
+            out["residual"] = tactile.residual(frame, self.background)
             out["contact_mask"] = tactile.binarized_residual(
                 frame, self.background, self.config.residual_threshold
             )
