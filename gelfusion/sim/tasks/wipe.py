@@ -226,7 +226,7 @@ class WipeEnv(GelSightGripperEnv):
         sc = self.scenario = self._pick_scenario(rng)
         self.board_R = board_rotation(sc.board_pitch)
         self.board_pos = np.array([0.0, 0.0, sc.board_height])
-        start = self.board_point(np.array([-0.28, sc.start_y]))
+        start = self.board_point(np.array([sc.start_x, sc.start_y]))
         start[2] += sc.start_gap + FELT_BOTTOM
         return start, DOWN.copy()
 

@@ -46,7 +46,9 @@ class Scenario:
     board_height: float = 0.05  # m, surface height at the board centre
     board_pitch: float = 0.0  # rad, rotation about the board's y axis (height changes along x)
     start_gap: float = 0.05  # m, eraser bottom above the board at reset
-    start_y: float = 0.0  # m, gripper's y at reset (board frame); x is always the left margin
+    start_x: float = -0.28  # m, gripper's x at reset (board frame), near the left margin; it
+    # varies so that the board's edge, when in view, does not give its height away by perspective
+    start_y: float = 0.0  # m, gripper's y at reset (board frame)
     ink_x0: float = -0.2  # m, left end of the ink
     ink_y0: float = 0.0  # m, y of the left end
     ink_length: float = 0.4  # m, x extent
@@ -71,6 +73,7 @@ def sample_scenario(rng: np.random.Generator, seed: int, category: str, region: 
         board_height=float(rng.uniform(*BOARD_HEIGHT_RANGE)),
         board_pitch=float(np.deg2rad(rng.uniform(*BOARD_PITCH_RANGE_DEG))),
         start_gap=float(rng.uniform(*START_GAP_RANGE)),
+        start_x=float(rng.uniform(-0.30, -0.25)),
         start_y=float(rng.uniform(-0.05, 0.05)),
         ink_x0=x0,
         ink_y0=float(rng.uniform(lo, hi)),
