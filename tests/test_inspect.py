@@ -56,3 +56,16 @@ def test_check_reports_corruption_as_one_line_and_exit_2(fresh_store, capsys):
 def test_missing_store_exits_2(tmp_path, capsys):
     assert main(["inspect", str(tmp_path / "none.zarr")]) == 2
     assert "none.zarr: no such episode store" in capsys.readouterr().err
+
+
+def test_check_decodes_images_and_reports_a_corrupt_chunk(fresh_store, capsys):
+    chunk = fresh_store / "data" / CAMERA / "10.0.0.0"  # frame 10: episode 1
+    chunk.write_bytes(bytes(range(200)) * 3)  # garbage where a compressed frame was
+    assert main(["inspect", str(fresh_store)]) == 0  # the description does not decode images
+    capsys.readouterr()
+    assert main(["inspect", str(fresh_store), "--check"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(
+        "DatasetError: wipe.zarr: data/camera0_rgb episode 1 (frames 8-15) cannot be decoded"
+    )
+    assert "\n" not in err

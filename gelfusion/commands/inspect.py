@@ -14,7 +14,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--check",
         action="store_true",
-        help="full validation (lengths vs meta/episode_ends, dtypes, shapes, NaN); exit 2 on failure",
+        help="full validation: lengths vs meta/episode_ends, dtypes, shapes, NaN, and decoding every "
+        "image frame; exit 2 on the first problem",
     )
     parser.epilog = (
         "Shows episodes, frames, keys with shapes/dtypes/codecs, duration, frame rate and size. "
@@ -68,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
 
     with EpisodeStore(args.store, validate=False) as store:
         info = store.info()
-        problems = store.problems() if args.check else []
+        problems = store.problems(decode=True) if args.check else []
     if args.check:
         info["problems"] = problems
     if args.json:

@@ -325,9 +325,10 @@ class EpisodeStore:
         self.episode_ends = np.append(self.episode_ends, start + n)
 
     # ---- checks, description, export --------------------------------------------------------
-    def problems(self, required: tuple[str, ...] = ()) -> list[str]:
-        """Every validation failure, one line each, naming the store, the key and the numbers."""
-        return check_store(self, required)
+    def problems(self, required: tuple[str, ...] = (), decode: bool = False) -> list[str]:
+        """Every validation failure, one line each, naming the store, the key and the numbers;
+        `decode` also decodes every image frame (slow: what `gelfusion inspect --check` does)."""
+        return check_store(self, required, decode)
 
     def validate(self, required: tuple[str, ...] = ()) -> None:
         """Raise DatasetError with the first problem (lengths, dtypes, shapes, NaN, missing keys)."""

@@ -30,8 +30,11 @@ def _expected(key: str) -> str:
     return spec.describe()
 
 
-def check_store(store: EpisodeStore, required: tuple[str, ...] = ()) -> list[str]:
-    """All problems of a store: lengths vs episode_ends, schema dtypes/shapes, NaN, missing keys."""
+def check_store(
+    store: EpisodeStore, required: tuple[str, ...] = (), decode: bool = False
+) -> list[str]:
+    """All problems of a store: lengths vs episode_ends, schema dtypes/shapes, NaN, missing keys;
+    with `decode`, also every chunk of the other (image) arrays, episode by episode."""
     name, frames, problems = store.name, store.n_frames, []
     if store.n_episodes and not required and not store.keys:
         problems.append(f"{name}: data/ is empty but meta/episode_ends says {frames} frames")
@@ -61,12 +64,34 @@ def check_store(store: EpisodeStore, required: tuple[str, ...] = ()) -> list[str
                     ep = int(np.searchsorted(store.episode_ends, f, side="right"))
                     problems.append(f"{name}: data/{key} has NaN/inf at frame {f} (episode {ep})")
                     break
+    if decode:
+        problems += _decode_errors(store)
     for key in store.meta_keys:
         n = store.root["meta"][key].shape[0]
         if n < store.n_episodes:
             problems.append(
                 f"{name}: meta/{key} has {n} entries, meta/episode_ends has {store.n_episodes} episodes"
             )
+    return problems
+
+
+def _decode_errors(store: EpisodeStore) -> list[str]:
+    """Decode every committed frame of the arrays the NaN scan did not read (images, >2-D)."""
+    problems = []
+    for key in store.keys:
+        a = store.array(key)
+        if a.ndim <= 2 or a.shape[0] < store.n_frames:
+            continue
+        for e in range(store.n_episodes):
+            start, stop = store.episode_bounds(e)
+            try:
+                a[start:stop]
+            except Exception as err:  # any codec/IO failure is a corrupt chunk
+                problems.append(
+                    f"{store.name}: data/{key} episode {e} (frames {start}-{stop - 1}) cannot be "
+                    f"decoded ({type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''})"
+                )
+                break
     return problems
 
 
