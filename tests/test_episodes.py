@@ -254,3 +254,12 @@ def test_something_that_is_not_an_episode_store_is_one_line_error(tmp_path, kind
     with pytest.raises(DatasetError, match=r"^x\.(zip|zarr): ") as e:
         EpisodeStore(path)
     assert "\n" not in str(e.value)
+
+
+def test_a_second_writer_is_refused_until_the_first_closes(tmp_path):
+    first = small_store(tmp_path / "s.zarr", 1)
+    with pytest.raises(DatasetError, match=r"s\.zarr: another writer has this store open"):
+        EpisodeStore(tmp_path / "s.zarr", mode="a")
+    assert EpisodeStore(tmp_path / "s.zarr").n_episodes == 1  # readers are never blocked
+    first.close()
+    EpisodeStore(tmp_path / "s.zarr", mode="a").close()

@@ -90,6 +90,9 @@ class EpisodeStore:
             raise DatasetError(f"{self.name}: mode must be 'r' or 'a', got {mode!r}")
         if not self.path.exists():
             raise DatasetError(f"{self.path}: no such episode store")
+        self._lock_fd: int | None = None
+        if mode == "a":
+            self._lock_writer()
         self._store = _open_zarr_store(self.path, mode)
         try:
             self.root = zarr.open_group(self._store, mode="r" if mode == "r" else "r+")
@@ -107,6 +110,25 @@ class EpisodeStore:
             self.recover()
         if validate:
             self.validate()
+
+    def _lock_writer(self) -> None:
+        """One writer at a time: a second one's recovery would cut the first one's open episode.
+        An flock on the store directory itself (no extra file for zarr to trip over); the kernel
+        drops it when the process dies, so a killed writer never blocks the next one."""
+        import fcntl
+
+        if self.path.suffix == ".zip":
+            return
+        fd = os.open(self.path, os.O_RDONLY)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise DatasetError(
+                f"{self.name}: another writer has this store open (append from one process, "
+                "one EpisodeStore at a time; close() the other)"
+            ) from None
+        self._lock_fd = fd
 
     # ---- creation -------------------------------------------------------------------------
     @classmethod
@@ -359,6 +381,13 @@ class EpisodeStore:
 
     def close(self) -> None:
         self._store.close()
+        if self._lock_fd is not None:
+            os.close(self._lock_fd)  # releases the writer lock
+            self._lock_fd = None
+
+    def __del__(self) -> None:
+        if getattr(self, "_lock_fd", None) is not None:
+            os.close(self._lock_fd)
 
     def __enter__(self) -> EpisodeStore:
         return self
