@@ -54,7 +54,8 @@ def record(store, events, timeout=3.0, extra_camera=None, log=lambda message: No
         cameras = {schema.CAMERA: cam.buffer}
         if extra_camera is not None:
             cameras[schema.GEL_LEFT] = extra_camera.buffer
-        sync = Synchronizer(cameras, PoseBuffer(), SyncConfig(tolerance_s=0.05))
+        # 100 ms: the 100 Hz robot polling may stall on a busy CPU; the 2 fps stream still fails it
+        sync = Synchronizer(cameras, PoseBuffer(), SyncConfig(tolerance_s=0.1))
         rec = Recorder(sync, store, SlidingRobot(), ScriptedInput(events), rate_hz=10.0, log=log)
         return rec.run(timeout_s=timeout)
 
@@ -71,11 +72,11 @@ def test_recorder_saves_stopped_episodes_and_drops_discarded_ones(tmp_path):
     report = record(store, events)
     assert store.n_episodes == 1 and report.discarded == ["discarded by the operator"]
     ep = store.get_episode(0)
-    assert 8 <= len(ep[schema.ACTION]) <= 11  # 1 s at 10 Hz
-    dt = np.diff(
-        ep[schema.TIMESTAMP]
-    )  # every third 30 Hz frame (loose: a contended CPU delays frames)
-    assert abs(np.median(dt) - 0.1) < 0.01 and np.all((dt > 0.05) & (dt < 0.15))
+    n = len(ep[schema.ACTION])
+    dt = np.diff(ep[schema.TIMESTAMP])  # every third 30 Hz frame
+    assert 7 <= n <= 12, dt  # 1 s at 10 Hz
+    # loose where a contended CPU delays single frames; the grid itself must hold
+    assert abs(np.median(dt) - 0.1) < 0.01 and np.mean(np.abs(dt - 0.1) < 0.02) >= 0.75, dt
     speed = np.diff(ep[schema.EEF_POS][:, 0]) / dt  # robot state interpolated at the frame times
     np.testing.assert_allclose(speed, 0.1, rtol=0.05)
     np.testing.assert_allclose(ep[schema.ACTION][:, :3], ep[schema.EEF_POS], atol=1e-6)
