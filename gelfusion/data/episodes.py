@@ -6,18 +6,19 @@ of DP/UMI's zarr-2 `ReplayBuffer`, so their tools open our stores and ours open 
 chunked one frame per chunk and compressed losslessly with Blosc-zstd (bit-shuffle): lossless
 because the tactile dynamic feature thresholds |I_t - I_{t-1}| at 15/255 and lossy artefacts move
 pixels across that threshold; Blosc because it ships with numcodecs (no imagecodecs needed to
-read) and decodes ~30x faster than PNG/JPEG-XL. Any numcodecs codec can be chosen instead at
-`create` (e.g. `imagecodecs.numcodecs.Jpegxl`, the authors' choice). Reading accepts v2 and v3
-stores, directories and `.zip` files (the authors ship `replay_buffer.zip`; zip stores are
+read) and decodes a 96 px frame ~3x faster than PNG and ~30x faster than lossless JPEG-XL, for
+files ~1.3-1.6x larger (measured on a noisy render). Any numcodecs codec can be chosen at
+`create` instead (e.g. `imagecodecs.numcodecs.Jpegxl`, the authors' choice). Reading accepts v2
+and v3 stores, directories and `.zip` files (the authors ship `replay_buffer.zip`; zip stores are
 read-only, make one with `export_zip`).
 
-Atomic append (single writer). Readers trust only `meta/episode_ends`. An append first writes the
-episode's frames beyond the committed length of every array, then the per-episode meta, and
-commits last by appending to `meta/episode_ends` (zarr's LocalStore replaces files atomically).
-A writer killed before the commit leaves arrays longer than `episode_ends` (or a trailing
-`episode_ends` entry still at its fill value 0); opening the store for writing cuts those tails,
-and an interrupted append in this process (Ctrl-C, exception) rolls back at once. An array
-*shorter* than `episode_ends` cannot come from an interrupted append: it is corruption.
+Atomic append. One writer at a time (an flock on the store directory). Readers trust only
+`meta/episode_ends`. An append first writes the episode's frames beyond the committed length of
+every array, then the per-episode meta, and commits last by appending to `meta/episode_ends`
+(zarr's LocalStore replaces files atomically). A writer killed before the commit leaves arrays
+longer than `episode_ends` (or a trailing `episode_ends` entry still at its fill value 0);
+opening the store for writing cuts those tails, and an interrupted append in this process
+(Ctrl-C, exception) rolls back at once. An array *shorter* than `episode_ends` cannot come from an interrupted append: it is corruption.
 """
 
 from __future__ import annotations
@@ -144,6 +145,8 @@ class EpisodeStore:
         if path.exists():
             if not overwrite:
                 raise DatasetError(f"{path}: already exists (pass overwrite=True to replace it)")
+            if not any((path / m).exists() for m in (".zgroup", "zarr.json")):
+                raise DatasetError(f"{path}: exists and is not a zarr store; refusing to delete it")
             shutil.rmtree(path)
         root = zarr.open_group(path, mode="w", zarr_format=2)
         root.attrs["gelfusion"] = {
