@@ -18,7 +18,8 @@ every array, then the per-episode meta, and commits last by appending to `meta/e
 (zarr's LocalStore replaces files atomically). A writer killed before the commit leaves arrays
 longer than `episode_ends` (or a trailing `episode_ends` entry still at its fill value 0);
 opening the store for writing cuts those tails, and an interrupted append in this process
-(Ctrl-C, exception) rolls back at once. An array *shorter* than `episode_ends` cannot come from an interrupted append: it is corruption.
+(Ctrl-C, exception) rolls back at once. An array *shorter* than `episode_ends` cannot come from
+an interrupted append: it is corruption.
 """
 
 from __future__ import annotations
