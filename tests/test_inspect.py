@@ -58,14 +58,29 @@ def test_missing_store_exits_2(tmp_path, capsys):
     assert "none.zarr: no such episode store" in capsys.readouterr().err
 
 
-def test_check_decodes_images_and_reports_a_corrupt_chunk(fresh_store, capsys):
-    chunk = fresh_store / "data" / CAMERA / "10.0.0.0"  # frame 10: episode 1
+def test_check_decodes_images_and_reports_a_corrupt_chunk(tmp_path, capsys):
+    from imagecodecs.numcodecs import Jpegxl
+
+    path = tmp_path / "wipe.zarr"
+    make_synthetic_store(path, 3, 8, (16, 16), None, image_compressor=Jpegxl(lossless=True)).close()
+    chunk = path / "data" / CAMERA / "10.0.0.0"  # frame 10: episode 1
     chunk.write_bytes(bytes(range(200)) * 3)  # garbage where a compressed frame was
-    assert main(["inspect", str(fresh_store)]) == 0  # the description does not decode images
+    assert main(["inspect", str(path)]) == 0  # the description does not decode images
     capsys.readouterr()
-    assert main(["inspect", str(fresh_store), "--check"]) == 2
+    assert main(["inspect", str(path), "--check"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith(
         "DatasetError: wipe.zarr: data/camera0_rgb episode 1 (frames 8-15) cannot be decoded"
     )
     assert "\n" not in err
+
+
+def test_check_finds_a_torn_chunk_file_that_blosc_would_decode_silently(fresh_store, capsys):
+    chunk = fresh_store / "data" / GEL_LEFT / "3.0.0.0"
+    size = chunk.stat().st_size
+    chunk.write_bytes(chunk.read_bytes()[:40])  # e.g. an interrupted copy of the store
+    assert main(["inspect", str(fresh_store), "--check"]) == 2
+    assert capsys.readouterr().err.strip() == (
+        f"DatasetError: wipe.zarr: data/gel_left_rgb chunk 3.0.0.0 is torn (40 bytes, "
+        f"its header says {size})"
+    )

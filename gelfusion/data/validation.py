@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import struct
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -75,10 +76,35 @@ def check_store(
     return problems
 
 
+def _torn_blosc_chunks(store: EpisodeStore, key: str) -> str | None:
+    """A Blosc chunk shorter than its header's compressed size (numcodecs decodes such a torn
+    file into garbage without an error): checked on v2 directory stores from the chunk files."""
+    folder = store.path / "data" / key
+    cfg = store.array(key).metadata.to_dict().get("compressor") or {}
+    if store.zarr_format != 2 or not folder.is_dir() or cfg.get("id") != "blosc":
+        return None
+    for f in sorted(folder.iterdir()):
+        if f.name.startswith("."):
+            continue
+        with f.open("rb") as fh:
+            header = fh.read(16)
+        cbytes = struct.unpack("<I", header[12:16])[0] if len(header) == 16 else -1
+        if cbytes != f.stat().st_size:
+            return (
+                f"{store.name}: data/{key} chunk {f.name} is torn ({f.stat().st_size} bytes, "
+                f"its header says {cbytes})"
+            )
+    return None
+
+
 def _decode_errors(store: EpisodeStore) -> list[str]:
     """Decode every committed frame of the arrays the NaN scan did not read (images, >2-D)."""
     problems = []
     for key in store.keys:
+        torn = _torn_blosc_chunks(store, key)
+        if torn:
+            problems.append(torn)
+            continue
         a = store.array(key)
         if a.ndim <= 2 or a.shape[0] < store.n_frames:
             continue
