@@ -115,9 +115,9 @@ def rot6d_to_matrix(d6: Array) -> Array:
     a1, a2 = d6[..., :3], d6[..., 3:6]
     b1 = a1 / lib_clamp(_norm(a1))
     b2 = (
-        a2 - (b1 * a2).sum(-1, keepdims=True)
+        a2 - (b1 * a2).sum(-1, keepdims=True) * b1
         if isinstance(d6, np.ndarray)
-        else a2 - (b1 * a2).sum(-1, keepdim=True)
+        else a2 - (b1 * a2).sum(-1, keepdim=True) * b1
     )
     b2 = b2 / lib_clamp(_norm(b2))
     b3 = _cross(b1, b2)

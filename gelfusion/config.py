@@ -1,0 +1,476 @@
+"""Typed experiment configuration: dataclasses with defaults and validation, YAML presets, overrides.
+
+A preset is `presets/base_<size>.yaml` (the network sizes) merged with `presets/<variant>.yaml`
+(what the paper's variant changes), then with command-line overrides such as
+`policy.unet.down_dims=[64,128,256]` or `train.lr=1e-4` (values parsed as YAML). Every field has a
+default, so a YAML file only states what differs. A wrong name or value is a one-line
+`ConfigError` naming it. To add a field, add it to the dataclass with a default and a comment:
+loading, overrides, `to_dict` and `from_dict` pick it up.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from gelfusion.errors import ConfigError
+from gelfusion.schema import CAMERA, GEL_LEFT, GEL_RIGHT
+from gelfusion.tactile import DEFAULT_DIFF_THRESHOLD
+
+PRESET_DIR = Path(__file__).parent / "presets"
+SIZES = ("paper", "small")
+
+
+def _check(ok: bool, message: str) -> None:
+    if not ok:
+        raise ConfigError(message)
+
+
+def _one_of(name: str, value: Any, allowed: tuple) -> None:
+    _check(value in allowed, f"{name}={value!r} must be one of {', '.join(map(repr, allowed))}")
+
+
+def _positive(name: str, value: Any) -> None:
+    _check(value > 0, f"{name}={value!r} must be > 0")
+
+
+# ----------------------------------------------------------------------------- policy sections
+
+
+@dataclass
+class VitConfig:
+    """A timm ViT used as a per-frame encoder whose CLS token is the frame's feature."""
+
+    model_name: str = "vit_base_patch16_clip_224.openai"  # timm name (architecture + weights tag)
+    pretrained: bool = True  # load pretrained weights (from `weights`, else by timm name: internet)
+    weights: str = ""  # local .safetensors/.pth state dict; empty = download by timm name
+    patch_size: int | None = None  # None = the timm model's own (16); smaller sizes override
+    embed_dim: int | None = None  # None = the timm model's own (768)
+    depth: int | None = None  # None = the timm model's own (12 blocks)
+    num_heads: int | None = None  # None = the timm model's own (12)
+
+    def __post_init__(self):
+        for name in ("patch_size", "embed_dim", "depth", "num_heads"):
+            value = getattr(self, name)
+            _check(value is None or value > 0, f"{name}={value!r} must be > 0 or null")
+        if self.embed_dim is not None and self.num_heads is not None:
+            _check(
+                self.embed_dim % self.num_heads == 0,
+                f"embed_dim={self.embed_dim} must be divisible by num_heads={self.num_heads}",
+            )
+
+    def timm_overrides(self) -> dict[str, int]:
+        """The architecture kwargs passed to `timm.create_model` (only the ones set)."""
+        names = ("patch_size", "embed_dim", "depth", "num_heads")
+        return {n: getattr(self, n) for n in names if getattr(self, n) is not None}
+
+
+@dataclass
+class TactileEncoderConfig:
+    """Geometric channel: a per-frame encoder for each GelSight (left and right are separate)."""
+
+    backbone: str = "resnet18"  # 'resnet18' | 'resnet34' (from scratch, GroupNorm) | 'vit' (CLS)
+    resnet_width: int = 64  # channels of the first ResNet stage (64 = torchvision's ResNet)
+    pool_head_dim: int = 64  # AttentionPool2d head size (CLIP uses 64)
+    vit: VitConfig = field(default_factory=lambda: VitConfig(pretrained=True))  # backbone 'vit'
+
+    def __post_init__(self):
+        _one_of("backbone", self.backbone, ("resnet18", "resnet34", "vit"))
+        _positive("resnet_width", self.resnet_width)
+        _check(
+            (8 * self.resnet_width) % self.pool_head_dim == 0,
+            f"pool_head_dim={self.pool_head_dim} must divide the final width 8*resnet_width="
+            f"{8 * self.resnet_width}",
+        )
+
+
+@dataclass
+class FusionConfig:
+    """How the visual and tactile features are combined (Sec. 3 and the paper's baselines)."""
+
+    type: str = "cross_attention"  # 'cross_attention' | 'concat' | 'self_attention' | 'none'
+    num_heads: int = 8  # heads of the self-attention baseline's TransformerEncoderLayer
+    dropout: float = 0.0  # attention dropout (the paper states none)
+
+    def __post_init__(self):
+        _one_of("type", self.type, ("cross_attention", "concat", "self_attention", "none"))
+        _positive("num_heads", self.num_heads)
+        _check(0.0 <= self.dropout < 1.0, f"dropout={self.dropout!r} must be in [0, 1)")
+
+
+@dataclass
+class UnetConfig:
+    """ConditionalUnet1D of Diffusion Policy (FiLM scale and bias from the global condition)."""
+
+    down_dims: tuple[int, ...] = (256, 512, 1024)  # channels per level; len-1 downsamplings
+    kernel_size: int = 5  # temporal convolution kernel
+    n_groups: int = 8  # GroupNorm groups in every conv block
+    step_embed_dim: int = 128  # sinusoidal diffusion-step embedding size
+
+    def __post_init__(self):
+        self.down_dims = tuple(self.down_dims)
+        _check(len(self.down_dims) >= 1, f"down_dims={list(self.down_dims)} must not be empty")
+        for d in self.down_dims:
+            _check(
+                d > 0 and d % self.n_groups == 0,
+                f"down_dims={list(self.down_dims)}: each must be a positive multiple of "
+                f"n_groups={self.n_groups}",
+            )
+        _check(self.kernel_size % 2 == 1, f"kernel_size={self.kernel_size} must be odd")
+        _check(self.step_embed_dim % 2 == 0, f"step_embed_dim={self.step_embed_dim} must be even")
+
+
+@dataclass
+class DiffusionConfig:
+    """The noise scheduler (diffusers), as UMI configures it."""
+
+    scheduler: str = "ddim"  # 'ddim' | 'ddpm'
+    num_train_timesteps: int = 50  # diffusion steps during training
+    num_inference_steps: int = 16  # denoising steps in predict_action (DDIM; DDPM uses all)
+    beta_schedule: str = "squaredcos_cap_v2"  # diffusers beta schedule name
+    clip_sample: bool = True  # clip the predicted clean sample to [-1, 1]
+    prediction_type: str = "epsilon"  # 'epsilon' (the paper/UMI) | 'sample'
+
+    def __post_init__(self):
+        _one_of("scheduler", self.scheduler, ("ddim", "ddpm"))
+        _one_of("beta_schedule", self.beta_schedule, ("squaredcos_cap_v2", "linear"))
+        _one_of("prediction_type", self.prediction_type, ("epsilon", "sample"))
+        _positive("num_train_timesteps", self.num_train_timesteps)
+        _check(
+            0 < self.num_inference_steps <= self.num_train_timesteps,
+            f"num_inference_steps={self.num_inference_steps} must be in "
+            f"[1, num_train_timesteps={self.num_train_timesteps}]",
+        )
+
+
+@dataclass
+class PolicyConfig:
+    """The GelFusion network: observation shapes, encoders, fusion, condition and diffusion head."""
+
+    camera_shape: tuple[int, int] = (224, 224)  # wrist image (H, W) fed to the policy
+    tactile_shape: tuple[int, int] = (224, 224)  # GelSight image (H, W), both sensors
+    n_obs_steps: int = 2  # T_o: wrist and proprioception frames per observation
+    tactile_obs_steps: int = 2  # T_t: GelSight frames (3 or 4 in the long-horizon variants)
+    action_horizon: int = 16  # actions predicted per call
+    action_mode: str = "relative"  # 'relative' to the last observed pose (UMI) | 'absolute'
+    obs_stride: int = 1  # frames between observation steps (the dataset samples with it)
+    vision: VitConfig = field(default_factory=VitConfig)  # wrist encoder (CLS per frame)
+    tactile: TactileEncoderConfig = field(default_factory=TactileEncoderConfig)  # geometric channel
+    fusion: FusionConfig = field(default_factory=FusionConfig)  # 'none' = vision only
+    use_dynamic: bool = True  # append the dynamic channel F_dyn to the condition
+    dynamic_threshold: float = DEFAULT_DIFF_THRESHOLD  # binarization threshold in [0, 1] grey units
+    unet: UnetConfig = field(default_factory=UnetConfig)  # diffusion head
+    diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)  # noise scheduler
+
+    def __post_init__(self):
+        self.camera_shape = tuple(self.camera_shape)
+        self.tactile_shape = tuple(self.tactile_shape)
+        for name in ("camera_shape", "tactile_shape"):
+            shape = getattr(self, name)
+            _check(
+                len(shape) == 2 and all(isinstance(s, int) and s >= 32 for s in shape),
+                f"{name}={list(shape)} must be [H, W] with H, W >= 32",
+            )
+        for name in ("n_obs_steps", "tactile_obs_steps", "action_horizon", "obs_stride"):
+            _positive(name, getattr(self, name))
+        _one_of("action_mode", self.action_mode, ("relative", "absolute"))
+        _check(
+            not self.use_dynamic or self.tactile_obs_steps >= 2,
+            f"use_dynamic needs tactile_obs_steps >= 2 (got {self.tactile_obs_steps})",
+        )
+        _check(
+            0.0 < self.dynamic_threshold < 1.0,
+            f"dynamic_threshold={self.dynamic_threshold!r} must be in (0, 1) grey units",
+        )
+        downsamplings = len(self.unet.down_dims) - 1
+        _check(
+            self.action_horizon % (2**downsamplings) == 0,
+            f"action_horizon={self.action_horizon} must be divisible by 2**{downsamplings} "
+            f"(unet.down_dims has {len(self.unet.down_dims)} levels)",
+        )
+
+    @property
+    def uses_tactile_images(self) -> bool:
+        """Whether the policy reads the GelSight images (geometric or dynamic channel)."""
+        return self.fusion.type != "none" or self.use_dynamic
+
+    @property
+    def image_shapes(self) -> dict[str, tuple[int, int]]:
+        """(H, W) per image key the policy reads: what the dataset must resize to."""
+        shapes = {CAMERA: self.camera_shape}
+        if self.uses_tactile_images:
+            shapes[GEL_LEFT] = self.tactile_shape
+            shapes[GEL_RIGHT] = self.tactile_shape
+        return shapes
+
+
+# ----------------------------------------------------------------------------- data and training
+
+
+@dataclass
+class DataConfig:
+    """Where the demonstrations are and how they are windowed and augmented."""
+
+    store: str = ""  # path of the episode store (zarr); empty = given on the command line
+    val_ratio: float = 0.05  # fraction of episodes held out for validation
+    seed: int = 42  # seed of the train/validation split
+    num_workers: int = 0  # DataLoader worker processes
+    augment: bool = True  # random crop + colour jitter on the wrist camera (training only)
+    crop_ratio: float = 0.95  # random-crop side as a fraction of the image (training only)
+    color_jitter: bool = True  # brightness/contrast/saturation/hue jitter (training only)
+    cache_images: bool = False  # keep decoded, resized frames in memory
+
+    def __post_init__(self):
+        _check(0.0 <= self.val_ratio < 1.0, f"val_ratio={self.val_ratio!r} must be in [0, 1)")
+        _check(0.5 <= self.crop_ratio <= 1.0, f"crop_ratio={self.crop_ratio!r} must be in [0.5, 1]")
+        _check(self.num_workers >= 0, f"num_workers={self.num_workers!r} must be >= 0")
+
+
+@dataclass
+class TrainConfig:
+    """Optimisation as the paper states it (AdamW, cosine LR, EMA, bf16)."""
+
+    lr: float = 3e-4  # AdamW learning rate
+    vision_lr: float = 3e-5  # learning rate of pretrained encoders (fine-tuning)
+    betas: tuple[float, float] = (0.95, 0.999)  # AdamW betas
+    eps: float = 1e-8  # AdamW epsilon
+    weight_decay: float = 1e-6  # AdamW weight decay
+    batch_size: int = 64  # samples per optimiser step (over all devices)
+    epochs: int = 50  # passes over the training set
+    max_steps: int | None = None  # stop after this many steps (overrides epochs when set)
+    warmup_steps: int = 500  # linear warm-up before the cosine schedule
+    lr_schedule: str = "cosine"  # 'cosine' | 'constant'
+    grad_clip: float | None = None  # max gradient norm; null = no clipping
+    ema: bool = True  # keep an EMA of the weights for evaluation
+    ema_power: float = 0.75  # EMA warm-up power (Diffusion Policy's EMAModel)
+    ema_max_decay: float = 0.9999  # EMA decay ceiling
+    mixed_precision: str = "auto"  # 'auto' (bf16 where supported) | 'bf16' | 'no'
+    seed: int = 0  # seed of initialisation, sampling and augmentation
+    checkpoint_every: int = 10  # epochs between checkpoints
+    val_every: int = 1  # epochs between validation passes
+    log_backend: str = "tensorboard"  # 'tensorboard' | 'wandb'
+    checkpoint_every_steps: int = 0  # also save `latest` every this many steps (0: epoch ends only)
+    log_every_steps: int = 10  # steps between logged training losses
+
+    def __post_init__(self):
+        self.betas = tuple(self.betas)
+        for name in ("lr", "vision_lr", "eps", "batch_size", "epochs"):
+            _positive(name, getattr(self, name))
+        _check(
+            len(self.betas) == 2 and all(0.0 <= b < 1.0 for b in self.betas),
+            f"betas={list(self.betas)} must be two numbers in [0, 1)",
+        )
+        _check(self.weight_decay >= 0, f"weight_decay={self.weight_decay!r} must be >= 0")
+        _check(
+            self.max_steps is None or self.max_steps > 0,
+            f"max_steps={self.max_steps!r} must be > 0 or null",
+        )
+        _check(self.warmup_steps >= 0, f"warmup_steps={self.warmup_steps!r} must be >= 0")
+        _one_of("lr_schedule", self.lr_schedule, ("cosine", "constant"))
+        _check(
+            self.grad_clip is None or self.grad_clip > 0,
+            f"grad_clip={self.grad_clip!r} must be > 0 or null",
+        )
+        _check(0.0 < self.ema_max_decay < 1.0, f"ema_max_decay={self.ema_max_decay!r} not in (0,1)")
+        _positive("ema_power", self.ema_power)
+        _one_of("mixed_precision", self.mixed_precision, ("auto", "bf16", "no"))
+        _one_of("log_backend", self.log_backend, ("tensorboard", "wandb"))
+        _positive("checkpoint_every", self.checkpoint_every)
+        _positive("val_every", self.val_every)
+        _check(
+            self.checkpoint_every_steps >= 0,
+            f"checkpoint_every_steps={self.checkpoint_every_steps!r} must be >= 0",
+        )
+        _positive("log_every_steps", self.log_every_steps)
+
+
+@dataclass
+class ExperimentConfig:
+    """Everything one run needs: which preset it came from, the policy, the data and training."""
+
+    preset: str = "gelfusion"  # the variant name (informational once resolved)
+    size: str = "paper"  # 'paper' | 'small'
+    description: str = ""  # one line from the preset file
+    policy: PolicyConfig = field(default_factory=PolicyConfig)  # the network
+    data: DataConfig = field(default_factory=DataConfig)  # the demonstrations
+    train: TrainConfig = field(default_factory=TrainConfig)  # the optimisation
+
+    def __post_init__(self):
+        _one_of("size", self.size, SIZES)
+
+
+# ----------------------------------------------------------------------------- dict <-> dataclass
+
+
+def to_dict(config: Any) -> dict[str, Any]:
+    """Plain nested dict (lists for tuples) ready for YAML/JSON."""
+
+    def plain(v):
+        if isinstance(v, tuple | list):
+            return [plain(x) for x in v]
+        if isinstance(v, dict):
+            return {k: plain(x) for k, x in v.items()}
+        return v
+
+    return plain(dataclasses.asdict(config))
+
+
+def _coerce(value: Any, hint: Any, path: str) -> Any:
+    """Check/convert one YAML value against a field's type hint; ConfigError naming `path`."""
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        options = typing.get_args(hint)
+        if value is None and type(None) in options:
+            return None
+        errors = []
+        for option in options:
+            if option is type(None):
+                continue
+            try:
+                return _coerce(value, option, path)
+            except ConfigError as e:
+                errors.append(str(e))
+        raise ConfigError(errors[0] if errors else f"{path}={value!r}: bad value")
+    if dataclasses.is_dataclass(hint):
+        _check(isinstance(value, dict), f"{path}={value!r} must be a mapping of fields")
+        return _build(hint, value, path)
+    if origin is tuple:
+        args = typing.get_args(hint)
+        _check(isinstance(value, list | tuple), f"{path}={value!r} must be a list")
+        item = args[0]
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(v, item, f"{path}[{i}]") for i, v in enumerate(value))
+        _check(len(value) == len(args), f"{path}={value!r} must have {len(args)} entries")
+        return tuple(_coerce(v, a, f"{path}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
+    if hint is bool:
+        _check(isinstance(value, bool), f"{path}={value!r} must be true or false")
+        return value
+    if hint is int:
+        _check(
+            isinstance(value, int) and not isinstance(value, bool), f"{path}={value!r} must be int"
+        )
+        return value
+    if hint is float:
+        if isinstance(value, str):  # PyYAML reads 1e-4 (no dot) as a string
+            with contextlib.suppress(ValueError):
+                value = float(value)
+        _check(
+            isinstance(value, int | float) and not isinstance(value, bool),
+            f"{path}={value!r} must be a number",
+        )
+        return float(value)
+    if hint is str:
+        _check(isinstance(value, str), f"{path}={value!r} must be a string")
+        return value
+    raise ConfigError(f"{path}: unsupported field type {hint!r}")
+
+
+def _build(cls: type, values: dict[str, Any], path: str = "") -> Any:
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    kwargs = {}
+    for key, value in values.items():
+        where = f"{path}.{key}" if path else key
+        if key not in hints:
+            raise ConfigError(f"unknown field {where!r}; valid fields: {', '.join(names)}")
+        kwargs[key] = _coerce(value, hints[key], where)
+    try:
+        return cls(**kwargs)
+    except ConfigError as e:
+        raise ConfigError(f"{path or cls.__name__}: {e}") from None
+
+
+def from_dict(values: dict[str, Any]) -> ExperimentConfig:
+    """Build and validate an `ExperimentConfig` from a (possibly partial) nested dict."""
+    return _build(ExperimentConfig, values)
+
+
+def policy_config_from_dict(values: dict[str, Any]) -> PolicyConfig:
+    """Build and validate a `PolicyConfig` (used when loading a checkpoint)."""
+    return _build(PolicyConfig, values, "policy")
+
+
+# ----------------------------------------------------------------------------- presets
+
+
+def available_presets() -> list[str]:
+    """Variant names: every `presets/<name>.yaml` that is not a size base."""
+    return sorted(p.stem for p in PRESET_DIR.glob("*.yaml") if not p.stem.startswith("base_"))
+
+
+def _read_yaml(path: Path) -> dict[str, Any]:
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{path}: not valid YAML ({str(e).splitlines()[0]})") from None
+    _check(isinstance(data, dict), f"{path}: must be a mapping at the top level")
+    return data
+
+
+def _merge(base: dict, delta: dict) -> dict:
+    """Recursive dict merge: mappings merge, everything else (lists too) replaces."""
+    out = dict(base)
+    for key, value in delta.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def parse_override(text: str) -> dict[str, Any]:
+    """'policy.unet.down_dims=[64,128]' -> {'policy': {'unet': {'down_dims': [64, 128]}}}."""
+    _check("=" in text, f"override {text!r} must look like section.field=value")
+    dotted, raw = text.split("=", 1)
+    keys = [k.strip() for k in dotted.strip().split(".")]
+    _check(all(keys), f"override {text!r}: empty field name")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else ""
+    except yaml.YAMLError:
+        raise ConfigError(f"override {text!r}: value {raw!r} is not valid YAML") from None
+    nested: dict[str, Any] = value
+    for key in reversed(keys):
+        nested = {key: nested}
+    return nested
+
+
+def load_preset(
+    name: str = "gelfusion", size: str = "small", overrides: list[str] | None = None
+) -> ExperimentConfig:
+    """Resolve `base_<size>.yaml` + `<name>.yaml` + overrides into a validated config."""
+    presets = available_presets()
+    _check(name in presets, f"unknown preset {name!r}; available: {', '.join(presets)}")
+    _one_of("size", size, SIZES)
+    values = _merge(
+        _read_yaml(PRESET_DIR / f"base_{size}.yaml"), _read_yaml(PRESET_DIR / f"{name}.yaml")
+    )
+    values = _merge(values, {"preset": name, "size": size})
+    for text in overrides or []:
+        values = _merge(values, parse_override(text))
+    return from_dict(values)
+
+
+def save_config(config: ExperimentConfig, path: str | Path) -> None:
+    """Write the resolved config as YAML (.yaml/.yml) or JSON (anything else)."""
+    import json
+
+    path = Path(path)
+    data = to_dict(config)
+    if path.suffix in (".yaml", ".yml"):
+        path.write_text(yaml.safe_dump(data, sort_keys=False))
+    else:
+        path.write_text(json.dumps(data, indent=2))
+
+
+def load_config(path: str | Path) -> ExperimentConfig:
+    """Read a config saved by `save_config` (YAML or JSON)."""
+    path = Path(path)
+    _check(path.is_file(), f"{path}: config file not found")
+    return from_dict(_read_yaml(path))  # JSON is valid YAML

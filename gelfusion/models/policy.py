@@ -1,0 +1,315 @@
+"""GelFusionPolicy: observations -> condition (Fig. 3) -> DDIM denoising of a 16-step action chunk.
+
+Condition = concat(F_fusion, F_dyn, proprioception): F_v from the wrist ViT (CLS per frame),
+F_T^l / F_T^r from the GelSight encoders, fused by the configured fusion; F_dyn from
+`gelfusion.tactile.dynamic_features`. Pre/post-processing (UMI-relative poses, 6D rotations,
+normalisation) happens inside, so `predict_action` takes and returns real units, LeRobot style.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+from einops import rearrange
+from torch import nn
+
+from gelfusion import geometry
+from gelfusion.config import PolicyConfig, policy_config_from_dict, to_dict
+from gelfusion.errors import CheckpointError, ObservationError
+from gelfusion.models.fusion import build_fusion
+from gelfusion.models.normalizer import Normalizer
+from gelfusion.models.tactile_encoder import TactileEncoder
+from gelfusion.models.unet import ConditionalUnet1D
+from gelfusion.models.vision_encoder import VisionEncoder
+from gelfusion.schema import (
+    ACTION,
+    ACTION_DIM,
+    CAMERA,
+    EEF_POS,
+    EEF_ROT,
+    GEL_LEFT,
+    GEL_RIGHT,
+    GRIPPER,
+)
+from gelfusion.tactile import dynamic_features
+
+WEIGHTS_FILE = "model.safetensors"
+CONFIG_FILE = "config.json"
+ROT6D = slice(3, 9)  # the 6D rotation inside a 10D pose: normalised as identity
+
+
+def make_scheduler(config: PolicyConfig):
+    """The diffusers noise scheduler the config names (UMI's DDIM settings by default)."""
+    from diffusers import DDIMScheduler, DDPMScheduler
+
+    d = config.diffusion
+    common = dict(
+        num_train_timesteps=d.num_train_timesteps,
+        beta_schedule=d.beta_schedule,
+        clip_sample=d.clip_sample,
+        prediction_type=d.prediction_type,
+    )
+    if d.scheduler == "ddim":
+        return DDIMScheduler(**common, set_alpha_to_one=True, steps_offset=0)
+    return DDPMScheduler(**common, variance_type="fixed_small")
+
+
+class GelFusionPolicy(nn.Module):
+    """The visuotactile diffusion policy; every paper variant is a `PolicyConfig`, not a subclass."""
+
+    def __init__(self, config: PolicyConfig, load_pretrained: bool = True):
+        super().__init__()
+        self.config = config
+        c = config
+        self.vision = VisionEncoder(c.vision, c.camera_shape, load_pretrained)
+        feature_dim = self.vision.frame_dim * c.n_obs_steps  # dim(F_v)
+        self.feature_dim = feature_dim
+        self.fusion = build_fusion(c.fusion.type, feature_dim, c.fusion.num_heads, c.fusion.dropout)
+        if self.fusion is not None:
+
+            def tactile():
+                return TactileEncoder(
+                    c.tactile, c.tactile_shape, c.tactile_obs_steps, feature_dim, load_pretrained
+                )
+
+            self.tactile_left, self.tactile_right = tactile(), tactile()
+        fused_dim = self.fusion.out_dim if self.fusion is not None else feature_dim
+        self.dynamic_dim = 2 * 2 * (c.tactile_obs_steps - 1) if c.use_dynamic else 0
+        self.proprio_dim = c.n_obs_steps * ACTION_DIM  # pose 10D per observed step
+        self.cond_dim = fused_dim + self.dynamic_dim + self.proprio_dim
+        u = c.unet
+        self.unet = ConditionalUnet1D(
+            ACTION_DIM, self.cond_dim, u.down_dims, u.kernel_size, u.n_groups, u.step_embed_dim
+        )
+        self.normalizer = Normalizer({"proprio": ACTION_DIM, ACTION: ACTION_DIM})
+        self.scheduler = make_scheduler(c)
+        self.last_attention_weights: torch.Tensor | None = None
+        self.frame_cache = None  # set by gelfusion.models.fast.enable_fast_inference
+
+    # ------------------------------------------------------------------ observation handling
+
+    def expected_shapes(self) -> dict[str, tuple[int, ...]]:
+        """Per-key shape of one observation, without the batch axis."""
+        c = self.config
+        shapes = {CAMERA: (c.n_obs_steps, 3, *c.camera_shape)}
+        if c.uses_tactile_images:
+            for key in (GEL_LEFT, GEL_RIGHT):
+                shapes[key] = (c.tactile_obs_steps, 3, *c.tactile_shape)
+        shapes.update({EEF_POS: (c.n_obs_steps, 3), EEF_ROT: (c.n_obs_steps, 3)})
+        shapes[GRIPPER] = (c.n_obs_steps, 1)
+        return shapes
+
+    def validate_obs(self, obs: dict[str, torch.Tensor]) -> None:
+        """ObservationError naming the first missing/misshapen key (extra keys are ignored)."""
+        batch = None
+        for key, shape in self.expected_shapes().items():
+            if key not in obs:
+                raise ObservationError(
+                    f"observation lacks {key!r} (expected (B, {', '.join(map(str, shape))}))"
+                )
+            got = tuple(obs[key].shape)
+            if got[1:] != shape or (batch is not None and got[0] != batch):
+                expected = ", ".join(map(str, ((batch or "B"), *shape)))
+                raise ObservationError(
+                    f"observation {key!r}: expected shape ({expected}), got {got}"
+                )
+            if not torch.is_floating_point(obs[key]):
+                raise ObservationError(f"observation {key!r}: expected float, got {obs[key].dtype}")
+            batch = got[0]
+
+    def _poses(self, obs) -> tuple[torch.Tensor, torch.Tensor]:
+        """-> (proprio (B, T_o, 10) in model space, reference pose (B, 4, 4) = last observed)."""
+        T = geometry.pose_to_matrix(obs[EEF_POS].float(), obs[EEF_ROT].float())  # (B, T_o, 4, 4)
+        reference = T[:, -1]
+        if self.config.action_mode == "relative":
+            T = geometry.relative_transform(T, reference[:, None])
+        return geometry.matrix_to_pose10(T, obs[GRIPPER].float()), reference
+
+    def _actions_to_model(self, action: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
+        """Absolute (B, H, 10) -> model space (relative to `reference` in 'relative' mode)."""
+        if self.config.action_mode == "absolute":
+            return action
+        T, gripper = geometry.pose10_to_matrix(action)
+        return geometry.matrix_to_pose10(
+            geometry.relative_transform(T, reference[:, None]), gripper
+        )
+
+    def _actions_from_model(self, action: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
+        """Inverse of `_actions_to_model`; the 6D rotation is re-orthonormalised either way."""
+        T, gripper = geometry.pose10_to_matrix(action)
+        if self.config.action_mode == "relative":
+            T = geometry.absolute_transform(T, reference[:, None])
+        return geometry.matrix_to_pose10(T, gripper)
+
+    def encode_frames(self, key: str, images: torch.Tensor) -> torch.Tensor:
+        """(B, T, 3, H, W) -> (B, T, frame_dim) per-frame features of one image stream."""
+        encoder = {CAMERA: self.vision}.get(key) or (
+            self.tactile_left if key == GEL_LEFT else self.tactile_right
+        )
+        if self.frame_cache is not None and not self.training:
+            return self.frame_cache.encode(key, images, encoder.encode_frames)
+        b = images.shape[0]
+        feats = encoder.encode_frames(rearrange(images, "b t c h w -> (b t) c h w"))
+        return rearrange(feats, "(b t) d -> b t d", b=b)
+
+    def encode_observation(self, obs) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """-> (global condition (B, cond_dim), reference pose (B, 4, 4), weights (B, 3) or None)."""
+        visual = rearrange(self.encode_frames(CAMERA, obs[CAMERA]), "b t d -> b (t d)")  # F_v
+        weights = None
+        parts = [visual]
+        if self.fusion is not None:
+            tactile = [
+                self.tactile_left.project_frames(self.encode_frames(GEL_LEFT, obs[GEL_LEFT])),
+                self.tactile_right.project_frames(self.encode_frames(GEL_RIGHT, obs[GEL_RIGHT])),
+            ]
+            fused, weights = self.fusion(visual, tactile)  # F_fusion
+            parts = [fused]
+        if self.config.use_dynamic:
+            threshold = self.config.dynamic_threshold
+            for key in (GEL_LEFT, GEL_RIGHT):
+                parts.append(dynamic_features(obs[key], threshold).flatten(1))  # (B, 2 (T_t-1))
+        proprio, reference = self._poses(obs)
+        parts.append(self.normalizer.normalize("proprio", proprio).flatten(1))
+        return torch.cat([p.float() for p in parts], dim=-1), reference, weights
+
+    # ------------------------------------------------------------------ training
+
+    @torch.no_grad()
+    def fit_normalizer(self, lowdim_batch: dict) -> None:
+        """Fit the ranges on {'obs': {pos, rot, gripper: (N, T_o, d)}, 'action': (N, H, 10)}."""
+        obs = {k: torch.as_tensor(v).float() for k, v in lowdim_batch["obs"].items()}
+        action = torch.as_tensor(lowdim_batch[ACTION]).float()
+        proprio, reference = self._poses(obs)
+        self.normalizer.fit("proprio", proprio, identity=ROT6D)
+        self.normalizer.fit(ACTION, self._actions_to_model(action, reference), identity=ROT6D)
+        self.normalizer.mark_fitted()
+
+    def compute_loss(self, batch: dict) -> tuple[torch.Tensor, dict]:
+        """Diffusion loss: MSE between the UNet's prediction and the noise (or clean sample)."""
+        self.normalizer.check_fitted()
+        obs = batch["obs"]
+        cond, reference, weights = self.encode_observation(obs)
+        target = self.normalizer.normalize(ACTION, self._actions_to_model(batch[ACTION], reference))
+        noise = torch.randn_like(target)
+        steps = self.config.diffusion.num_train_timesteps
+        t = torch.randint(0, steps, (target.shape[0],), device=target.device)
+        noisy = self.scheduler.add_noise(target, noise, t)
+        pred = self.unet(noisy, t, cond)
+        goal = noise if self.config.diffusion.prediction_type == "epsilon" else target
+        loss = F.mse_loss(pred.float(), goal)
+        info = {"loss": loss.detach()}
+        if weights is not None:
+            info["attention_weights"] = weights.detach().mean(0)  # [W_V, W_T^l, W_T^r]
+        return loss, info
+
+    def parameter_groups(self, lr: float, vision_lr: float, weight_decay: float) -> list[dict]:
+        """AdamW groups: pretrained ViT encoders at `vision_lr`, everything else at `lr`."""
+        pretrained = []
+        if self.config.vision.pretrained:
+            pretrained.append(self.vision)
+        tactile_vit = self.fusion is not None and self.config.tactile.backbone == "vit"
+        if tactile_vit and self.config.tactile.vit.pretrained:
+            pretrained += [self.tactile_left.frames, self.tactile_right.frames]
+        slow = {id(p) for m in pretrained for p in m.parameters()}
+        groups = [
+            {"name": "pretrained_encoders", "params": [], "lr": vision_lr},
+            {"name": "policy", "params": [], "lr": lr},
+        ]
+        for p in self.parameters():
+            if p.requires_grad:
+                groups[0 if id(p) in slow else 1]["params"].append(p)
+        for g in groups:
+            g["weight_decay"] = weight_decay
+        return [g for g in groups if g["params"]]
+
+    # ------------------------------------------------------------------ inference
+
+    def reset(self) -> None:
+        """Forget per-episode state (frame-feature cache, last attention weights)."""
+        self.last_attention_weights = None
+        if self.frame_cache is not None:
+            self.frame_cache.clear()
+
+    def make_generator(self, seed: int | None, device: torch.device) -> torch.Generator | None:
+        if seed is None:
+            return None
+        return torch.Generator(device=device).manual_seed(seed)
+
+    def denoise(self, cond: torch.Tensor, generator=None, num_inference_steps=None):
+        """Run the reverse diffusion from Gaussian noise: (B, cond_dim) -> (B, H, 10) normalised."""
+        c = self.config
+        shape = (cond.shape[0], c.action_horizon, ACTION_DIM)
+        sample = torch.randn(shape, generator=generator, device=cond.device, dtype=torch.float32)
+        if c.diffusion.scheduler == "ddim":
+            self.scheduler.set_timesteps(num_inference_steps or c.diffusion.num_inference_steps)
+        else:
+            self.scheduler.set_timesteps(c.diffusion.num_train_timesteps)
+        unet = self.unet
+        for t in self.scheduler.timesteps:
+            eps = unet(sample.to(cond.dtype), t.to(cond.device), cond).float()
+            sample = self.scheduler.step(eps, t, sample, generator=generator).prev_sample
+        return sample
+
+    @torch.no_grad()
+    def predict_action(
+        self,
+        obs: dict[str, torch.Tensor],
+        generator: torch.Generator | None = None,
+        seed: int | None = None,
+        num_inference_steps: int | None = None,
+    ) -> torch.Tensor:
+        """Batched observations (B, T, ...) -> (B, 16, 10) absolute actions in real units.
+
+        The same `seed` (or an equally seeded `generator`) gives the same actions.
+        """
+        self.normalizer.check_fitted()
+        self.validate_obs(obs)
+        device = next(self.parameters()).device
+        obs = {k: v.to(device) for k, v in obs.items()}
+        if generator is None:
+            generator = self.make_generator(seed, device)
+        cond, reference, weights = self.encode_observation(obs)
+        self.last_attention_weights = weights
+        sample = self.denoise(cond, generator, num_inference_steps)
+        action = self.normalizer.unnormalize(ACTION, sample)
+        return self._actions_from_model(action, reference)
+
+    # ------------------------------------------------------------------ checkpoints
+
+    def save_pretrained(self, directory: str | Path, experiment_config=None) -> Path:
+        """Write model.safetensors (weights + normaliser) and config.json (resolved config)."""
+        from safetensors.torch import save_model
+
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        save_model(self, str(directory / WEIGHTS_FILE))
+        data = to_dict(experiment_config) if experiment_config is not None else {}
+        data["policy"] = to_dict(self.config)
+        (directory / CONFIG_FILE).write_text(json.dumps(data, indent=2))
+        return directory
+
+    @classmethod
+    def from_pretrained(cls, directory: str | Path, device: str = "cpu") -> GelFusionPolicy:
+        """Rebuild from `save_pretrained` output (no pretrained-weight download)."""
+        from safetensors.torch import load_model
+
+        directory = Path(directory)
+        for name in (CONFIG_FILE, WEIGHTS_FILE):
+            if not (directory / name).is_file():
+                raise CheckpointError(f"{directory}: missing {name}")
+        try:
+            data = json.loads((directory / CONFIG_FILE).read_text())
+        except json.JSONDecodeError as e:
+            raise CheckpointError(f"{directory / CONFIG_FILE}: not JSON ({e})") from None
+        if "policy" not in data:
+            raise CheckpointError(f"{directory / CONFIG_FILE}: has no 'policy' section")
+        policy = cls(policy_config_from_dict(data["policy"]), load_pretrained=False)
+        try:
+            load_model(policy, str(directory / WEIGHTS_FILE), strict=True, device=device)
+        except Exception as e:
+            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            raise CheckpointError(f"{directory / WEIGHTS_FILE}: {first[:300]}") from None
+        return policy.to(device).eval()

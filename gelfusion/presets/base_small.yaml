@@ -1,0 +1,45 @@
+# The paper's structure at CPU size: same encoders, fusion and UNet layout, narrower and on smaller
+# images (96 px wrist, 64 px GelSight), random init. Merged under every variant for `--size small`.
+policy:
+  camera_shape: [96, 96]
+  tactile_shape: [64, 64]
+  n_obs_steps: 2
+  tactile_obs_steps: 2
+  action_horizon: 16
+  action_mode: relative
+  vision:
+    model_name: vit_base_patch16_clip_224.openai  # the CLIP ViT block layout, shrunk
+    pretrained: false
+    patch_size: 16
+    embed_dim: 128
+    depth: 4
+    num_heads: 4
+  tactile:
+    backbone: resnet18
+    resnet_width: 16
+    pool_head_dim: 32
+    vit:
+      model_name: vit_base_patch16_clip_224.openai
+      pretrained: false
+      patch_size: 8
+      embed_dim: 128
+      depth: 4
+      num_heads: 4
+  fusion:
+    type: cross_attention
+  use_dynamic: true
+  unet:
+    down_dims: [64, 128, 256]
+    kernel_size: 5
+    n_groups: 8
+    step_embed_dim: 64
+  diffusion:
+    scheduler: ddim
+    num_train_timesteps: 50
+    num_inference_steps: 16
+train:
+  lr: 3.0e-4
+  vision_lr: 3.0e-5
+  batch_size: 64
+  epochs: 50
+  mixed_precision: auto

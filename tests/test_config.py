@@ -1,0 +1,110 @@
+"""Presets load by name, overrides reach any field, mistakes are one-line ConfigErrors."""
+
+import json
+
+import pytest
+
+from gelfusion.config import (
+    SIZES,
+    ExperimentConfig,
+    available_presets,
+    from_dict,
+    load_config,
+    load_preset,
+    save_config,
+    to_dict,
+)
+from gelfusion.errors import ConfigError
+
+PAPER_VARIANTS = {
+    "gelfusion",
+    "vision_only",
+    "no_dynamic",
+    "concat_fusion",
+    "self_attention",
+    "long_horizon_3",
+    "long_horizon_4",
+    "tactile_resnet34",
+    "tactile_vit",
+}
+
+
+def test_every_paper_variant_is_a_preset():
+    assert set(available_presets()) == PAPER_VARIANTS
+
+
+@pytest.mark.parametrize("size", SIZES)
+@pytest.mark.parametrize("name", sorted(PAPER_VARIANTS))
+def test_every_preset_resolves_at_both_sizes(name, size):
+    config = load_preset(name, size)
+    assert (config.preset, config.size) == (name, size)
+    assert config.description
+
+
+def test_variants_differ_only_in_what_the_paper_changes():
+    full = to_dict(load_preset("gelfusion", "small").policy)
+    long4 = to_dict(load_preset("long_horizon_4", "small").policy)
+    changed = {k for k in full if full[k] != long4[k]}
+    assert changed == {"tactile_obs_steps", "use_dynamic"}
+
+
+def test_paper_size_matches_the_paper():
+    p = load_preset("gelfusion", "paper").policy
+    assert p.camera_shape == (224, 224) and p.tactile_shape == (224, 224)
+    assert p.vision.model_name == "vit_base_patch16_clip_224.openai" and p.vision.pretrained
+    assert p.unet.down_dims == (256, 512, 1024) and p.unet.kernel_size == 5
+    assert (p.diffusion.num_train_timesteps, p.diffusion.num_inference_steps) == (50, 16)
+    t = load_preset("gelfusion", "paper").train
+    assert (t.lr, t.vision_lr, t.betas, t.weight_decay) == (3e-4, 3e-5, (0.95, 0.999), 1e-6)
+
+
+def test_override_reaches_nested_fields_with_yaml_values():
+    config = load_preset(
+        "gelfusion",
+        "small",
+        ["policy.unet.down_dims=[32,64,128]", "train.lr=1e-4", "train.grad_clip=null"],
+    )
+    assert config.policy.unet.down_dims == (32, 64, 128)
+    assert config.train.lr == 1e-4 and config.train.grad_clip is None
+
+
+def test_unknown_field_error_names_it_and_lists_valid_fields():
+    with pytest.raises(ConfigError, match=r"policy\.unet\.down_dimz.*valid fields: down_dims") as e:
+        load_preset("gelfusion", "small", ["policy.unet.down_dimz=[1]"])
+    assert "\n" not in str(e.value)
+
+
+def test_bad_value_error_shows_field_and_value():
+    with pytest.raises(ConfigError, match=r"type='gated'.*cross_attention"):
+        load_preset("gelfusion", "small", ["policy.fusion.type=gated"])
+    with pytest.raises(ConfigError, match=r"train\.lr='fast' must be a number"):
+        load_preset("gelfusion", "small", ["train.lr=fast"])
+
+
+def test_inconsistent_values_are_rejected():
+    with pytest.raises(ConfigError, match="use_dynamic needs tactile_obs_steps >= 2"):
+        load_preset("gelfusion", "small", ["policy.tactile_obs_steps=1"])
+    with pytest.raises(ConfigError, match="action_horizon=10 must be divisible"):
+        load_preset("gelfusion", "small", ["policy.action_horizon=10"])
+
+
+def test_unknown_preset_lists_available_names():
+    with pytest.raises(ConfigError, match="unknown preset 'gelfusoin'; available: concat_fusion"):
+        load_preset("gelfusoin", "small")
+
+
+def test_malformed_override_is_a_config_error():
+    with pytest.raises(ConfigError, match="section.field=value"):
+        load_preset("gelfusion", "small", ["train.lr"])
+
+
+@pytest.mark.parametrize("suffix", [".yaml", ".json"])
+def test_resolved_config_round_trips_through_a_file(tmp_path, suffix):
+    config = load_preset("tactile_vit", "small", ["train.max_steps=10"])
+    save_config(config, tmp_path / f"run{suffix}")
+    assert load_config(tmp_path / f"run{suffix}") == config
+    assert from_dict(json.loads(json.dumps(to_dict(config)))) == config
+
+
+def test_defaults_alone_are_a_valid_config():
+    assert from_dict({}) == ExperimentConfig()

@@ -1,0 +1,172 @@
+"""GelFusionPolicy behaviour: every preset trains and predicts, the API contract, checkpoints."""
+
+import pytest
+import torch
+from conftest import TINY, make_policy, synthetic_batch
+
+from gelfusion.config import available_presets
+from gelfusion.errors import CheckpointError, ObservationError
+from gelfusion.models.policy import GelFusionPolicy
+from gelfusion.schema import CAMERA, EEF_POS, GEL_LEFT, GEL_RIGHT
+
+
+@pytest.mark.parametrize("preset", available_presets())
+def test_every_small_preset_computes_a_loss_and_predicts_actions(preset):
+    policy = make_policy(preset, "small")
+    batch = synthetic_batch(policy.config, 1)
+    policy.train()
+    loss, info = policy.compute_loss(batch)
+    loss.backward()
+    assert torch.isfinite(loss) and loss.item() > 0
+    assert all(p.grad is not None for p in policy.unet.parameters())
+    policy.eval()
+    action = policy.predict_action(batch["obs"], seed=0, num_inference_steps=1)
+    assert action.shape == (1, 16, 10) and torch.isfinite(action).all()
+
+
+def test_predicted_rotations_are_valid_6d_rows():
+    policy = make_policy("gelfusion", "small", TINY)
+    action = policy.predict_action(synthetic_batch(policy.config, 3)["obs"], seed=1)
+    rows = action[..., 3:9].reshape(3, 16, 2, 3)
+    torch.testing.assert_close(rows.norm(dim=-1), torch.ones(3, 16, 2))
+    torch.testing.assert_close((rows[..., 0, :] * rows[..., 1, :]).sum(-1), torch.zeros(3, 16))
+
+
+def test_last_attention_weights_are_exposed_after_predict():
+    policy = make_policy("gelfusion", "small", TINY)
+    assert policy.last_attention_weights is None
+    policy.predict_action(synthetic_batch(policy.config, 2)["obs"], seed=0, num_inference_steps=1)
+    w = policy.last_attention_weights
+    assert w.shape == (2, 3) and (w >= 0).all()
+    torch.testing.assert_close(w.sum(-1), torch.ones(2))
+    policy.reset()
+    assert policy.last_attention_weights is None
+
+
+def test_vision_only_has_no_tactile_parameters_and_ignores_tactile_input():
+    policy = make_policy("vision_only", "small", TINY)
+    assert not any("tactile" in name for name, _ in policy.named_parameters())
+    obs = synthetic_batch(policy.config, 2)["obs"]
+    a = policy.predict_action(obs, seed=3, num_inference_steps=2)
+    noisy = {
+        **obs,
+        GEL_LEFT: torch.rand_like(obs[GEL_LEFT]),
+        GEL_RIGHT: torch.rand_like(obs[GEL_RIGHT]),
+    }
+    assert torch.equal(a, policy.predict_action(noisy, seed=3, num_inference_steps=2))
+    no_gel = {k: v for k, v in obs.items() if k not in (GEL_LEFT, GEL_RIGHT)}
+    assert torch.equal(a, policy.predict_action(no_gel, seed=3, num_inference_steps=2))
+
+
+def test_same_seed_same_actions_different_seed_different_actions():
+    policy = make_policy("gelfusion", "small", TINY)
+    obs = synthetic_batch(policy.config, 2)["obs"]
+    a = policy.predict_action(obs, seed=7, num_inference_steps=4)
+    assert torch.equal(a, policy.predict_action(obs, seed=7, num_inference_steps=4))
+    assert not torch.allclose(a, policy.predict_action(obs, seed=8, num_inference_steps=4))
+
+
+def test_ddpm_scheduler_is_selectable_and_seeded():
+    policy = make_policy("gelfusion", "small", [*TINY, "policy.diffusion.scheduler=ddpm"])
+    obs = synthetic_batch(policy.config, 1)["obs"]
+    assert torch.equal(policy.predict_action(obs, seed=2), policy.predict_action(obs, seed=2))
+
+
+def test_save_then_load_gives_identical_predictions(tmp_path):
+    policy = make_policy("gelfusion", "small", TINY)
+    obs = synthetic_batch(policy.config, 2)["obs"]
+    policy.save_pretrained(tmp_path / "ckpt")
+    loaded = GelFusionPolicy.from_pretrained(tmp_path / "ckpt")
+    assert loaded.config == policy.config
+    assert torch.equal(
+        policy.predict_action(obs, seed=5, num_inference_steps=3),
+        loaded.predict_action(obs, seed=5, num_inference_steps=3),
+    )
+
+
+def test_loading_a_checkpoint_of_another_architecture_fails_clearly(tmp_path):
+    make_policy("gelfusion", "small", TINY).save_pretrained(tmp_path / "a")
+    other = make_policy("vision_only", "small", TINY)
+    other.save_pretrained(tmp_path / "b")
+    (tmp_path / "b" / "config.json").write_text((tmp_path / "a" / "config.json").read_text())
+    with pytest.raises(CheckpointError, match="model.safetensors"):
+        GelFusionPolicy.from_pretrained(tmp_path / "b")
+    with pytest.raises(CheckpointError, match="missing config.json"):
+        GelFusionPolicy.from_pretrained(tmp_path / "nowhere")
+
+
+def test_bad_observation_shape_names_the_key_and_both_shapes():
+    policy = make_policy("gelfusion", "small", TINY)
+    obs = synthetic_batch(policy.config, 2)["obs"]
+    bad = {**obs, CAMERA: torch.rand(2, 2, 3, 64, 64)}
+    with pytest.raises(
+        ObservationError,
+        match=r"'camera0_rgb': expected shape \(B, 2, 3, 32, 32\), got \(2, 2, 3, 64, 64\)",
+    ):
+        policy.predict_action(bad)
+
+
+def test_missing_observation_key_is_named():
+    policy = make_policy("gelfusion", "small", TINY)
+    obs = synthetic_batch(policy.config, 2)["obs"]
+    del obs[EEF_POS]
+    with pytest.raises(ObservationError, match="lacks 'robot0_eef_pos'"):
+        policy.predict_action(obs)
+
+
+def test_unfitted_normaliser_is_refused():
+    from gelfusion.config import load_preset
+
+    policy = GelFusionPolicy(load_preset("gelfusion", "small", TINY).policy, load_pretrained=False)
+    with pytest.raises(CheckpointError, match="never fitted"):
+        policy.compute_loss(synthetic_batch(policy.config, 2))
+
+
+@pytest.mark.parametrize("mode", ["relative", "absolute"])
+def test_action_representation_round_trips_to_real_units(mode):
+    policy = make_policy("gelfusion", "small", [*TINY, f"policy.action_mode={mode}"])
+    batch = synthetic_batch(policy.config, 4)
+    _, reference = policy._poses(batch["obs"])
+    model_space = policy.normalizer.normalize(
+        "action", policy._actions_to_model(batch["action"], reference)
+    )
+    back = policy._actions_from_model(
+        policy.normalizer.unnormalize("action", model_space), reference
+    )
+    torch.testing.assert_close(back, batch["action"], atol=1e-5, rtol=0)
+
+
+def test_normaliser_maps_fitted_range_to_unit_interval_and_survives_constant_dims():
+    policy = make_policy("gelfusion", "small", TINY)
+    batch = synthetic_batch(policy.config, 16)
+    batch["action"][..., 9] = 0.05  # a gripper that never moves
+    policy.fit_normalizer(
+        {
+            "obs": {
+                k: batch["obs"][k]
+                for k in ("robot0_eef_pos", "robot0_eef_rot_axis_angle", "robot0_gripper_width")
+            },
+            "action": batch["action"],
+        }
+    )
+    _, reference = policy._poses(batch["obs"])
+    normed = policy.normalizer.normalize(
+        "action", policy._actions_to_model(batch["action"], reference)
+    )
+    assert torch.isfinite(normed).all()
+    torch.testing.assert_close(normed[..., :3].amin((0, 1)), -torch.ones(3))
+    torch.testing.assert_close(normed[..., :3].amax((0, 1)), torch.ones(3))
+    assert torch.equal(normed[..., 9], torch.zeros_like(normed[..., 9]))
+
+
+def test_parameter_groups_put_pretrained_vit_at_the_vision_lr():
+    policy = make_policy(
+        "gelfusion",
+        "small",
+        [*TINY, "policy.vision.pretrained=true", "policy.vision.weights=unused"],
+    )
+    groups = {g["name"]: g for g in policy.parameter_groups(3e-4, 3e-5, 1e-6)}
+    assert groups["pretrained_encoders"]["lr"] == 3e-5 and groups["policy"]["lr"] == 3e-4
+    n_vision = sum(p.numel() for p in policy.vision.parameters())
+    assert sum(p.numel() for p in groups["pretrained_encoders"]["params"]) == n_vision
+    assert sum(len(g["params"]) for g in groups.values()) == len(list(policy.parameters()))
