@@ -217,9 +217,10 @@ def main() -> int:
     )
     print()
     print(
-        "| preset | params | batch | precision | step | median s/step | samples/s | peak memory |"
+        "| preset | params | batch | precision | step | wall s/step | samples/s (wall) "
+        "| CPU core-s/step | peak memory |"
     )
-    print("|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(
             f"| gelfusion/{r['size']} | {r['params_m']:.1f} M | {r['batch']} | "

@@ -40,12 +40,16 @@ class EMA:
         """Blend the live weights in (call once per optimizer step); returns the decay used."""
         decay = ema_decay(self.step, self.power, self.max_decay)
         live = dict(model.named_parameters())
+        averaged, targets = [], []
         for name, ema_param in self.model.named_parameters():
-            param = live[name]
-            if param.requires_grad and ema_param.is_floating_point():
-                ema_param.lerp_(param.detach(), 1.0 - decay)  # ema = decay*ema + (1-decay)*param
+            param = live[name].detach()
+            if live[name].requires_grad and ema_param.is_floating_point():
+                averaged.append(ema_param)
+                targets.append(param)
             else:
-                ema_param.copy_(param.detach())
+                ema_param.copy_(param)
+        if averaged:  # ema = decay * ema + (1 - decay) * param, one fused call over all tensors
+            torch._foreach_lerp_(averaged, targets, 1.0 - decay)
         live_buffers = dict(model.named_buffers())
         for name, ema_buffer in self.model.named_buffers():
             ema_buffer.copy_(live_buffers[name])
