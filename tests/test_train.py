@@ -154,6 +154,16 @@ def test_resume_with_a_different_config_is_refused(store, trained_run, capsys):
     assert err.startswith("ConfigError:") and "train.lr" in err
 
 
+def test_resuming_a_finished_run_changes_no_weight(store, trained_run):
+    before = final_state(trained_run)
+    args = train_args(
+        store, trained_run, "--epochs", "2", "--resume", overrides=["train.log_every_steps=3"]
+    )
+    assert cli_main(args) == 0  # logging cadence may change on resume; the numbers may not
+    after = final_state(trained_run)
+    assert all(torch.equal(before["policy"][k], after["policy"][k]) for k in before["policy"])
+
+
 # ----------------------------------------------------------------------------- EMA
 def test_ema_decay_follows_diffusion_policy_schedule():
     assert ema_decay(0) == 0.0

@@ -72,11 +72,21 @@ def check_batch_size(batch_size: int, num_processes: int) -> None:
 
 
 # ----------------------------------------------------------------------------- configs
+# Fields a resumed run may change: they touch neither the numbers nor the data order.
+RESUME_MAY_CHANGE = {"data.num_workers", "train.log_backend", "train.log_every_steps"}
+
+
 def first_difference(a: Any, b: Any, path: str = "") -> tuple[str, Any, Any] | None:
-    """The first dotted key where two nested dicts differ, with both values (None if equal)."""
+    """The first dotted key where two nested dicts differ (RESUME_MAY_CHANGE aside), with both
+    values; None if equal."""
     if isinstance(a, dict) and isinstance(b, dict):
         for key in list(a) + [k for k in b if k not in a]:
-            found = first_difference(a.get(key), b.get(key), f"{path}.{key}" if path else key)
+            where = f"{path}.{key}" if path else key
+            found = (
+                None
+                if where in RESUME_MAY_CHANGE
+                else first_difference(a.get(key), b.get(key), where)
+            )
             if found:
                 return found
         return None
