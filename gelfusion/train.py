@@ -110,7 +110,7 @@ class Trainer:
         self.steps_per_epoch = len(self._train_batches())
         self.total_steps = t.max_steps or t.epochs * self.steps_per_epoch
         self.epochs = math.ceil(self.total_steps / self.steps_per_epoch)
-        if t.warmup_steps >= self.total_steps:
+        if t.warmup_steps >= self.total_steps and acc.is_main_process:
             log.warning(
                 "train.warmup_steps=%d >= the run's %d steps: lr never reaches train.lr",
                 t.warmup_steps,
@@ -283,6 +283,8 @@ class Trainer:
         else:  # purge_step hides events a killed run wrote after its last checkpoint
             self.acc.init_trackers("tb", init_kwargs={"tensorboard": {"purge_step": self.step}})
         acc, c = self.acc, self.cfg
+        if not acc.is_main_process:
+            return
         val = len(self.val_ds) if self.val_ds is not None else 0
         log.info(
             f"{c.preset}/{c.size} on {acc.num_processes} x {acc.device.type}, "
@@ -290,6 +292,8 @@ class Trainer:
             f"{self.steps_per_epoch}), batch {c.train.batch_size}, {len(self.train_ds)} train / "
             f"{val} val windows"
         )
+        if c.train.log_backend == "tensorboard":
+            log.info(f"run directory {self.run_dir}; tensorboard --logdir {self.run_dir / 'tb'}")
 
     def _progress_bar(self):
         from tqdm.auto import tqdm

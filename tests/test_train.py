@@ -143,6 +143,12 @@ def test_existing_run_dir_is_refused_without_resume_or_overwrite(store, trained_
     assert err.startswith("ConfigError:") and "--resume" in err and len(err.splitlines()) == 1
 
 
+def test_overwrite_refuses_a_directory_that_is_not_a_run(store, tmp_path, capsys):
+    (tmp_path / "notes.txt").write_text("precious")
+    _one_line_error(capsys, train_args(store, tmp_path, "--overwrite"), "ConfigError", "refusing")
+    assert (tmp_path / "notes.txt").read_text() == "precious"
+
+
 def test_resume_with_a_different_config_is_refused(store, trained_run, capsys):
     assert (
         cli_main(
