@@ -146,9 +146,8 @@ class Trainer:
                 if self.step % t.log_every_steps == 0 or self.step == self.total_steps:
                     train_log = self._log_train(meter, bar)
                 bar.update(1)
-                every = t.checkpoint_every_steps
-                if every and self.step % every == 0 and self.batch_in_epoch < self.steps_per_epoch:
-                    self._save(links=("latest",))  # (epoch ends are saved below)
+                if self._periodic_checkpoint_due():
+                    self._save(links=("latest",))
                 if self.step >= self.total_steps:
                     break
             if self.batch_in_epoch == self.steps_per_epoch:  # a whole epoch is done
@@ -180,6 +179,12 @@ class Trainer:
         if self.ema is not None:
             self.ema.update(self.policy)
         return loss, info
+
+    def _periodic_checkpoint_due(self) -> bool:
+        """Every `checkpoint_every_steps` steps, except where `_end_of_epoch` saves anyway."""
+        every = self.cfg.train.checkpoint_every_steps
+        boundary = self.batch_in_epoch == self.steps_per_epoch or self.step >= self.total_steps
+        return bool(every) and self.step % every == 0 and not boundary
 
     def _end_of_epoch(self, finished: bool) -> float | None:
         """Validate (EMA) every `val_every` epochs; save `latest` every `checkpoint_every` epochs,
