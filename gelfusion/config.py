@@ -225,7 +225,9 @@ class DataConfig:
     augment: bool = True  # random crop + colour jitter on the wrist camera (training only)
     crop_ratio: float = 0.95  # random-crop side as a fraction of the image (training only)
     color_jitter: bool = True  # brightness/contrast/saturation/hue jitter (training only)
-    cache_images: bool = False  # keep decoded, resized frames in memory
+    cache_images: bool = (
+        True  # keep decoded, resized frames in memory (up to 8 GB; else per sample)
+    )
 
     def __post_init__(self):
         _check(0.0 <= self.val_ratio < 1.0, f"val_ratio={self.val_ratio!r} must be in [0, 1)")
@@ -367,6 +369,8 @@ def _coerce(value: Any, hint: Any, path: str) -> Any:
         )
         return float(value)
     if hint is str:
+        if value is False and path.endswith("mixed_precision"):
+            value = "no"  # YAML 1.1 reads accelerate's spelling `no` as false
         _check(isinstance(value, str), f"{path}={value!r} must be a string")
         return value
     raise ConfigError(f"{path}: unsupported field type {hint!r}")
@@ -406,8 +410,16 @@ def available_presets() -> list[str]:
 
 
 def _read_yaml(path: Path) -> dict[str, Any]:
+    """Read YAML, or JSON for .json files (YAML 1.1 would read `3e-05` back as a string)."""
+    import json
+
     try:
-        data = yaml.safe_load(path.read_text()) or {}
+        if path.suffix == ".json":
+            data = json.loads(path.read_text())
+        else:
+            data = yaml.safe_load(path.read_text()) or {}
+    except json.JSONDecodeError as e:
+        raise ConfigError(f"{path}: not valid JSON ({e})") from None
     except yaml.YAMLError as e:
         raise ConfigError(f"{path}: not valid YAML ({str(e).splitlines()[0]})") from None
     _check(isinstance(data, dict), f"{path}: must be a mapping at the top level")
