@@ -87,7 +87,11 @@ class GelFusionPolicy(nn.Module):
         self.normalizer = Normalizer({"proprio": ACTION_DIM, ACTION: ACTION_DIM})
         self.scheduler = make_scheduler(c)
         self.last_attention_weights: torch.Tensor | None = None
-        self.frame_cache = None  # set by gelfusion.models.fast.enable_fast_inference
+        # Set by `optimize_for_inference` (gelfusion.models.fast): frame cache, compiled UNet.
+        self.frame_cache = None
+        self.film_cache = None
+        self.unet_forward = None
+        self.inference_precision = "fp32"
 
     # ------------------------------------------------------------------ observation handling
 
@@ -149,6 +153,7 @@ class GelFusionPolicy(nn.Module):
         encoder = {CAMERA: self.vision}.get(key) or (
             self.tactile_left if key == GEL_LEFT else self.tactile_right
         )
+        images = images.to(next(encoder.parameters()).dtype)  # bf16 after optimize_for_inference
         if self.frame_cache is not None and not self.training:
             return self.frame_cache.encode(key, images, encoder.encode_frames)
         b = images.shape[0]
@@ -165,7 +170,11 @@ class GelFusionPolicy(nn.Module):
                 self.tactile_left.project_frames(self.encode_frames(GEL_LEFT, obs[GEL_LEFT])),
                 self.tactile_right.project_frames(self.encode_frames(GEL_RIGHT, obs[GEL_RIGHT])),
             ]
-            fused, weights = self.fusion(visual, tactile)  # F_fusion
+            # After optimize_for_inference the encoders and the fusion may differ in precision.
+            params = list(self.fusion.parameters())
+            dtype = params[0].dtype if params else visual.dtype
+            tactile = [f.to(dtype) for f in tactile]
+            fused, weights = self.fusion(visual.to(dtype), tactile)  # F_fusion
             parts = [fused]
         if self.config.use_dynamic:
             threshold = self.config.dynamic_threshold
@@ -233,6 +242,14 @@ class GelFusionPolicy(nn.Module):
         if self.frame_cache is not None:
             self.frame_cache.clear()
 
+    def optimize_for_inference(
+        self, precision: str = "auto", cache_frames: bool = True, compile: bool = False
+    ) -> GelFusionPolicy:
+        """In place: frame-feature cache, bf16/fp16 weights, optional compiled UNet (see fast.py)."""
+        from gelfusion.models.fast import optimize_for_inference
+
+        return optimize_for_inference(self, precision, cache_frames, compile)
+
     def make_generator(self, seed: int | None, device: torch.device) -> torch.Generator | None:
         if seed is None:
             return None
@@ -247,10 +264,16 @@ class GelFusionPolicy(nn.Module):
             self.scheduler.set_timesteps(num_inference_steps or c.diffusion.num_inference_steps)
         else:
             self.scheduler.set_timesteps(c.diffusion.num_train_timesteps)
-        unet = self.unet
+        dtype = next(self.unet.parameters()).dtype
+        cond = cond.to(dtype)
+        if self.film_cache is not None:  # optimised: FiLM condition part computed once per call
+            parts = self.film_cache.condition_parts(cond)
         for t in self.scheduler.timesteps:
-            eps = unet(sample.to(cond.dtype), t.to(cond.device), cond).float()
-            sample = self.scheduler.step(eps, t, sample, generator=generator).prev_sample
+            if self.film_cache is not None:
+                eps = self.unet_forward(sample.to(dtype), self.film_cache.films(t, parts))
+            else:
+                eps = self.unet(sample.to(dtype), t.to(cond.device), cond)
+            sample = self.scheduler.step(eps.float(), t, sample, generator=generator).prev_sample
         return sample
 
     @torch.no_grad()
@@ -272,7 +295,7 @@ class GelFusionPolicy(nn.Module):
         if generator is None:
             generator = self.make_generator(seed, device)
         cond, reference, weights = self.encode_observation(obs)
-        self.last_attention_weights = weights
+        self.last_attention_weights = weights.float() if weights is not None else None
         sample = self.denoise(cond, generator, num_inference_steps)
         action = self.normalizer.unnormalize(ACTION, sample)
         return self._actions_from_model(action, reference)

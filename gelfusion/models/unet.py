@@ -49,9 +49,9 @@ class ConditionalResidualBlock1D(nn.Module):
         self.film = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, 2 * out_ch))
         self.residual = nn.Conv1d(in_ch, out_ch, 1) if in_ch != out_ch else nn.Identity()
 
-    def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
-        # x (B, C_in, T), cond (B, cond_dim)
-        scale, bias = rearrange(self.film(cond), "b (two c) -> two b c 1", two=2)
+    def forward(self, x: torch.Tensor, film: torch.Tensor) -> torch.Tensor:
+        # x (B, C_in, T), film (B, 2 C_out) = self.film(cond)
+        scale, bias = rearrange(film, "b (two c) -> two b c 1", two=2)
         h = self.block1(x) * scale + bias
         return self.block2(h) + self.residual(x)
 
@@ -69,8 +69,8 @@ class ConditionalUnet1D(nn.Module):
         step_embed_dim: int = 128,
     ):
         super().__init__()
+        self.step_embedding = SinusoidalStepEmbedding(step_embed_dim)
         self.step_encoder = nn.Sequential(
-            SinusoidalStepEmbedding(step_embed_dim),
             nn.Linear(step_embed_dim, 4 * step_embed_dim),
             nn.Mish(),
             nn.Linear(4 * step_embed_dim, step_embed_dim),
@@ -99,19 +99,34 @@ class ConditionalUnet1D(nn.Module):
             nn.Conv1d(down_dims[0], action_dim, 1),
         )
 
+    def residual_blocks(self) -> list[ConditionalResidualBlock1D]:
+        """Every FiLM-conditioned block, in the order `forward_film` consumes their FiLM vectors."""
+        blocks = [b for level in self.down for b in level[:2]] + list(self.mid)
+        return blocks + [b for level in self.up for b in level[:2]]
+
+    def step_features(self, timestep: torch.Tensor, batch: int, dtype: torch.dtype) -> torch.Tensor:
+        """Diffusion step -> (B, step_embed_dim) embedding."""
+        timestep = torch.as_tensor(timestep, device=self.final[1].weight.device).expand(batch)
+        return self.step_encoder(self.step_embedding(timestep).to(dtype))
+
     def forward(self, sample: torch.Tensor, timestep: torch.Tensor, global_cond: torch.Tensor):
         # sample (B, T, action_dim); timestep (B,) or scalar; global_cond (B, global_cond_dim)
+        step = self.step_features(timestep, sample.shape[0], sample.dtype)
+        cond = torch.cat([step, global_cond.to(sample.dtype)], dim=-1)  # (B, cond_dim)
+        return self.forward_film(sample, [block.film(cond) for block in self.residual_blocks()])
+
+    def forward_film(self, sample: torch.Tensor, films: list[torch.Tensor]) -> torch.Tensor:
+        """The U path given each residual block's FiLM vector (B, 2 C) (see `residual_blocks`)."""
         x = rearrange(sample, "b t a -> b a t")
-        timestep = torch.as_tensor(timestep, device=x.device).expand(x.shape[0])
-        cond = torch.cat([self.step_encoder(timestep), global_cond], dim=-1)
+        films = iter(films)
         skips = []
         for block1, block2, downsample in self.down:
-            x = block2(block1(x, cond), cond)
+            x = block2(block1(x, next(films)), next(films))
             skips.append(x)
             x = downsample(x)
         for block in self.mid:
-            x = block(x, cond)
+            x = block(x, next(films))
         for block1, block2, upsample in self.up:  # the top level's skip stays unused, as in DP
             x = torch.cat([x, skips.pop()], dim=1)
-            x = upsample(block2(block1(x, cond), cond))
+            x = upsample(block2(block1(x, next(films)), next(films)))
         return rearrange(self.final(x), "b a t -> b t a")

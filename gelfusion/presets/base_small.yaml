@@ -10,10 +10,10 @@ policy:
   vision:
     model_name: vit_base_patch16_clip_224.openai  # the CLIP ViT block layout, shrunk
     pretrained: false
-    patch_size: 16
+    patch_size: 16   # 6 x 6 tokens + CLS at 96 px
     embed_dim: 128
     depth: 4
-    num_heads: 4
+    num_heads: 2     # head size 64 as in CLIP (bf16 attention with 32-wide heads ran 1.5x slower)
   tactile:
     backbone: resnet18
     resnet_width: 16
@@ -24,7 +24,7 @@ policy:
       patch_size: 8
       embed_dim: 128
       depth: 4
-      num_heads: 4
+      num_heads: 2
   fusion:
     type: cross_attention
   use_dynamic: true
