@@ -170,3 +170,23 @@ def test_parameter_groups_put_pretrained_vit_at_the_vision_lr():
     n_vision = sum(p.numel() for p in policy.vision.parameters())
     assert sum(p.numel() for p in groups["pretrained_encoders"]["params"]) == n_vision
     assert sum(len(g["params"]) for g in groups.values()) == len(list(policy.parameters()))
+
+
+def test_poses_and_dynamic_features_stay_fp32_under_bf16_autocast():
+    policy = make_policy("gelfusion", "small", TINY)
+    obs = synthetic_batch(policy.config, 2)["obs"]
+    tail = policy.dynamic_dim + policy.proprio_dim
+    expected, _, _ = policy.encode_observation(obs)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        got, _, _ = policy.encode_observation(obs)
+    assert torch.equal(got[:, -tail:], expected[:, -tail:])
+
+
+def test_predict_action_accepts_numpy_observations():
+    policy = make_policy("gelfusion", "small", TINY)
+    obs = synthetic_batch(policy.config, 1)["obs"]
+    as_numpy = {k: v.numpy() for k, v in obs.items()}
+    assert torch.equal(
+        policy.predict_action(obs, seed=0, num_inference_steps=1),
+        policy.predict_action(as_numpy, seed=0, num_inference_steps=1),
+    )

@@ -12,7 +12,8 @@ import argparse
 import json
 
 PATHS = ("reference", "reference-ddpm100", "cache-fp32", "optimised", "optimised-8steps",
-         "optimised-4steps", "optimised-compiled")  # fmt: skip
+         "optimised-4steps", "optimised-compiled", "optimised-compiled-8steps",
+         "optimised-compiled-4steps")  # fmt: skip
 DEFAULT_PATHS = ("reference", "cache-fp32", "optimised", "optimised-8steps", "optimised-4steps")
 
 
@@ -144,7 +145,7 @@ def time_path(policy, device, calls: int, warmup: int, steps: int | None) -> dic
 
 
 def make_path(name: str, preset: str, size: str, device):
-    """(policy, DDIM steps or None) for one benchmark path."""
+    """(policy, DDIM steps or None) for one benchmark path (names: see PATHS)."""
     if name == "reference-ddpm100":
         return build_policy(preset, size, device, ddpm100=True), None
     policy = build_policy(preset, size, device)
@@ -152,8 +153,8 @@ def make_path(name: str, preset: str, size: str, device):
         return policy, None
     if name == "cache-fp32":
         return policy.optimize_for_inference("fp32", cache_frames=True), None
-    policy.optimize_for_inference("auto", cache_frames=True, compile=name.endswith("compiled"))
-    steps = {"optimised-8steps": 8, "optimised-4steps": 4}.get(name)
+    policy.optimize_for_inference("auto", cache_frames=True, compile="-compiled" in name)
+    steps = int(name.rsplit("-", 1)[1][: -len("steps")]) if name.endswith("steps") else None
     return policy, steps
 
 

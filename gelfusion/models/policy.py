@@ -41,6 +41,11 @@ CONFIG_FILE = "config.json"
 ROT6D = slice(3, 9)  # the 6D rotation inside a 10D pose: normalised as identity
 
 
+def full_precision(device: torch.device):
+    """A region where autocast is off (geometry, thresholds, normalisation stay fp32)."""
+    return torch.autocast(device.type, enabled=False)
+
+
 def make_scheduler(config: PolicyConfig):
     """The diffusers noise scheduler the config names (UMI's DDIM settings by default)."""
     from diffusers import DDIMScheduler, DDPMScheduler
@@ -150,9 +155,10 @@ class GelFusionPolicy(nn.Module):
 
     def encode_frames(self, key: str, images: torch.Tensor) -> torch.Tensor:
         """(B, T, 3, H, W) -> (B, T, frame_dim) per-frame features of one image stream."""
-        encoder = {CAMERA: self.vision}.get(key) or (
-            self.tactile_left if key == GEL_LEFT else self.tactile_right
-        )
+        if key == CAMERA:
+            encoder = self.vision
+        else:
+            encoder = self.tactile_left if key == GEL_LEFT else self.tactile_right
         images = images.to(next(encoder.parameters()).dtype)  # bf16 after optimize_for_inference
         if self.frame_cache is not None and not self.training:
             return self.frame_cache.encode(key, images, encoder.encode_frames)
@@ -176,12 +182,14 @@ class GelFusionPolicy(nn.Module):
             tactile = [f.to(dtype) for f in tactile]
             fused, weights = self.fusion(visual.to(dtype), tactile)  # F_fusion
             parts = [fused]
-        if self.config.use_dynamic:
-            threshold = self.config.dynamic_threshold
-            for key in (GEL_LEFT, GEL_RIGHT):
-                parts.append(dynamic_features(obs[key], threshold).flatten(1))  # (B, 2 (T_t-1))
-        proprio, reference = self._poses(obs)
-        parts.append(self.normalizer.normalize("proprio", proprio).flatten(1))
+        # Thresholds and poses in fp32 even under bf16 autocast (bf16 keeps ~3 digits: mm errors).
+        with full_precision(visual.device):
+            if self.config.use_dynamic:
+                threshold = self.config.dynamic_threshold
+                for key in (GEL_LEFT, GEL_RIGHT):
+                    parts.append(dynamic_features(obs[key].float(), threshold).flatten(1))
+            proprio, reference = self._poses(obs)
+            parts.append(self.normalizer.normalize("proprio", proprio).flatten(1))
         return torch.cat([p.float() for p in parts], dim=-1), reference, weights
 
     # ------------------------------------------------------------------ training
@@ -201,7 +209,9 @@ class GelFusionPolicy(nn.Module):
         self.normalizer.check_fitted()
         obs = batch["obs"]
         cond, reference, weights = self.encode_observation(obs)
-        target = self.normalizer.normalize(ACTION, self._actions_to_model(batch[ACTION], reference))
+        with full_precision(cond.device):
+            action = self._actions_to_model(batch[ACTION].float(), reference)
+            target = self.normalizer.normalize(ACTION, action)
         noise = torch.randn_like(target)
         steps = self.config.diffusion.num_train_timesteps
         t = torch.randint(0, steps, (target.shape[0],), device=target.device)
@@ -289,9 +299,10 @@ class GelFusionPolicy(nn.Module):
         The same `seed` (or an equally seeded `generator`) gives the same actions.
         """
         self.normalizer.check_fitted()
-        self.validate_obs(obs)
         device = next(self.parameters()).device
-        obs = {k: v.to(device) for k, v in obs.items()}
+        keys = self.expected_shapes()
+        obs = {k: torch.as_tensor(v).to(device) for k, v in obs.items() if k in keys}
+        self.validate_obs(obs)
         if generator is None:
             generator = self.make_generator(seed, device)
         cond, reference, weights = self.encode_observation(obs)
