@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 
 PATHS = ("reference", "reference-ddpm100", "cache-fp32", "optimised", "optimised-8steps",
          "optimised-4steps", "optimised-compiled", "optimised-compiled-8steps",
@@ -191,18 +192,22 @@ def benchmark(presets, sizes, paths, device_name="cpu", calls=50, warmup=5) -> l
                     }
                 )
                 del policy
+                r = rows[-1]
+                print(
+                    f"{preset} {size} {name}: {r['median_ms']:.1f} ms", file=sys.stderr, flush=True
+                )
     return rows
 
 
 def print_table(rows: list[dict]) -> None:
     print(f"machine: {rows[0]['machine']}" if rows else "no rows")
-    header = f"{'preset':<12}{'size':<7}{'path':<20}{'dev':<5}{'steps':>6}"
+    header = f"{'preset':<12}{'size':<7}{'path':<27}{'dev':<5}{'steps':>6}"
     header += f"{'median ms':>11}{'p95 ms':>9}{'Hz':>8}{'peak MB':>9}{'speedup':>9}  precision"
     print(header)
     for r in rows:
         speed = f"{r['speedup']:.2f}x" if r["speedup"] else "-"
         print(
-            f"{r['preset']:<12}{r['size']:<7}{r['path']:<20}{r['device']:<5}"
+            f"{r['preset']:<12}{r['size']:<7}{r['path']:<27}{r['device']:<5}"
             f"{r['denoising_steps']:>6}{r['median_ms']:>11.1f}{r['p95_ms']:>9.1f}{r['hz']:>8.1f}"
             f"{r['peak_mem_mb']:>9.0f}{speed:>9}  {r['precision']}"
         )
