@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import statistics
 import tempfile
 import time
@@ -96,12 +95,10 @@ def main() -> None:
             cpu_ms = cpu_ms_per_sample(ds)
             rows.append((name, len(ds), statistics.median(rates), min(rates), max(rates), cpu_ms))
 
+    from gelfusion.machine import describe
+
     frames = sum(len(e) for e in [train.current, val.current])
-    print(
-        f"machine: {platform.node()} {platform.machine()} {os.cpu_count()} cores, "
-        f"{platform.python_version()}, torch {torch.__version__}, load avg "
-        f"{', '.join(f'{x:.1f}' for x in os.getloadavg())}"
-    )
+    print(f"machine: {describe()}, load avg {', '.join(f'{x:.1f}' for x in os.getloadavg())}")
     print(
         f"store: {args.episodes} episodes, {frames} frames, wrist {args.stored_camera} px, "
         f"tactile {args.stored_tactile} px stored; written in {t_write:.1f} s; "

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import statistics
 import time
 
@@ -92,9 +91,11 @@ def main() -> None:
     import cv2
     import mujoco
 
+    from gelfusion.machine import cpu_name
+
     cv2.setNumThreads(args.threads)
     print(
-        f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores visible, "
+        f"machine: {cpu_name()}, {os.cpu_count()} cores visible, "
         f"threads={args.threads}, mujoco {mujoco.__version__}, MUJOCO_GL={os.environ.get('MUJOCO_GL', '(auto)')}"
     )
     print("note: timings on a shared machine are noisy; medians of the repeats are shown.\n")

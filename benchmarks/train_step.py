@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import resource
 import statistics
 import subprocess
@@ -134,25 +133,9 @@ def child(size: str, precision: str, mode: str, batch: int, steps: int, warmup: 
     }
 
 
-def machine(threads: int) -> str:
-    import torch
-
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    gpu = torch.cuda.get_device_name() if torch.cuda.is_available() else "no GPU"
-    return (
-        f"{cpu}, {os.cpu_count()} cores, torch {torch.__version__} ({threads} "
-        f"thread(s) per run), {gpu}, python {platform.python_version()}"
-    )
-
-
 def main() -> int:
+    from gelfusion.machine import describe
+
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -210,7 +193,7 @@ def main() -> int:
                     f"  done {size:5s} {precision:4s} {mode:9s} {r['samples_per_s']:8.1f} samples/s",
                     file=sys.stderr,
                 )
-    print(f"machine: {machine(args.threads)}")
+    print(f"machine: {describe(args.threads)} per run")
     print(
         f"load average before/after: {load_before[0]:.1f} / {os.getloadavg()[0]:.1f} "
         f"(shared machine: medians of {args.steps} steps after {args.warmup} warm-up)"

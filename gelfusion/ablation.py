@@ -8,13 +8,13 @@ from its `latest` checkpoint, and a variant with a `results.json` is not run aga
 from __future__ import annotations
 
 import json
-import platform
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 from gelfusion.evaluate import aggregate, evaluate, wilson_interval, write_json_atomic
+from gelfusion.machine import describe
 
 PAPER_VARIANTS = (
     "gelfusion",
@@ -30,23 +30,6 @@ EXTRA_VARIANTS = {"insertion": ("tactile_resnet34", "tactile_vit")}
 def default_variants(task: str) -> tuple[str, ...]:
     """The paper's six (Fig. 5c/6c/7c), plus the tactile backbones for insertion (Fig. 6d)."""
     return PAPER_VARIANTS + EXTRA_VARIANTS.get(task, ())
-
-
-def machine_description() -> str:
-    import os
-
-    import torch
-
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    dev = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "no GPU"
-    return f"{cpu}, {os.cpu_count()} cores, {dev}, torch {torch.__version__}, Python {platform.python_version()}"
 
 
 def git_revision() -> str:
@@ -287,7 +270,7 @@ def ablate(
             "size": size,
             "command": command or f"gelfusion ablate --task {task} --size {size}",
             "git revision": git_revision(),
-            "machine": machine_description(),
+            "machine": describe(),
             "demonstrations": demos,
             "seeds per variant": seeds,
             "wall time of this invocation (min)": f"{(time.time() - t_start) / 60:.1f}",
