@@ -13,7 +13,9 @@ from gelfusion import schema, tactile
 from gelfusion.commands.sim_sensor import make_press_rig, press_sequence
 from gelfusion.sim.gelsight import GelSightModel
 
-REAL = Path("/work/shared/fixtures/gelsight-real")
+REAL = (
+    Path(__file__).parent / "fixtures" / "gelsight-real"
+)  # a copy of shared/fixtures (MIT, Taxim)
 
 
 @pytest.fixture(scope="module")

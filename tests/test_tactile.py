@@ -12,7 +12,9 @@ import torch
 
 from gelfusion import tactile
 
-REAL = Path("/work/shared/fixtures/gelsight-real")
+REAL = (
+    Path(__file__).parent / "fixtures" / "gelsight-real"
+)  # a copy of shared/fixtures (MIT, Taxim)
 pytestmark = pytest.mark.skipif(
     not (REAL / "presses.json").exists(), reason="real GelSight fixture missing"
 )
