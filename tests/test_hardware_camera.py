@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 
+import cv2
 import numpy as np
 import pytest
 
@@ -14,8 +15,6 @@ from gelfusion.hardware.camera import (
     find_device_by_name,
     resolve_device,
 )
-
-cv2 = pytest.importorskip("cv2")
 
 
 def make_video(path, n=24, fps=30.0, size=(48, 64)):

@@ -7,6 +7,7 @@ import sys
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 import yaml
@@ -15,7 +16,6 @@ from gelfusion import cli, schema
 from gelfusion.data.episodes import EpisodeStore
 from gelfusion.hardware.robot import RobotState, register_robot
 
-cv2 = pytest.importorskip("cv2")
 sys.path.insert(0, str(Path(__file__).parent))
 from test_hardware_gelsight import make_gel_video  # noqa: E402
 
@@ -139,7 +139,6 @@ def test_unknown_robot_type_names_how_to_add_an_adapter(tmp_path, capsys):
 def test_deploy_runs_a_saved_policy_on_the_sim_rig_and_reports_timing(
     tmp_path, tiny_policy, capsys
 ):
-    pytest.importorskip("mujoco")
     tiny_policy.save_pretrained(tmp_path / "policy")
     out = tmp_path / "deploy.json"
     rc = cli.main(

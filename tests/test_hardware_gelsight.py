@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
 from gelfusion.errors import ConfigError
 from gelfusion.hardware.camera import ThreadedCapture
 from gelfusion.hardware.gelsight import GelSight, GelSightConfig
-
-cv2 = pytest.importorskip("cv2")
 
 
 def make_gel_video(path, n=40, fps=60.0):

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
+import mujoco  # noqa: F401  (a core dependency: never skipped)
 import numpy as np
-import pytest
 
 from gelfusion import schema
 from gelfusion.geometry import axis_angle_to_rot6d
@@ -11,8 +11,6 @@ from gelfusion.hardware.rig import Rig, load_rig
 from gelfusion.hardware.runner import Runner
 from gelfusion.hardware.safety import SafeRobot
 from gelfusion.hardware.sync import PoseBuffer, Synchronizer
-
-pytest.importorskip("mujoco")
 
 
 class SlideRight:

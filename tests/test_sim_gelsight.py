@@ -91,7 +91,6 @@ def test_dynamic_feature_spikes_at_contact_and_release_and_rests_during_hold(rig
     assert mean[: away - 1].max() < 1e-4 and mean[-steps[4] + 1 :].max() < 1e-4
 
 
-@pytest.mark.skipif(not (REAL / "presses.json").exists(), reason="real GelSight fixture missing")
 def test_sim_ball_press_resembles_the_real_one():
     """Same 4 mm ball at the real press's depth: similar blob size and residual level."""
     meta = json.loads((REAL / "presses.json").read_text())
@@ -164,7 +163,7 @@ def _ball_cap(size: int, pad_m: float, depth: float, radius: float = 0.002) -> n
 
 
 def test_taxim_optics_render_the_real_background_and_a_real_like_press():
-    pytest.importorskip("taxim")
+    pytest.importorskip("taxim")  # the optional `taxim` extra; the default optics are tested above
     if not (REAL / "background.png").exists():
         pytest.skip("real GelSight fixture missing")
     from gelfusion.sim.gelsight import GelSightConfig

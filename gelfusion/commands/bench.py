@@ -37,19 +37,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def machine(device) -> str:
-    import platform
-
     import torch
+
+    from gelfusion.machine import cpu_name
 
     if device.type == "cuda":
         return f"{torch.cuda.get_device_name(device)}, torch {torch.__version__}"
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
-    return f"{cpu}, {torch.get_num_threads()} threads, torch {torch.__version__}"
+    return f"{cpu_name()}, {torch.get_num_threads()} threads, torch {torch.__version__}"
 
 
 def observation_stream(config, device, seed: int = 0):
