@@ -190,3 +190,17 @@ def test_predict_action_accepts_numpy_observations():
         policy.predict_action(obs, seed=0, num_inference_steps=1),
         policy.predict_action(as_numpy, seed=0, num_inference_steps=1),
     )
+
+
+def test_constant_action_dimension_is_reproduced_whatever_the_network_outputs():
+    """A gripper that never moves in the data must not come out metres off (clip keeps it)."""
+    policy = make_policy("gelfusion", "small", TINY)
+    batch = synthetic_batch(policy.config, 16)
+    batch["action"][..., 9] = 0.018
+    lowdim = ("robot0_eef_pos", "robot0_eef_rot_axis_angle", "robot0_gripper_width")
+    policy.fit_normalizer({"obs": {k: batch["obs"][k] for k in lowdim}, "action": batch["action"]})
+    with torch.no_grad():
+        for p in policy.unet.parameters():  # an untrained, wildly wrong denoiser
+            p.add_(torch.randn_like(p))
+        actions = policy.predict_action(batch["obs"], seed=0)
+    assert (actions[..., 9] - 0.018).abs().max() <= 1.0001e-4

@@ -27,15 +27,34 @@ class Normalizer(nn.Module):
         return getattr(self, f"{key}__scale"), getattr(self, f"{key}__offset")
 
     @torch.no_grad()
-    def fit(self, key: str, data: torch.Tensor, identity: slice | None = None, eps: float = 1e-4):
-        """Fit `key` on data (..., d): min/max per dimension -> [-1, 1]; `identity` dims untouched."""
+    def fit(
+        self,
+        key: str,
+        data: torch.Tensor,
+        identity: slice | None = None,
+        eps: float = 1e-4,
+        constant_span: float | None = None,
+    ):
+        """Fit `key` on data (..., d): min/max per dimension -> [-1, 1]; `identity` dims untouched.
+
+        A dimension whose span is under `eps` (a gripper that never moves) cannot be divided by
+        its span. By default it is only shifted to 0 (scale 1), which is right for inputs. For
+        outputs pass `constant_span`: [c - span/2, c + span/2] then maps to [-1, 1], so the
+        sampler's clip to [-1, 1] keeps the value within span/2 of the constant. Otherwise any
+        error of the denoised sample would come out in real units (metres of gripper width).
+        """
         scale, offset = self._params(key)
         flat = data.reshape(-1, data.shape[-1]).double()
         lo, hi = flat.min(0).values, flat.max(0).values
         span = hi - lo
         constant = span < eps
-        new_scale = torch.where(constant, torch.ones_like(span), 2.0 / span.clamp_min(eps))
-        new_offset = torch.where(constant, -lo, -1.0 - lo * new_scale)
+        if constant_span is None:
+            const_scale, const_offset = torch.ones_like(span), -lo
+        else:
+            const_scale = torch.full_like(span, 2.0 / constant_span)
+            const_offset = -(lo + hi) / 2 * const_scale
+        new_scale = torch.where(constant, const_scale, 2.0 / span.clamp_min(eps))
+        new_offset = torch.where(constant, const_offset, -1.0 - lo * new_scale)
         if identity is not None:
             new_scale[identity] = 1.0
             new_offset[identity] = 0.0

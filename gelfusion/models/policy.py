@@ -62,6 +62,9 @@ def make_scheduler(config: PolicyConfig):
     return DDPMScheduler(**common, variance_type="fixed_small")
 
 
+CONSTANT_ACTION_SPAN = 2e-4  # m: the range a never-varying action dimension is mapped onto
+
+
 class GelFusionPolicy(nn.Module):
     """The visuotactile diffusion policy; every paper variant is a `PolicyConfig`, not a subclass."""
 
@@ -201,7 +204,13 @@ class GelFusionPolicy(nn.Module):
         action = torch.as_tensor(lowdim_batch[ACTION]).float()
         proprio, reference = self._poses(obs)
         self.normalizer.fit("proprio", proprio, identity=ROT6D)
-        self.normalizer.fit(ACTION, self._actions_to_model(action, reference), identity=ROT6D)
+        # A constant action dimension (the wiping eraser's grip) stays within 0.1 mm of its value.
+        self.normalizer.fit(
+            ACTION,
+            self._actions_to_model(action, reference),
+            identity=ROT6D,
+            constant_span=CONSTANT_ACTION_SPAN,
+        )
         self.normalizer.mark_fitted()
 
     def compute_loss(self, batch: dict) -> tuple[torch.Tensor, dict]:
