@@ -164,8 +164,6 @@ def _ball_cap(size: int, pad_m: float, depth: float, radius: float = 0.002) -> n
 
 def test_taxim_optics_render_the_real_background_and_a_real_like_press():
     pytest.importorskip("taxim")  # the optional `taxim` extra; the default optics are tested above
-    if not (REAL / "background.png").exists():
-        pytest.skip("real GelSight fixture missing")
     from gelfusion.sim.gelsight import GelSightConfig
 
     model = GelSightModel(224, 224, 0.024, GelSightConfig(optics="taxim"))

@@ -15,9 +15,6 @@ from gelfusion import tactile
 REAL = (
     Path(__file__).parent / "fixtures" / "gelsight-real"
 )  # a copy of shared/fixtures (MIT, Taxim)
-pytestmark = pytest.mark.skipif(
-    not (REAL / "presses.json").exists(), reason="real GelSight fixture missing"
-)
 
 
 def _rgb(name: str) -> np.ndarray:

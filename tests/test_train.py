@@ -322,6 +322,6 @@ def test_wandb_requested_but_not_installed_is_one_line(store, tmp_path, capsys):
     import importlib.util
 
     if importlib.util.find_spec("wandb") is not None:
-        pytest.skip("wandb is installed here")
+        pytest.skip("wandb is installed here")  # this test is about its absence (the default)
     args = train_args(store, tmp_path / "run", overrides=["train.log_backend=wandb"])
     _one_line_error(capsys, args, "ConfigError", "wandb")
