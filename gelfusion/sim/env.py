@@ -117,9 +117,22 @@ class GelSightGripperEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
     task_name = "base"
+    default_max_steps = 300  # a task's episode limit when no config is given
 
-    def __init__(self, config: SimConfig | None = None, render_mode: str | None = None):
-        self.config = config or SimConfig()
+    def __init__(
+        self,
+        config: SimConfig | None = None,
+        render_mode: str | None = None,
+        size: str = "small",
+        render: bool = True,
+        max_episode_steps: int | None = None,
+    ):
+        """`config` wins; without it the preset `size` (wrist and pad image sizes) is used."""
+        if config is None:
+            config = SimConfig.for_size(
+                size, render=render, max_episode_steps=max_episode_steps or self.default_max_steps
+            )
+        self.config = config
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": self.config.control_hz}
         xml = self.compose_xml()

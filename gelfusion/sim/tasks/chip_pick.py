@@ -26,7 +26,7 @@ import numpy as np
 
 from gelfusion import tactile
 from gelfusion.errors import SimError
-from gelfusion.sim.env import DOWN, GelSightGripperEnv, SimConfig
+from gelfusion.sim.env import DOWN, GelSightGripperEnv
 
 # --- chip population (metres, N/m) ---
 LENGTH_RANGE = (0.046, 0.062)  # apex-to-apex along the grasp axis (world y)
@@ -303,20 +303,12 @@ class ChipPickEnv(GelSightGripperEnv):
     """Fragile chip picking on the GelSight gripper; `reset(options={"scenario": sc})` plays `sc`."""
 
     task_name = "chip_pick"
+    default_max_steps = MAX_STEPS
 
-    def __init__(
-        self,
-        config: SimConfig | None = None,
-        render_mode: str | None = None,
-        size: str = "small",
-        render: bool = True,
-        max_episode_steps: int = MAX_STEPS,
-        demo_force_proxy: float | None = None,
-    ):
-        if config is None:
-            config = SimConfig.for_size(size, render=render, max_episode_steps=max_episode_steps)
-        gel_width = config.gel_size[1]
-        if demo_force_proxy is None and config.render and gel_width not in DEMO_FORCE_PROXY:
+    def __init__(self, demo_force_proxy: float | None = None, **kwargs):
+        super().__init__(**kwargs)
+        gel_width = self.config.gel_size[1]
+        if demo_force_proxy is None and self.config.render and gel_width not in DEMO_FORCE_PROXY:
             raise SimError(
                 f"ChipPickEnv: no demonstration force proxy for {gel_width} px GelSight images "
                 f"(known: {sorted(DEMO_FORCE_PROXY)}); measure it with `python -m "
@@ -327,7 +319,6 @@ class ChipPickEnv(GelSightGripperEnv):
             if demo_force_proxy is not None
             else DEMO_FORCE_PROXY.get(gel_width, 1.0)
         )
-        super().__init__(config=config, render_mode=render_mode)
         m = self.model
         self.chip_body = self.body_id("chip")
         self.flex_joint = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "chip_flex")

@@ -24,7 +24,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from gelfusion.errors import SimError
-from gelfusion.sim.env import GelSightGripperEnv, SimConfig
+from gelfusion.sim.env import GelSightGripperEnv
 
 # --- geometry (metres, world frame; z up, the table at z = 0, the "robot base" at the origin) ---
 PEG_RADIUS = 0.010
@@ -412,18 +412,10 @@ class InsertionEnv(GelSightGripperEnv):
     """Peg insertion on the GelSight gripper; `reset(options={"scenario": sc})` plays `sc`."""
 
     task_name = "insertion"
+    default_max_steps = MAX_STEPS
 
-    def __init__(
-        self,
-        config: SimConfig | None = None,
-        render_mode: str | None = None,
-        size: str = "small",
-        render: bool = True,
-        max_episode_steps: int = MAX_STEPS,
-    ):
-        if config is None:
-            config = SimConfig.for_size(size, render=render, max_episode_steps=max_episode_steps)
-        super().__init__(config=config, render_mode=render_mode)
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
         self.box_mocap = self.model.body_mocapid[self.body_id("puzzle_box")]
         self.scenario: Scenario | None = None
         self.judge: InsertionJudge | None = None

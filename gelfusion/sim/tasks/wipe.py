@@ -18,7 +18,7 @@ import mujoco
 import numpy as np
 
 from gelfusion.errors import SimError
-from gelfusion.sim.env import DOWN, GelSightGripperEnv, SimConfig
+from gelfusion.sim.env import DOWN, GelSightGripperEnv
 from gelfusion.sim.tasks.wipe_scenarios import (
     BOARD_SIZE,
     INK_SPACING,
@@ -124,18 +124,10 @@ class WipeEnv(GelSightGripperEnv):
     """The wiping task on the GelSight gripper; `reset(options={"scenario": sc})` plays `sc`."""
 
     task_name = "wipe"
+    default_max_steps = MAX_STEPS
 
-    def __init__(
-        self,
-        config: SimConfig | None = None,
-        render_mode: str | None = None,
-        size: str = "small",
-        render: bool = True,
-        max_episode_steps: int = MAX_STEPS,
-    ):
-        if config is None:
-            config = SimConfig.for_size(size, render=render, max_episode_steps=max_episode_steps)
-        super().__init__(config=config, render_mode=render_mode)
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
         m = self.model
         self.board_body = self.body_id("board")
         self.board_geom = self.geom_id("board")
