@@ -37,9 +37,19 @@ policy:
     scheduler: ddim
     num_train_timesteps: 50
     num_inference_steps: 16
+    # x0 ("sample") prediction, not DP's epsilon: in a CPU budget of a few epochs it learns ~5x
+    # faster. Wipe, 50 demos, 1200 steps of batch 16, open-loop xyz error of the first 6 actions on
+    # validation windows: epsilon 16.7 / 32.1 / 13.9 mm (jagged, seed-driven chunks), sample
+    # 4.4 / 4.2 / 3.1 mm. The paper size keeps epsilon (DP's choice at GPU budgets).
+    prediction_type: sample
 train:
   lr: 3.0e-4
   vision_lr: 3.0e-5
-  batch_size: 64
-  epochs: 50
+  # Many small steps beat few large ones at this budget: at an equal number of samples seen
+  # (19k), batch 16 reached 16.7 mm where batch 64 (300 steps) was at 28.3 mm (epsilon runs).
+  batch_size: 16
+  epochs: 4  # ~1500 steps on a 50-demo wipe store: ~10 min per variant on one CPU thread
+  warmup_steps: 50
   mixed_precision: auto
+data:
+  cache_images: true
