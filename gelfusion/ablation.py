@@ -52,7 +52,9 @@ def git_revision() -> str:
         return "unknown"
 
 
-def collect_store(task: str, store: Path, demos: int, size: str, seed: int, workers: int) -> None:
+def collect_store(
+    task: str, store: Path, demos: int, size: str, seed: int, workers: int, progress: bool = True
+) -> None:
     """Run (or finish) `gelfusion collect` for the ablation's demonstrations."""
     cmd = [
         sys.executable,
@@ -71,6 +73,7 @@ def collect_store(task: str, store: Path, demos: int, size: str, seed: int, work
         str(seed),
         "--workers",
         str(workers),
+        *([] if progress else ["--no-progress"]),
     ]
     proc = subprocess.run(cmd)
     if proc.returncode != 0:
@@ -245,7 +248,7 @@ def ablate(
     out = Path(out_dir or Path("results") / task)
     store = work / f"{task}_{demos}demos.zarr"
     t_start = time.time()
-    collect_store(task, store, demos, size, collect_seed, workers)
+    collect_store(task, store, demos, size, collect_seed, workers, progress)
     rows = []
     for variant in variants:
         per_seed, timings = [], []
