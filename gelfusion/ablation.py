@@ -248,6 +248,7 @@ def ablate(
     out = Path(out_dir or Path("results") / task)
     store = work / f"{task}_{demos}demos.zarr"
     t_start = time.time()
+    revision = git_revision()  # of the code that runs, not of the tree when the report is written
     collect_store(task, store, demos, size, collect_seed, workers, progress)
     rows = []
     for variant in variants:
@@ -272,7 +273,7 @@ def ablate(
             "task": task,
             "size": size,
             "command": command or f"gelfusion ablate --task {task} --size {size}",
-            "git revision": git_revision(),
+            "git revision": revision,
             "machine": describe(),
             "demonstrations": demos,
             "seeds per variant": seeds,

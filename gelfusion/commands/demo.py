@@ -31,8 +31,10 @@ TINY_OVERRIDES = [
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", default="wipe", help="simulated task (default: wipe)")
     p.add_argument("--out", default="demo_output", help="output directory (default: ./demo_output)")
-    p.add_argument("--episodes", type=int, default=10, help="expert demonstrations to collect")
-    p.add_argument("--steps", type=int, default=600, help="training steps (batch 32)")
+    p.add_argument("--episodes", type=int, default=20, help="expert demonstrations to collect")
+    p.add_argument(
+        "--steps", type=int, default=800, help="training steps (the small preset's batch of 16)"
+    )
     p.add_argument("--trials", type=int, default=3, help="test scenarios to evaluate")
     p.add_argument(
         "--tiny", action="store_true", help="a tiny network (for tests; seconds, not minutes)"
@@ -53,7 +55,6 @@ def run(args) -> int:
     collect_store(args.task, store, args.episodes, "small", seed=0, workers=1)
     overrides = [
         f"train.max_steps={args.steps}",
-        "train.batch_size=32",
         "train.warmup_steps=50",
         "train.checkpoint_every_steps=100",
         *(TINY_OVERRIDES if args.tiny else []),
