@@ -7,6 +7,7 @@ run time (and fall back), and one context serves the wrist camera and both gel d
 
 from __future__ import annotations
 
+import contextlib
 import os
 
 import mujoco
@@ -36,8 +37,18 @@ def _context_class(backend: str):
     return GLContext
 
 
+def _preload_torch() -> None:
+    """Load torch's and torchvision's native libraries before any GL context exists: loading
+    them after one is open can abort the process in the allocator ("free(): invalid pointer";
+    google-deepmind/mujoco#644, Farama-Foundation/Gymnasium#480)."""
+    for name in ("torch", "torchvision"):
+        with contextlib.suppress(ImportError):
+            __import__(name)
+
+
 def open_gl_context(width: int, height: int):
     """(context, backend name): MUJOCO_GL if set, else the first of egl, osmesa that works."""
+    _preload_torch()
     requested = os.environ.get("MUJOCO_GL", "").strip().lower()
     candidates = (requested,) if requested else BACKENDS
     errors = []
