@@ -172,3 +172,33 @@ def test_gymnasium_env_checker_passes(board_env):
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=".*symmetric and normalized.*")  # absolute poses
         check_env(board_env, skip_render_check=True)
+
+
+def test_size_and_step_limit_build_the_config_when_none_is_given():
+    class Short(Table):
+        default_max_steps = 3
+
+    env = Short(size="paper", render=False)
+    assert env.config.camera_size == (224, 224) and env.config.gel_size == (224, 224)
+    env.reset(seed=0)
+    hold = np.concatenate([[0.0, 0.0, 0.2], DOWN6, [0.05]]).astype(np.float32)
+    truncated = [env.step(hold)[3] for _ in range(3)]
+    assert truncated == [False, False, True]  # the class's default limit
+    env.close()
+    env = Short(size="small", render=False, max_episode_steps=5)
+    assert env.config.camera_size == (96, 96) and env.config.max_episode_steps == 5
+    env.close()
+    given = SimConfig(camera_size=(32, 32), max_episode_steps=9)
+    env = Short(config=given, size="paper")  # an explicit config wins over size
+    assert env.config is given
+    env.close()
+
+
+def test_importing_gelfusion_loads_neither_torch_nor_mujoco():
+    """`gelfusion --help` stays fast: registering the tasks must not import the heavy stacks."""
+    import subprocess
+    import sys
+
+    code = "import sys, gelfusion; print('torch' in sys.modules, 'mujoco' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["False", "False"]
