@@ -49,7 +49,9 @@ class SlidingRobot:
         pass
 
 
-def record(store, events, timeout=3.0, extra_camera=None, log=lambda message: None):
+def record(store, events, timeout=30.0, extra_camera=None, log=lambda message: None):
+    # Every script ends with QUIT; the timeout only guards against a hang. It was 3 s, and on a
+    # loaded CPU saving the first episode took long enough that the run ended before START #2.
     with FakeCamera(schema.CAMERA) as cam:
         cameras = {schema.CAMERA: cam.buffer}
         if extra_camera is not None:
