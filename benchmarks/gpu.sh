@@ -26,7 +26,7 @@ for size in ("small", "paper"):
         print(f"{size} {fast.inference_precision}: max |action diff| over 4 calls = {worst:.2e}")
 PY
 "$PY" benchmarks/inference.py --device cuda --sizes paper small --calls 50 --ddpm \
-  --paths reference cache-fp32 optimised optimised-8steps optimised-4steps optimised-compiled \
+  --paths reference cache-fp32 optimised optimised-8steps optimised-4steps optimised-2steps optimised-compiled optimised-compiled-4steps \
   --json > "$OUT/inference_cuda.json"
 "$PY" - "$OUT/inference_cuda.json" <<'PY' | tee "$OUT/inference_cuda.txt"
 import json, sys

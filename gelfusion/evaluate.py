@@ -488,7 +488,9 @@ def evaluate(
     summary = aggregate(task, results, tuple(task_module(task).FAILURE_MODES), meta)
     write_json_atomic(out_dir / "results.json", summary)
     if plot and results:
-        # The plot shows the first trial with contact (the interesting one), else the first.
-        pick = next((r for r in results if max(r.trace["contact"], default=0) > 0.5), results[0])
+        # The plot shows a whole episode with contact: the first success that touched, else the
+        # first trial that touched, else the first trial.
+        touched = [r for r in results if max(r.trace["contact"], default=0) > 0.5]
+        pick = next((r for r in touched if r.success), (touched or results)[0])
         plot_trial(pick, out_dir / "attention.png")
     return summary

@@ -13,9 +13,11 @@ import json
 import sys
 
 PATHS = ("reference", "reference-ddpm100", "cache-fp32", "optimised", "optimised-8steps",
-         "optimised-4steps", "optimised-compiled", "optimised-compiled-8steps",
-         "optimised-compiled-4steps")  # fmt: skip
-DEFAULT_PATHS = ("reference", "cache-fp32", "optimised", "optimised-8steps", "optimised-4steps")
+         "optimised-4steps", "optimised-2steps", "optimised-compiled", "optimised-compiled-8steps",
+         "optimised-compiled-4steps", "optimised-compiled-2steps")  # fmt: skip
+# 2 DDIM steps kept the x0 small policy's wipe success (8/20 against 7/20 at 16; results/wipe/ddim_steps.md)
+DEFAULT_PATHS = ("reference", "cache-fp32", "optimised", "optimised-8steps", "optimised-4steps",
+                 "optimised-2steps")  # fmt: skip
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
