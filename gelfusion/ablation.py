@@ -41,8 +41,18 @@ def git_revision() -> str:
             cwd=Path(__file__).parent,
             check=True,
         ).stdout.strip()
+        # Dirty means the code differs from the revision; the reports a running study rewrites
+        # under results/ do not count.
         dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
+            [
+                "git",
+                "status",
+                "--porcelain",
+                "--untracked-files=no",
+                "--",
+                ":(top)",
+                ":(top,exclude)results",
+            ],
             capture_output=True,
             text=True,
             cwd=Path(__file__).parent,
