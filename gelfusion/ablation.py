@@ -8,6 +8,7 @@ from its `latest` checkpoint, and a variant with a `results.json` is not run aga
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import time
@@ -187,7 +188,9 @@ def write_report(out: Path, rows: list[dict], header: dict) -> None:
             + " | ".join(str(r["failure_modes"].get(m, 0)) for m in modes)
             + f" | {r['train_s'] / 60:.1f} |"
         )
-    (out / "ablation.md").write_text("\n".join(lines) + "\n")
+    tmp = out / ".ablation.md.tmp"  # atomic, as the json: a killed study leaves the last report
+    tmp.write_text("\n".join(lines) + "\n")
+    os.replace(tmp, out / "ablation.md")
     plot_ablation(rows, modes, out / "ablation.png", f"{header['task']} ({header['size']})")
 
 
@@ -223,8 +226,10 @@ def plot_ablation(rows: list[dict], modes: list[str], path: Path, title: str) ->
     ax.set_title(f"Ablation: {title}")
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    tmp = path.with_name(f".{path.stem}.tmp.png")
+    fig.savefig(tmp, dpi=120)
     plt.close(fig)
+    os.replace(tmp, path)
 
 
 def ablate(
