@@ -207,6 +207,13 @@ def write_json_atomic(path: str | os.PathLike, obj: Any) -> None:
     os.replace(tmp, path)
 
 
+def trial_to_plot(results: list[TrialResult], contact_threshold: float = 0.5) -> TrialResult:
+    """A whole episode with contact: the first success that touched, else the first trial that
+    touched, else the first trial."""
+    touched = [r for r in results if max(r.trace["contact"], default=0) > contact_threshold]
+    return next((r for r in touched if r.success), (touched or results)[0])
+
+
 def plot_trial(trial: TrialResult, path: str | os.PathLike, contact_threshold: float = 0.5) -> None:
     """Attention weights W_V, W_T^l, W_T^r over an episode with contact events marked, and the
     dynamic features (mean of the binarized difference, both pads) on the same time axis."""
@@ -488,9 +495,5 @@ def evaluate(
     summary = aggregate(task, results, tuple(task_module(task).FAILURE_MODES), meta)
     write_json_atomic(out_dir / "results.json", summary)
     if plot and results:
-        # The plot shows a whole episode with contact: the first success that touched, else the
-        # first trial that touched, else the first trial.
-        touched = [r for r in results if max(r.trace["contact"], default=0) > 0.5]
-        pick = next((r for r in touched if r.success), (touched or results)[0])
-        plot_trial(pick, out_dir / "attention.png")
+        plot_trial(trial_to_plot(results), out_dir / "attention.png")
     return summary

@@ -56,3 +56,17 @@ def test_aggregate_counts_every_failure_mode_even_when_zero():
     agg = aggregate("chip_pick", [t, s], ("broken", "too_gentle"))
     assert agg["failure_modes"] == {"broken": 1, "too_gentle": 0}
     assert agg["success_rate"] == 0.5 and np.isclose(sum(agg["success_rate_ci95"]), 1.0)
+
+
+def test_the_plot_shows_the_first_success_that_touched_else_the_first_contact():
+    from gelfusion.evaluate import TrialResult, trial_to_plot
+
+    def trial(seed, success, contact):
+        return TrialResult(seed, {}, success, None, 3, {}, None, trace={"contact": contact})
+
+    no_touch_success = trial(0, True, [0.0, 0.1, 0.2])
+    touch_fail = trial(1, False, [0.0, 2.0, 3.0])
+    touch_success = trial(2, True, [0.0, 0.0, 1.5])
+    assert trial_to_plot([no_touch_success, touch_fail, touch_success]) is touch_success
+    assert trial_to_plot([no_touch_success, touch_fail]) is touch_fail
+    assert trial_to_plot([no_touch_success]) is no_touch_success
