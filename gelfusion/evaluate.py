@@ -39,6 +39,9 @@ class TrialResult:
     forces: dict[str, dict[str, float]]  # info key -> {"max", "mean"}
     attention: list[float] | None  # mean [W_V, W_T^l, W_T^r] over the episode
     video: str | None = None
+    # TCP position (mm) and gripper width (mm) after reset and after every control step: where
+    # the gripper went, e.g. whether a failed grasp ever reached the object.
+    tcp_path: list[list[float]] = field(default_factory=list, repr=False)
     trace: dict[str, list] = field(default_factory=dict, repr=False)  # for plots, not saved
 
 
@@ -64,6 +67,13 @@ def _force_scalars(info: dict) -> dict[str, float]:
         ):
             out[k] = float(v)
     return out
+
+
+def _tcp_mm(obs: dict) -> list[float]:
+    """[x, y, z, gripper width] in mm, rounded to 0.1 mm (for results.json)."""
+    pos = np.asarray(obs[schema.EEF_POS], dtype=np.float64).reshape(-1)[:3] * 1000.0
+    width = float(np.asarray(obs.get(schema.GRIPPER, [np.nan])).reshape(-1)[0]) * 1000.0
+    return [round(float(v), 1) for v in (*pos, width)]
 
 
 def _scenario_dict(scenario: Any) -> dict:
@@ -102,6 +112,7 @@ def run_trial(
     attn: list[np.ndarray] = []
     trace: dict[str, list] = {"attention": [], "dynamic": [], "contact": []}
     prev = obs
+    tcp_path = [_tcp_mm(obs)] if schema.EEF_POS in obs else []
     steps, done = 0, False
     try:
         while not done and steps < limit:
@@ -123,6 +134,8 @@ def run_trial(
                 ]
                 trace["dynamic"].append(dyn)
                 trace["contact"].append(max(_force_scalars(info).values(), default=0.0))
+                if tcp_path:
+                    tcp_path.append(_tcp_mm(obs))
                 prev = obs
                 if writer is not None:
                     imgs = [obs[k] for k in schema.IMAGE_KEYS if k in obs]
@@ -157,6 +170,7 @@ def run_trial(
         forces={k: {"max": float(np.max(v)), "mean": float(np.mean(v))} for k, v in forces.items()},
         attention=np.mean(attn, axis=0).tolist() if attn else None,
         video=str(video_path) if video_path else None,
+        tcp_path=tcp_path,
         trace=trace,
     )
 

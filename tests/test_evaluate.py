@@ -39,6 +39,12 @@ def test_expert_as_agent_succeeds_and_results_json_has_schema(tmp_path):
     for key in ("seed", "scenario", "success", "failure_mode", "steps", "forces", "attention"):
         assert key in trial
     assert any(v["max"] > 0 for v in trial["forces"].values()), "grasping must show pad force"
+    # the logged TCP path: one point after reset and one per step, and it reaches the peg
+    path = np.asarray(trial["tcp_path"])
+    assert path.shape == (trial["steps"] + 1, 4)
+    peg = np.asarray(trial["scenario"]["peg_xy"]) * 1000.0
+    assert np.linalg.norm(path[:, :2] - peg, axis=1).min() < 10.0, "the expert grasps the peg"
+    assert path[0, 2] > 250 and path[:, 3].min() < path[0, 3], "starts high, closes on the peg"
     assert (tmp_path / "attention.png").stat().st_size > 0
 
 
