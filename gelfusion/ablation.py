@@ -14,7 +14,13 @@ import sys
 import time
 from pathlib import Path
 
-from gelfusion.evaluate import aggregate, evaluate, wilson_interval, write_json_atomic
+from gelfusion.evaluate import (
+    aggregate,
+    evaluate,
+    wilson_interval,
+    write_json_atomic,
+    write_text_atomic,
+)
 from gelfusion.machine import describe
 
 PAPER_VARIANTS = (
@@ -188,9 +194,7 @@ def write_report(out: Path, rows: list[dict], header: dict) -> None:
             + " | ".join(str(r["failure_modes"].get(m, 0)) for m in modes)
             + f" | {r['train_s'] / 60:.1f} |"
         )
-    tmp = out / ".ablation.md.tmp"  # atomic, as the json: a killed study leaves the last report
-    tmp.write_text("\n".join(lines) + "\n")
-    os.replace(tmp, out / "ablation.md")
+    write_text_atomic(out / "ablation.md", "\n".join(lines) + "\n")
     plot_ablation(rows, modes, out / "ablation.png", f"{header['task']} ({header['size']})")
 
 

@@ -214,21 +214,31 @@ def format_table(results: dict) -> str:
     return "\n".join(lines)
 
 
-def write_json_atomic(path: str | os.PathLike, obj: Any) -> None:
+def write_text_atomic(path: str | os.PathLike, text: str) -> None:
+    """Write via a hidden temporary file + rename: a reader never sees a half-written file."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(obj, indent=2))
+    tmp.write_text(text)
     os.replace(tmp, path)
 
 
-def trial_to_plot(results: list[TrialResult], contact_threshold: float = 0.5) -> TrialResult:
+def write_json_atomic(path: str | os.PathLike, obj: Any) -> None:
+    write_text_atomic(path, json.dumps(obj, indent=2))
+
+
+CONTACT_N = 0.5  # largest task force above which a step counts as in contact (plots)
+
+
+def trial_to_plot(results: list[TrialResult], contact_threshold: float = CONTACT_N) -> TrialResult:
     """A whole episode with contact: the first success that touched, else the first trial that
     touched, else the first trial."""
     touched = [r for r in results if max(r.trace["contact"], default=0) > contact_threshold]
     return next((r for r in touched if r.success), (touched or results)[0])
 
 
-def plot_trial(trial: TrialResult, path: str | os.PathLike, contact_threshold: float = 0.5) -> None:
+def plot_trial(
+    trial: TrialResult, path: str | os.PathLike, contact_threshold: float = CONTACT_N
+) -> None:
     """Attention weights W_V, W_T^l, W_T^r over an episode with contact events marked, and the
     dynamic features (mean of the binarized difference, both pads) on the same time axis."""
     import matplotlib
