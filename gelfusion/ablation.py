@@ -8,19 +8,13 @@ from its `latest` checkpoint, and a variant with a `results.json` is not run aga
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-from gelfusion.evaluate import (
-    aggregate,
-    evaluate,
-    wilson_interval,
-    write_json_atomic,
-    write_text_atomic,
-)
+from gelfusion.evaluate import aggregate, evaluate, wilson_interval
+from gelfusion.io import atomic_path, write_json_atomic, write_text_atomic
 from gelfusion.machine import describe
 
 PAPER_VARIANTS = (
@@ -230,10 +224,9 @@ def plot_ablation(rows: list[dict], modes: list[str], path: Path, title: str) ->
     ax.set_title(f"Ablation: {title}")
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
     fig.tight_layout()
-    tmp = path.with_name(f".{path.stem}.tmp.png")
-    fig.savefig(tmp, dpi=120)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=120)
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 def ablate(

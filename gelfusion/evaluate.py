@@ -19,6 +19,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from gelfusion import schema, tactile
+from gelfusion.io import write_json_atomic
 
 
 class Agent(Protocol):
@@ -212,18 +213,6 @@ def format_table(results: dict) -> str:
         + ", ".join(f"{m} {c}" for m, c in results["failure_modes"].items())
     )
     return "\n".join(lines)
-
-
-def write_text_atomic(path: str | os.PathLike, text: str) -> None:
-    """Write via a hidden temporary file + rename: a reader never sees a half-written file."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
-def write_json_atomic(path: str | os.PathLike, obj: Any) -> None:
-    write_text_atomic(path, json.dumps(obj, indent=2))
 
 
 CONTACT_N = 0.5  # largest task force above which a step counts as in contact (plots)
