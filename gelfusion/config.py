@@ -1,31 +1,55 @@
-"""Typed experiment configuration: dataclasses with defaults and validation, YAML presets, overrides.
+"""Typed experiment configuration: dataclasses are the schema; OmegaConf loads and merges it.
 
-A preset is `presets/base_<size>.yaml` (the network sizes) merged with `presets/<variant>.yaml`
-(what the paper's variant changes), then with command-line overrides such as
-`policy.unet.down_dims=[64,128,256]` or `train.lr=1e-4` (values parsed as YAML). Every field has a
-default, so a YAML file only states what differs. A wrong name or value is a one-line
-`ConfigError` naming it. To add a field, add it to the dataclass with a default and a comment:
-loading, overrides, `to_dict` and `from_dict` pick it up.
+A preset is the size's image shapes (`SIZES`), `presets/base_<size>.yaml` (the network sizes) and
+`presets/<variant>.yaml` (what the paper's variant changes), merged in that order, then
+command-line overrides such as `policy.unet.down_dims=[64,128,256]` or `train.lr=1e-4` (values
+parsed as YAML). Every field has a default, so a YAML file only states what differs. A wrong name
+or value is a one-line `ConfigError` naming the field (with the valid fields, or the expected
+type). To add a field, add it to the dataclass with a default and a comment: loading, overrides,
+`to_dict` and `from_dict` pick it up. Rig files (`gelfusion.hardware.rig`) use the same `build`.
+
+Why OmegaConf rather than draccus: the job here is merging layers (size, base, variant, saved
+run, `a.b=c` overrides) onto dataclasses, which OmegaConf's structured configs do with type
+checks and full key paths in their errors, and every dataclass node closed to unknown keys
+(struct mode). draccus builds one config from argparse-style flags; our commands already parse
+their flags with argparse, and draccus has no notion of stacking presets on each other.
 """
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
-import types
+import json
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import yaml
+from omegaconf import DictConfig, ListConfig, OmegaConf
+from omegaconf.errors import ConfigKeyError, MissingMandatoryValue, OmegaConfBaseException
 
 from gelfusion.errors import ConfigError
+from gelfusion.io import write_text_atomic
 from gelfusion.schema import CAMERA, GEL_LEFT, GEL_RIGHT
 from gelfusion.tactile import DEFAULT_DIFF_THRESHOLD
 
 PRESET_DIR = Path(__file__).parent / "presets"
-SIZES = ("paper", "small")
+
+
+@dataclass(frozen=True)
+class Size:
+    """The image sizes of one network size (its networks are in `presets/base_<name>.yaml`)."""
+
+    camera_shape: tuple[int, int]  # wrist camera (H, W), in the policy and the simulation
+    tactile_shape: tuple[int, int]  # each GelSight (H, W)
+
+
+# The one table of sizes: presets, training, collection, evaluation and the sim rig read it.
+SIZES: dict[str, Size] = {
+    "small": Size(camera_shape=(96, 96), tactile_shape=(64, 64)),  # CPU: minutes per variant
+    "paper": Size(camera_shape=(224, 224), tactile_shape=(224, 224)),  # the paper's (Sec. 3)
+}
+DEFAULT_SIZE = "small"  # what every command uses when no size is given
 
 
 def _check(ok: bool, message: str) -> None:
@@ -298,7 +322,7 @@ class ExperimentConfig:
     """Everything one run needs: which preset it came from, the policy, the data and training."""
 
     preset: str = "gelfusion"  # the variant name (informational once resolved)
-    size: str = "paper"  # 'paper' | 'small'
+    size: str = DEFAULT_SIZE  # a key of SIZES: the row the image shapes came from
     description: str = ""  # one line from the preset file
     policy: PolicyConfig = field(default_factory=PolicyConfig)  # the network
     data: DataConfig = field(default_factory=DataConfig)  # the demonstrations
@@ -308,97 +332,141 @@ class ExperimentConfig:
         _one_of("size", self.size, SIZES)
 
 
-# ----------------------------------------------------------------------------- dict <-> dataclass
+# ----------------------------------------------------------------------------- loading
+
+
+class Source(typing.NamedTuple):
+    """One layer merged by `build`: where it came from (for errors) and its values."""
+
+    where: str  # a file path, "override 'a.b=c'", ...; "" for built-in layers
+    values: Any  # a mapping or DictConfig
+    key: str = ""  # the dotted field an override sets
+
+
+def _type_name(hint: Any) -> str:
+    """How a field's type reads in an error: 'a number', 'a list of 2 integers or null', ..."""
+    args = [a for a in typing.get_args(hint) if a is not type(None)]
+    if type(None) in typing.get_args(hint):
+        return " or ".join(_type_name(a) for a in args) + " or null"
+    if len(args) > 1 and typing.get_origin(hint) is not tuple:  # a union of types
+        return " or ".join(_type_name(a) for a in args)
+    if typing.get_origin(hint) is tuple:
+        n = "" if len(args) == 2 and args[1] is Ellipsis else f"{len(args)} "
+        return f"a list of {n}{_type_name(args[0]).removeprefix('a ').removeprefix('an ')}s"
+    if typing.get_origin(hint) is dict or dataclasses.is_dataclass(hint):
+        return "a mapping of fields"
+    names = {bool: "true or false", int: "an integer", float: "a number", str: "a string"}
+    return names.get(hint, getattr(hint, "__name__", str(hint)))
+
+
+def _hint_at(cls: type, dotted: str) -> Any:
+    """The type hint of the field at a dotted path below dataclass `cls` (None if there is none)."""
+    hint: Any = cls
+    for name in dotted.split("."):
+        if not dataclasses.is_dataclass(hint) or name not in typing.get_type_hints(hint):
+            return None
+        hint = typing.get_type_hints(hint)[name]
+    return hint
+
+
+def _describe(err: OmegaConfBaseException, cls: type, source: Source) -> str:
+    """One line from an OmegaConf error: the field, the valid fields or the expected type."""
+    key, owner = getattr(err, "full_key", None), getattr(err, "object_type", None)
+    prefix = f"{source.where}: " if source.where and not source.key else ""
+    if isinstance(err, ConfigKeyError) and key and dataclasses.is_dataclass(owner):
+        names = ", ".join(f.name for f in dataclasses.fields(owner))
+        return f"{prefix}unknown field {key!r}; valid fields: {names}"
+    if isinstance(err, MissingMandatoryValue) and key:
+        return f"{prefix}{key} is required"
+    hint = _hint_at(cls, key) if key else _hint_at(cls, source.key) if source.key else None
+    if hint is not None:
+        value = err.value if key else OmegaConf.select(source.values, source.key)
+        value = OmegaConf.to_object(value) if OmegaConf.is_config(value) else value
+        return f"{prefix}{key or source.key}={value!r} must be {_type_name(hint)}"
+    return f"{source.where or cls.__name__}: {str(err).splitlines()[0]}"
+
+
+def _instantiate(node: Any, path: str) -> Any:
+    """A merged node as Python objects, innermost dataclasses first, so a check that fails in a
+    `__post_init__` is reported under its section's path (`policy.fusion: type='gated' ...`)."""
+    if not isinstance(node, DictConfig):
+        return OmegaConf.to_object(node) if isinstance(node, ListConfig) else node
+    values = {str(k): _instantiate(node[k], f"{path}.{k}" if path else str(k)) for k in node}
+    cls = OmegaConf.get_type(node)
+    if not dataclasses.is_dataclass(cls):
+        return values
+    try:
+        return cls(**values)
+    except ConfigError as e:
+        raise ConfigError(f"{path}: {e}" if path else str(e)) from None
+    except (TypeError, ValueError) as e:  # checks written as plain exceptions
+        raise ConfigError(f"{path or cls.__name__}: {e}") from None
+
+
+def build(cls: type, *sources: Source, path: str = "") -> Any:
+    """`cls` (a dataclass) from its defaults with each source merged over the last, validated.
+
+    OmegaConf checks the names and types of every source as it merges; the dataclasses'
+    `__post_init__` checks run on the result. Errors are one-line `ConfigError`s.
+    """
+    merged = OmegaConf.structured(cls)
+    for source in sources:
+        try:
+            merged = OmegaConf.merge(merged, source.values)
+        except OmegaConfBaseException as e:
+            raise ConfigError(_describe(e, cls, source)) from None
+    try:
+        return _instantiate(merged, path)
+    except OmegaConfBaseException as e:
+        raise ConfigError(_describe(e, cls, Source("", merged))) from None
 
 
 def to_dict(config: Any) -> dict[str, Any]:
     """Plain nested dict (lists for tuples) ready for YAML/JSON."""
-
-    def plain(v):
-        if isinstance(v, tuple | list):
-            return [plain(x) for x in v]
-        if isinstance(v, dict):
-            return {k: plain(x) for k, x in v.items()}
-        return v
-
-    return plain(dataclasses.asdict(config))
-
-
-def _coerce(value: Any, hint: Any, path: str) -> Any:
-    """Check/convert one YAML value against a field's type hint; ConfigError naming `path`."""
-    origin = typing.get_origin(hint)
-    if origin in (typing.Union, types.UnionType):
-        options = typing.get_args(hint)
-        if value is None and type(None) in options:
-            return None
-        errors = []
-        for option in options:
-            if option is type(None):
-                continue
-            try:
-                return _coerce(value, option, path)
-            except ConfigError as e:
-                errors.append(str(e))
-        raise ConfigError(errors[0] if errors else f"{path}={value!r}: bad value")
-    if dataclasses.is_dataclass(hint):
-        _check(isinstance(value, dict), f"{path}={value!r} must be a mapping of fields")
-        return _build(hint, value, path)
-    if origin is tuple:
-        args = typing.get_args(hint)
-        _check(isinstance(value, list | tuple), f"{path}={value!r} must be a list")
-        item = args[0]
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_coerce(v, item, f"{path}[{i}]") for i, v in enumerate(value))
-        _check(len(value) == len(args), f"{path}={value!r} must have {len(args)} entries")
-        return tuple(_coerce(v, a, f"{path}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
-    if hint is bool:
-        _check(isinstance(value, bool), f"{path}={value!r} must be true or false")
-        return value
-    if hint is int:
-        _check(
-            isinstance(value, int) and not isinstance(value, bool), f"{path}={value!r} must be int"
-        )
-        return value
-    if hint is float:
-        if isinstance(value, str):  # PyYAML reads 1e-4 (no dot) as a string
-            with contextlib.suppress(ValueError):
-                value = float(value)
-        _check(
-            isinstance(value, int | float) and not isinstance(value, bool),
-            f"{path}={value!r} must be a number",
-        )
-        return float(value)
-    if hint is str:
-        if value is False and path.endswith("mixed_precision"):
-            value = "no"  # YAML 1.1 reads accelerate's spelling `no` as false
-        _check(isinstance(value, str), f"{path}={value!r} must be a string")
-        return value
-    raise ConfigError(f"{path}: unsupported field type {hint!r}")
-
-
-def _build(cls: type, values: dict[str, Any], path: str = "") -> Any:
-    hints = typing.get_type_hints(cls)
-    names = [f.name for f in dataclasses.fields(cls)]
-    kwargs = {}
-    for key, value in values.items():
-        where = f"{path}.{key}" if path else key
-        if key not in hints:
-            raise ConfigError(f"unknown field {where!r}; valid fields: {', '.join(names)}")
-        kwargs[key] = _coerce(value, hints[key], where)
-    try:
-        return cls(**kwargs)
-    except ConfigError as e:
-        raise ConfigError(f"{path or cls.__name__}: {e}") from None
+    return OmegaConf.to_container(OmegaConf.structured(config))
 
 
 def from_dict(values: dict[str, Any]) -> ExperimentConfig:
     """Build and validate an `ExperimentConfig` from a (possibly partial) nested dict."""
-    return _build(ExperimentConfig, values)
+    return build(ExperimentConfig, Source("", values))
 
 
 def policy_config_from_dict(values: dict[str, Any]) -> PolicyConfig:
     """Build and validate a `PolicyConfig` (used when loading a checkpoint)."""
-    return _build(PolicyConfig, values, "policy")
+    return build(PolicyConfig, Source("policy", values), path="policy")
+
+
+def read_yaml(path: str | Path, what: str = "config", allow_empty: bool = True) -> DictConfig:
+    """A YAML (or JSON) file whose top level is a mapping; anything else is one ConfigError."""
+    path = Path(path)
+    _check(path.is_file(), f"{path}: {what} file not found")
+    try:
+        data = OmegaConf.load(path)
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{path}: not valid YAML ({str(e).splitlines()[0]})") from None
+    except OmegaConfBaseException as e:
+        raise ConfigError(f"{path}: {str(e).splitlines()[0]}") from None
+    _check(isinstance(data, DictConfig), f"{path}: a {what} file must be a mapping of fields")
+    _check(allow_empty or len(data) > 0, f"{path}: the {what} file is empty")
+    return data
+
+
+def parse_override(text: str) -> DictConfig:
+    """'policy.unet.down_dims=[64,128]' -> {'policy': {'unet': {'down_dims': [64, 128]}}}."""
+    key = text.split("=", 1)[0].strip()
+    _check("=" in text, f"override {text!r} must look like section.field=value")
+    _check(all(key.split(".")), f"override {text!r}: empty field name")
+    try:
+        return OmegaConf.from_dotlist([text.strip()])
+    except (yaml.YAMLError, OmegaConfBaseException) as e:
+        raise ConfigError(f"override {text!r}: {str(e).splitlines()[0]}") from None
+
+
+def _overrides(overrides: list[str] | None) -> list[Source]:
+    return [
+        Source(f"override {text!r}", parse_override(text), text.split("=", 1)[0].strip())
+        for text in overrides or []
+    ]
 
 
 # ----------------------------------------------------------------------------- presets
@@ -409,80 +477,35 @@ def available_presets() -> list[str]:
     return sorted(p.stem for p in PRESET_DIR.glob("*.yaml") if not p.stem.startswith("base_"))
 
 
-def _read_yaml(path: Path) -> dict[str, Any]:
-    """Read YAML, or JSON for .json files (YAML 1.1 would read `3e-05` back as a string)."""
-    import json
-
-    try:
-        if path.suffix == ".json":
-            data = json.loads(path.read_text())
-        else:
-            data = yaml.safe_load(path.read_text()) or {}
-    except json.JSONDecodeError as e:
-        raise ConfigError(f"{path}: not valid JSON ({e})") from None
-    except yaml.YAMLError as e:
-        raise ConfigError(f"{path}: not valid YAML ({str(e).splitlines()[0]})") from None
-    _check(isinstance(data, dict), f"{path}: must be a mapping at the top level")
-    return data
-
-
-def _merge(base: dict, delta: dict) -> dict:
-    """Recursive dict merge: mappings merge, everything else (lists too) replaces."""
-    out = dict(base)
-    for key, value in delta.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _merge(out[key], value)
-        else:
-            out[key] = value
-    return out
-
-
-def parse_override(text: str) -> dict[str, Any]:
-    """'policy.unet.down_dims=[64,128]' -> {'policy': {'unet': {'down_dims': [64, 128]}}}."""
-    _check("=" in text, f"override {text!r} must look like section.field=value")
-    dotted, raw = text.split("=", 1)
-    keys = [k.strip() for k in dotted.strip().split(".")]
-    _check(all(keys), f"override {text!r}: empty field name")
-    try:
-        value = yaml.safe_load(raw) if raw.strip() else ""
-    except yaml.YAMLError:
-        raise ConfigError(f"override {text!r}: value {raw!r} is not valid YAML") from None
-    nested: dict[str, Any] = value
-    for key in reversed(keys):
-        nested = {key: nested}
-    return nested
-
-
 def load_preset(
-    name: str = "gelfusion", size: str = "small", overrides: list[str] | None = None
+    name: str = "gelfusion", size: str = DEFAULT_SIZE, overrides: list[str] | None = None
 ) -> ExperimentConfig:
-    """Resolve `base_<size>.yaml` + `<name>.yaml` + overrides into a validated config."""
+    """Resolve SIZES[size] + `base_<size>.yaml` + `<name>.yaml` + overrides into a config."""
     presets = available_presets()
     _check(name in presets, f"unknown preset {name!r}; available: {', '.join(presets)}")
-    _one_of("size", size, SIZES)
-    values = _merge(
-        _read_yaml(PRESET_DIR / f"base_{size}.yaml"), _read_yaml(PRESET_DIR / f"{name}.yaml")
+    _one_of("size", size, tuple(SIZES))
+    shapes = dataclasses.asdict(SIZES[size])
+    base, variant = PRESET_DIR / f"base_{size}.yaml", PRESET_DIR / f"{name}.yaml"
+    return build(
+        ExperimentConfig,
+        Source(f"size {size!r}", {"policy": shapes}),
+        Source(str(base), read_yaml(base, "preset")),
+        Source(str(variant), read_yaml(variant, "preset")),
+        Source("", {"preset": name, "size": size}),
+        *_overrides(overrides),
     )
-    values = _merge(values, {"preset": name, "size": size})
-    for text in overrides or []:
-        values = _merge(values, parse_override(text))
-    return from_dict(values)
 
 
 def save_config(config: ExperimentConfig, path: str | Path) -> None:
-    """Write the resolved config as YAML (.yaml/.yml) or JSON (anything else)."""
-    import json
-
+    """Write the resolved config as YAML (.yaml/.yml) or JSON (anything else), atomically."""
     path = Path(path)
     data = to_dict(config)
     if path.suffix in (".yaml", ".yml"):
-        path.write_text(yaml.safe_dump(data, sort_keys=False))
+        write_text_atomic(path, yaml.safe_dump(data, sort_keys=False))
     else:
-        path.write_text(json.dumps(data, indent=2))
+        write_text_atomic(path, json.dumps(data, indent=2))
 
 
-def load_config(path: str | Path) -> ExperimentConfig:
-    """Read a config saved by `save_config` (YAML or JSON)."""
-    path = Path(path)
-    _check(path.is_file(), f"{path}: config file not found")
-    return from_dict(_read_yaml(path))  # JSON is valid YAML
+def load_config(path: str | Path, overrides: list[str] | None = None) -> ExperimentConfig:
+    """Read a config saved by `save_config` (YAML or JSON), with overrides merged over it."""
+    return build(ExperimentConfig, Source(str(path), read_yaml(path)), *_overrides(overrides))

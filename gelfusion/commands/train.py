@@ -81,14 +81,7 @@ def resolve_config(args: argparse.Namespace):
     """The experiment config from the preset (or the run's config.yaml) plus the flags."""
     from pathlib import Path
 
-    from gelfusion.config import (
-        _merge,
-        from_dict,
-        load_config,
-        load_preset,
-        parse_override,
-        to_dict,
-    )
+    from gelfusion.config import DEFAULT_SIZE, load_config, load_preset
     from gelfusion.errors import ConfigError
 
     overrides = list(args.overrides)
@@ -100,12 +93,9 @@ def resolve_config(args: argparse.Namespace):
         overrides.append(f"train.batch_size={args.batch_size}")
     saved = Path(args.out) / "config.yaml"
     if args.resume and args.preset is None and saved.is_file():
-        values = to_dict(load_config(saved))
-        for text in overrides:
-            values = _merge(values, parse_override(text))
-        cfg = from_dict(values)
+        cfg = load_config(saved, overrides)
     else:
-        cfg = load_preset(args.preset or "gelfusion", args.size, overrides)
+        cfg = load_preset(args.preset or "gelfusion", args.size or DEFAULT_SIZE, overrides)
     if args.data is not None:
         cfg.data.store = str(Path(args.data).resolve())
     if not cfg.data.store:

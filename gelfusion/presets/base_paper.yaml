@@ -1,8 +1,7 @@
-# Network sizes of the paper (Sec. 3): 224 px images, CLIP ViT-B/16, ResNet-18 + AttentionPool2d,
-# ConditionalUnet1D 256/512/1024. Merged under every variant file for `--size paper`.
+# Network sizes of the paper (Sec. 3): images of config.SIZES["paper"] (224 px), CLIP ViT-B/16,
+# ResNet-18 + AttentionPool2d, ConditionalUnet1D 256/512/1024. Merged under every variant file
+# for `--size paper`.
 policy:
-  camera_shape: [224, 224]
-  tactile_shape: [224, 224]
   n_obs_steps: 2
   tactile_obs_steps: 2
   action_horizon: 16

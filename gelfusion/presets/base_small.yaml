@@ -1,8 +1,7 @@
 # The paper's structure at CPU size: same encoders, fusion and UNet layout, narrower and on smaller
-# images (96 px wrist, 64 px GelSight), random init. Merged under every variant for `--size small`.
+# images (config.SIZES["small"]: 96 px wrist, 64 px GelSight), random init. Merged under every
+# variant for `--size small`.
 policy:
-  camera_shape: [96, 96]
-  tactile_shape: [64, 64]
   n_obs_steps: 2
   tactile_obs_steps: 2
   action_horizon: 16
