@@ -397,17 +397,18 @@ def _instantiate(node: Any, path: str) -> Any:
         return values
     try:
         return cls(**values)
-    except ConfigError as e:
-        raise ConfigError(f"{path}: {e}" if path else str(e)) from None
-    except (TypeError, ValueError) as e:  # checks written as plain exceptions
-        raise ConfigError(f"{path or cls.__name__}: {e}") from None
+    except (ConfigError, TypeError, ValueError) as e:  # some checks raise plain exceptions
+        section = path.rsplit(".", 1)[-1]
+        named = not path or str(e).startswith(f"{section}:")  # the check names its section
+        raise ConfigError(str(e) if named else f"{path}: {e}") from None
 
 
-def build(cls: type, *sources: Source, path: str = "") -> Any:
+def build(cls: type, *sources: Source, path: str = "", label: str = "") -> Any:
     """`cls` (a dataclass) from its defaults with each source merged over the last, validated.
 
     OmegaConf checks the names and types of every source as it merges; the dataclasses'
-    `__post_init__` checks run on the result. Errors are one-line `ConfigError`s.
+    `__post_init__` checks run on the result. Errors are one-line `ConfigError`s; `path` is the
+    dotted name of `cls` in its parent, `label` (a file) prefixes errors of the merged result.
     """
     merged = OmegaConf.structured(cls)
     for source in sources:
@@ -418,7 +419,9 @@ def build(cls: type, *sources: Source, path: str = "") -> Any:
     try:
         return _instantiate(merged, path)
     except OmegaConfBaseException as e:
-        raise ConfigError(_describe(e, cls, Source("", merged))) from None
+        raise ConfigError(_describe(e, cls, Source(label, merged))) from None
+    except ConfigError as e:
+        raise ConfigError(f"{label}: {e}" if label else str(e)) from None
 
 
 def to_dict(config: Any) -> dict[str, Any]:

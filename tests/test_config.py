@@ -5,6 +5,7 @@ import json
 import pytest
 
 from gelfusion.config import (
+    DEFAULT_SIZE,
     SIZES,
     ExperimentConfig,
     available_presets,
@@ -108,3 +109,49 @@ def test_resolved_config_round_trips_through_a_file(tmp_path, suffix):
 
 def test_defaults_alone_are_a_valid_config():
     assert from_dict({}) == ExperimentConfig()
+
+
+def test_unknown_field_in_a_file_names_the_file_and_lists_the_valid_fields(tmp_path):
+    path = tmp_path / "run.yaml"
+    path.write_text("train:\n  learning_rate: 0.1\n")
+    with pytest.raises(ConfigError) as e:
+        load_config(path)
+    message = str(e.value)
+    assert message.startswith(str(path)) and "unknown field 'train.learning_rate'" in message
+    assert "valid fields: lr, vision_lr, betas" in message and "\n" not in message
+
+
+def test_a_bad_value_names_the_expected_type():
+    with pytest.raises(
+        ConfigError, match=r"policy\.camera_shape=\[1, 2, 3\] must be a list of 2 integers"
+    ):
+        load_preset("gelfusion", "small", ["policy.camera_shape=[1,2,3]"])
+    with pytest.raises(ConfigError, match=r"train\.grad_clip='x' must be a number or null"):
+        load_preset("gelfusion", "small", ["train.grad_clip=x"])
+
+
+def test_overrides_apply_on_top_of_a_saved_config(tmp_path):
+    save_config(load_preset("gelfusion", "small"), tmp_path / "config.yaml")
+    config = load_config(tmp_path / "config.yaml", ["train.lr=1e-5"])
+    assert config.train.lr == 1e-5 and config.policy.camera_shape == (96, 96)
+
+
+def test_one_size_table_gives_the_image_shapes_of_presets_and_of_the_simulation():
+    from gelfusion.sim.env import SimConfig
+
+    for size, shapes in SIZES.items():
+        policy = load_preset("gelfusion", size).policy
+        assert (policy.camera_shape, policy.tactile_shape) == (
+            shapes.camera_shape,
+            shapes.tactile_shape,
+        )
+        sim = SimConfig.for_size(size)
+        assert (sim.camera_size, sim.gel_size) == (shapes.camera_shape, shapes.tactile_shape)
+    assert load_preset().size == DEFAULT_SIZE == ExperimentConfig().size
+
+
+def test_a_top_level_that_is_not_a_mapping_is_one_line(tmp_path):
+    path = tmp_path / "run.yaml"
+    path.write_text("- 1\n- 2\n")
+    with pytest.raises(ConfigError, match="must be a mapping of fields"):
+        load_config(path)

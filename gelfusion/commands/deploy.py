@@ -8,7 +8,7 @@ import json
 EPILOG = """\
 examples:
   gelfusion deploy --policy runs/wipe/policy --rig sim --seconds 20
-  gelfusion deploy --policy runs/wipe/policy --rig configs/rigs/fr5_gelsight.yaml --ensemble
+  gelfusion deploy --policy runs/wipe/policy --rig fr5_gelsight --ensemble
   gelfusion deploy --policy runs/wipe/policy --rig sim --json deploy_report.json
 
 The same code path for the simulated rig and hardware: synchronised observations (rig file), the

@@ -6,7 +6,7 @@ import argparse
 
 EPILOG = """\
 examples:
-  gelfusion record --rig configs/rigs/fr5_gelsight.yaml --out data/wipe_real.zarr --task wipe
+  gelfusion record --rig fr5_gelsight --out data/wipe_real.zarr --task wipe
   gelfusion record --rig my_rig.yaml --out demos.zarr --input gamepad --gamepad /dev/input/js0
   gelfusion record --rig my_rig.yaml --out demos.zarr --input script --script "1:start,11:stop,12:quit"
 

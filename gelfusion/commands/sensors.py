@@ -9,7 +9,7 @@ from pathlib import Path
 
 EPILOG = """\
 examples:
-  gelfusion sensors --config configs/rigs/fr5_gelsight.yaml --seconds 5 --out sensor_check
+  gelfusion sensors --config fr5_gelsight --seconds 5 --out sensor_check
   gelfusion sensors --config my_rig.yaml --capture-background     # GelSights must not touch anything
   gelfusion sensors --config sim
 

@@ -9,5 +9,5 @@ simrig.py    the MuJoCo gripper as a rig (SimWorld, SimRobot): same interfaces a
 safety.py    limits, watchdog and e-stop between the runner and the robot (SafeRobot)
 schedule.py  time-stamped chunks -> control-rate targets (latency compensation, ensembling)
 runner.py    the real-time loop: inference thread, scheduling, safety, measurements
-rig.py       rig YAML files (configs/rigs/) and opening their devices
+rig.py       rig files (named rigs ship in gelfusion/rigs/) and opening their devices
 """

@@ -12,26 +12,31 @@
     safety: {workspace_min: [...], workspace_max: [...], max_linear_speed: 0.25, ...}
 
 `--rig sim` (or `robot: {type: sim}`) builds the simulated rig: its cameras come from the sim.
+A rig is named (`sim`, `fr5_gelsight`: the files in `gelfusion/rigs/`, shipped in the package)
+or given by path. Files load through `gelfusion.config.build`, so a wrong field or type is the
+same one-line `ConfigError` as in a preset; `runner`, `sync` and `safety` are typed sections.
 """
 
 from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from gelfusion import schema
+from gelfusion.config import Source, build, read_yaml
 from gelfusion.errors import ConfigError
-from gelfusion.hardware.camera import FrameBuffer
+from gelfusion.hardware.camera import FrameBuffer, ThreadedCapture
+from gelfusion.hardware.gelsight import GelSight, GelSightConfig
 from gelfusion.hardware.robot import Robot, robot_factory
 from gelfusion.hardware.runner import RunnerConfig
 from gelfusion.hardware.safety import SafetyLimits
+from gelfusion.hardware.simrig import SimRigConfig, SimRobot, SimWorld
 from gelfusion.hardware.sync import SyncConfig
 
-RIGS_DIR = Path(__file__).resolve().parents[2] / "configs" / "rigs"
+RIGS_DIR = Path(str(resources.files("gelfusion") / "rigs"))  # the rigs shipped in the package
 ROBOT_TIMING = ("latency_s", "gripper_latency_s")
 
 
@@ -39,105 +44,94 @@ ROBOT_TIMING = ("latency_s", "gripper_latency_s")
 class CameraConfig:
     """One capture device; `gelsight` (crop/size/background) marks a tactile sensor."""
 
-    device: int | str
+    device: int | str  # index, /dev/video*, V4L2 name, or a video file
     width: int | None = None
     height: int | None = None
     fps: float = 30.0
     latency_s: float = 0.0
     flush: int = 5
-    gelsight: dict[str, Any] | None = None
+    gelsight: dict[str, Any] | None = None  # GelSightConfig fields (hardware/gelsight.py)
 
 
 @dataclass
 class RigConfig:
-    name: str
-    rate_hz: float = 10.0
-    cameras: dict[str, CameraConfig] = field(default_factory=dict)
-    robot: dict[str, Any] = field(default_factory=lambda: {"type": "sim"})
-    runner: dict[str, Any] = field(default_factory=dict)
-    sync: dict[str, Any] = field(default_factory=dict)
-    safety: dict[str, Any] = field(default_factory=dict)
-    path: str = "<built-in>"
+    """A rig file: devices, robot adapter and the typed loop, sync and safety sections."""
+
+    name: str = ""  # defaults to the file's stem
+    rate_hz: float = 10.0  # dataset / policy step rate: runner.action_dt = obs_dt = 1 / rate_hz
+    cameras: dict[str, CameraConfig] = field(default_factory=dict)  # image key -> device
+    robot: dict[str, Any] = field(default_factory=dict)  # type + adapter factory fields
+    runner: RunnerConfig = field(default_factory=RunnerConfig)
+    sync: SyncConfig = field(default_factory=SyncConfig)  # latencies default to the devices'
+    safety: SafetyLimits = field(default_factory=SafetyLimits)
+    path: str = "<built-in>"  # the file it came from (relative paths resolve against it)
 
     def resolve(self, path: str) -> Path:
-        """A path from the rig file, relative to the file's folder."""
+        """A path from the rig file: relative to the file's folder, or for a rig shipped in the
+        package (whose folder is not the user's to write) to the working directory."""
         p = Path(path)
-        return p if p.is_absolute() or self.path == "<built-in>" else Path(self.path).parent / p
+        if p.is_absolute() or self.path == "<built-in>" or Path(self.path).parent == RIGS_DIR:
+            return p
+        return Path(self.path).parent / p
 
     @property
     def is_sim(self) -> bool:
         return self.robot.get("type") == "sim"
 
     def sync_config(self) -> SyncConfig:
-        lat = {k: c.latency_s for k, c in self.cameras.items()}
-        return _build(
-            SyncConfig,
-            {
-                "camera_latency_s": lat,
-                "robot_latency_s": self.robot.get("latency_s", 0.0),
-                "gripper_latency_s": self.robot.get("gripper_latency_s", 0.0),
-                **self.sync,
-            },
-            f"{self.path}: sync",
-        )
+        return self.sync
 
     def safety_limits(self) -> SafetyLimits:
-        return _build(SafetyLimits, self.safety, f"{self.path}: safety")
+        return self.safety
 
     def runner_config(self) -> RunnerConfig:
-        dt = 1.0 / self.rate_hz
-        return _build(
-            RunnerConfig, {"action_dt": dt, "obs_dt": dt, **self.runner}, f"{self.path}: runner"
+        """A copy of the runner section (callers set the policy's observation format on it)."""
+        return dataclasses.replace(self.runner)
+
+
+def available_rigs() -> list[str]:
+    """Names of the rigs shipped in the package (`--rig NAME`)."""
+    return sorted(p.stem for p in RIGS_DIR.glob("*.yaml"))
+
+
+def rig_path(spec: str) -> Path:
+    """The file of a rig given by name (shipped in the package) or by path."""
+    path = Path(spec)
+    if not path.suffix and (RIGS_DIR / f"{spec}.yaml").is_file():
+        return RIGS_DIR / f"{spec}.yaml"
+    if not path.is_file():
+        raise ConfigError(
+            f"rig {spec!r}: no such file, and not a built-in rig ({', '.join(available_rigs())})"
         )
-
-
-def _build(cls, values: dict, where: str):
-    """cls(**values) with unknown fields and bad values reported as one-line ConfigErrors."""
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(values) - names)
-    if unknown:
-        raise ConfigError(f"{where}: unknown field(s) {unknown}; expected some of {sorted(names)}")
-    try:
-        return cls(**values)
-    except (TypeError, ValueError) as e:
-        raise ConfigError(f"{where}: {e}") from None
+    return path
 
 
 def load_rig(spec: str) -> RigConfig:
-    """A rig from a YAML path, or a built-in name ("sim") from configs/rigs/."""
-    path = Path(spec)
-    if not path.suffix and (RIGS_DIR / f"{spec}.yaml").is_file():
-        path = RIGS_DIR / f"{spec}.yaml"
-    if not path.is_file():
-        raise ConfigError(
-            f"rig {spec!r}: no such file (and no built-in rig {RIGS_DIR / (spec + '.yaml')})"
-        )
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as e:
-        raise ConfigError(f"{path}: not valid YAML ({str(e).splitlines()[0]})") from None
-    if not isinstance(data, dict):
-        raise ConfigError(f"{path}: expected a mapping at the top level")
-    cams = data.pop("cameras", None) or {}
-    if not isinstance(cams, dict):
-        raise ConfigError(f"{path}: cameras must map image keys to device settings")
-    cameras = {}
-    for key, c in cams.items():
+    """A validated rig from a name or a YAML path. Timing the file leaves out follows the
+    devices: runner.action_dt/obs_dt from rate_hz, sync latencies from cameras and robot."""
+    path = rig_path(spec)
+    data = read_yaml(path, "rig", allow_empty=False)
+    for key in data.get("cameras") or {}:
         if key not in schema.IMAGE_KEYS:
             raise ConfigError(f"{path}: camera key {key!r} is not one of {list(schema.IMAGE_KEYS)}")
-        if not isinstance(c, dict) or "device" not in c:
-            raise ConfigError(f"{path}: cameras.{key} needs at least a 'device' field")
-        cameras[key] = _build(CameraConfig, c, f"{path}: cameras.{key}")
-    rig = _build(
-        RigConfig, {"name": path.stem, **data, "cameras": cameras, "path": str(path)}, str(path)
-    )
+    where = Source(str(path), data)
+    defaults = Source("", {"name": path.stem, "path": str(path)})
+    rig = build(RigConfig, defaults, where, label=str(path))
+    derived = {
+        "runner": {"action_dt": 1.0 / rig.rate_hz, "obs_dt": 1.0 / rig.rate_hz},
+        "sync": {
+            "camera_latency_s": {k: c.latency_s for k, c in rig.cameras.items()},
+            "robot_latency_s": rig.robot.get("latency_s", 0.0),
+            "gripper_latency_s": rig.robot.get("gripper_latency_s", 0.0),
+        },
+    }
+    rig = build(RigConfig, defaults, Source(f"{path} (timing)", derived), where, label=str(path))
     if "type" not in rig.robot:
         raise ConfigError(f"{path}: robot needs a 'type' (sim, or a registered adapter)")
-    if not rig.is_sim and schema.CAMERA not in cameras:
+    if not rig.is_sim and schema.CAMERA not in rig.cameras:
         raise ConfigError(f"{path}: a hardware rig needs the main camera {schema.CAMERA!r}")
     if rig.rate_hz <= 0:
         raise ConfigError(f"{path}: rate_hz={rig.rate_hz} must be > 0")
-    rig.sync_config(), rig.safety_limits(), rig.runner_config()  # validate every section now
     return rig
 
 
@@ -176,16 +170,12 @@ class Rig:
         return self
 
     def _open_sim(self) -> None:
-        from gelfusion.hardware.simrig import SimRigConfig, SimRobot, SimWorld
-
         fields = {k: v for k, v in self.config.robot.items() if k not in ("type", *ROBOT_TIMING)}
-        self.world = SimWorld(_build(SimRigConfig, fields, f"{self.config.path}: robot")).start()
+        sim = build(SimRigConfig, Source(f"{self.config.path}: robot", fields))
+        self.world = SimWorld(sim).start()
         self.robot = SimRobot(self.world)
 
     def _open_cameras(self) -> None:
-        from gelfusion.hardware.camera import ThreadedCapture
-        from gelfusion.hardware.gelsight import GelSight, GelSightConfig
-
         for key, c in self.config.cameras.items():
             cap = ThreadedCapture(c.device, key, c.width, c.height, c.fps, c.flush, loop=True)
             if c.gelsight is not None:
@@ -193,7 +183,7 @@ class Rig:
                 if fields.get("background"):  # relative to the rig file
                     fields["background"] = str(self.config.resolve(fields["background"]))
                 where = f"{self.config.path}: cameras.{key}.gelsight"
-                cap = GelSight(cap, _build(GelSightConfig, fields, where))
+                cap = GelSight(cap, build(GelSightConfig, Source(where, fields)))
             self.sources[key] = cap.start()
 
     def close(self) -> None:

@@ -3,7 +3,7 @@
 # wrist camera. Values marked MEASURE must be measured on your setup (UMI's latency calibration:
 # film a millisecond clock for cameras, command a step and watch the state for the arm).
 # The `fr5` robot type is NOT shipped (no SDK here): register an adapter, see
-# gelfusion/hardware/robot.py. `gelfusion sensors --config configs/rigs/fr5_gelsight.yaml`
+# gelfusion/hardware/robot.py. `gelfusion sensors --config fr5_gelsight` (or a copy of this file)
 # checks the cameras without the robot.
 name: fr5_gelsight
 rate_hz: 10
