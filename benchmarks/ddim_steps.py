@@ -1,4 +1,4 @@
-"""Task success against the number of DDIM steps (issue 9: fewer steps only where success holds).
+"""Task success against the number of DDIM steps (fewer steps only where success holds).
 
 Evaluates one trained policy on the task's test scenarios at each DDIM step count, with the same
 scenarios and the same diffusion seed, and prints a table (success, 95% Wilson interval, failure
@@ -37,7 +37,7 @@ def parse() -> argparse.Namespace:
 def main() -> int:
     args = parse()
     from gelfusion.ablation import git_revision
-    from gelfusion.evaluate import evaluate
+    from gelfusion.eval import AgentSpec, evaluate
     from gelfusion.machine import describe
 
     policy = Path(args.policy)
@@ -52,7 +52,7 @@ def main() -> int:
         if path.is_file():
             res = json.loads(path.read_text())
         else:
-            spec = {"kind": "policy", "policy": str(policy), "num_inference_steps": n}
+            spec = AgentSpec(policy=str(policy), num_inference_steps=n)
             res = evaluate(
                 args.task,
                 spec,

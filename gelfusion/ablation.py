@@ -2,20 +2,30 @@
 evaluated on the same test scenarios, a table and a bar chart with the failure-mode breakdown.
 
 Resumable at every level: the store is appended to by `collect`, a variant's training resumes
-from its `latest` checkpoint, and a variant with a `results.json` is not run again.
+from its `latest` checkpoint, and a variant with a `results.json` is not run again. Collection,
+training and evaluation are the library's functions, called in this process (collection and
+rollouts spread over `workers` processes of their own).
 """
 
 from __future__ import annotations
 
 import json
 import subprocess
-import sys
 import time
 from pathlib import Path
 
-from gelfusion.evaluate import aggregate, evaluate, wilson_interval
+import numpy as np
+from matplotlib import colormaps
+from matplotlib.figure import Figure
+
+from gelfusion.collect import collect
+from gelfusion.config import DEFAULT_SIZE, available_presets, load_preset
+from gelfusion.errors import ConfigError
+from gelfusion.eval import AgentSpec, evaluate, wilson_interval
 from gelfusion.io import atomic_path, write_json_atomic, write_text_atomic
 from gelfusion.machine import describe
+from gelfusion.sim.tasks import get_task
+from gelfusion.train import train
 
 PAPER_VARIANTS = (
     "gelfusion",
@@ -63,36 +73,6 @@ def git_revision() -> str:
         return "unknown"
 
 
-def collect_store(
-    task: str, store: Path, demos: int, size: str, seed: int, workers: int, progress: bool = True
-) -> None:
-    """Run (or finish) `gelfusion collect` for the ablation's demonstrations."""
-    cmd = [
-        sys.executable,
-        "-m",
-        "gelfusion",
-        "collect",
-        "--task",
-        task,
-        "--episodes",
-        str(demos),
-        "--out",
-        str(store),
-        "--size",
-        size,
-        "--seed",
-        str(seed),
-        "--workers",
-        str(workers),
-        *([] if progress else ["--no-progress"]),
-    ]
-    proc = subprocess.run(cmd)
-    if proc.returncode != 0:
-        from gelfusion.errors import DatasetError
-
-        raise DatasetError(f"{store}: collection failed (exit {proc.returncode}): {' '.join(cmd)}")
-
-
 def run_variant(
     task: str,
     variant: str,
@@ -105,9 +85,6 @@ def run_variant(
     progress: bool,
 ) -> dict:
     """Train (resuming if interrupted) and evaluate one variant; returns its results.json."""
-    from gelfusion.config import load_preset
-    from gelfusion.train import train
-
     results_path = run_dir / "eval" / "results.json"
     if results_path.is_file():
         return json.loads(results_path.read_text())
@@ -132,7 +109,7 @@ def run_variant(
     t0 = time.time()
     res = evaluate(
         task,
-        {"kind": "policy", "policy": str((run_dir / "policy").resolve())},
+        AgentSpec(policy=str((run_dir / "policy").resolve())),
         run_dir / "eval",
         size=size,
         trials=trials,
@@ -193,18 +170,13 @@ def write_report(out: Path, rows: list[dict], header: dict) -> None:
 
 
 def plot_ablation(rows: list[dict], modes: list[str], path: Path, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
     names = [r["variant"] for r in rows]
     x = np.arange(len(rows))
-    fig, ax = plt.subplots(figsize=(1.2 * len(rows) + 2, 4))
+    fig = Figure(figsize=(1.2 * len(rows) + 2, 4))
+    ax = fig.subplots()
     bottom = np.array([r["success_rate"] for r in rows])
     ax.bar(x, bottom, color="#4c9f50", label="success")
-    colours = plt.cm.Set2(np.linspace(0, 1, max(1, len(modes)))) if modes else []
+    colours = colormaps["Set2"](np.linspace(0, 1, max(1, len(modes)))) if modes else []
     for m, c in zip(modes, colours):
         frac = np.array([r["failure_modes"].get(m, 0) / max(1, r["trials"]) for r in rows])
         ax.bar(x, frac, bottom=bottom, color=c, label=m)
@@ -226,12 +198,11 @@ def plot_ablation(rows: list[dict], modes: list[str], path: Path, title: str) ->
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=120)
-    plt.close(fig)
 
 
 def ablate(
     task: str,
-    size: str = "small",
+    size: str = DEFAULT_SIZE,
     variants: tuple[str, ...] | None = None,
     demos: int = 50,
     seeds: int = 1,
@@ -245,10 +216,6 @@ def ablate(
     command: str = "",
 ) -> list[dict]:
     """Collect (or reuse) the store, train + evaluate each variant x seed, write the report."""
-    from gelfusion.config import available_presets
-    from gelfusion.errors import ConfigError
-    from gelfusion.sim.tasks import get_task
-
     get_task(task)
     variants = tuple(variants or default_variants(task))
     unknown = [v for v in variants if v not in available_presets()]
@@ -261,7 +228,7 @@ def ablate(
     store = work / f"{task}_{demos}demos.zarr"
     t_start = time.time()
     revision = git_revision()  # of the code that runs, not of the tree when the report is written
-    collect_store(task, store, demos, size, collect_seed, workers, progress)
+    collect(task, store, demos, seed=collect_seed, size=size, workers=workers, progress=progress)
     rows = []
     for variant in variants:
         per_seed, timings = [], []
@@ -297,4 +264,4 @@ def ablate(
     return rows
 
 
-__all__ = ["ablate", "aggregate", "default_variants"]
+__all__ = ["ablate", "default_variants"]

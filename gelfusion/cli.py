@@ -31,22 +31,13 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-def _available() -> dict[str, tuple[str, str]]:
-    """Commands whose module exists (later issues add the rest)."""
-    found = {}
-    for name, (module, help_) in COMMANDS.items():
-        if importlib.util.find_spec(f"gelfusion.commands.{module}") is not None:
-            found[name] = (module, help_)
-    return found
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="gelfusion", description="Visuotactile diffusion policies (GelFusion, CoRL 2025)."
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    for name, (module, help_) in _available().items():
+    for name, (module, help_) in COMMANDS.items():
         p = sub.add_parser(name, help=help_, description=help_)
         mod = importlib.import_module(f"gelfusion.commands.{module}")
         mod.add_arguments(p)

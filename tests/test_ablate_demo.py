@@ -101,3 +101,34 @@ def test_demo_runs_end_to_end_at_tiny_size(tmp_path, capsys):
     assert (tmp_path / "eval" / "attention.png").is_file()
     assert list((tmp_path / "videos").glob("*.mp4"))
     assert (tmp_path / "run" / "policy" / "config.json").is_file()
+
+
+def test_ablate_calls_the_library_in_process_never_the_cli(tmp_path, monkeypatch):
+    from gelfusion import ablation
+
+    collected, real_collect = [], ablation.collect
+    real_run = subprocess.run
+
+    def no_cli(cmd, *args, **kwargs):
+        assert "gelfusion" not in cmd[:3] and "-m" not in cmd, f"the CLI was run: {cmd}"
+        return real_run(cmd, *args, **kwargs)
+
+    def spy(task, store, demos, **kwargs):
+        collected.append((task, demos, os.getpid()))
+        return real_collect(task, store, demos, **kwargs)
+
+    monkeypatch.setattr(ablation, "collect", spy)
+    monkeypatch.setattr(ablation.subprocess, "run", no_cli)
+    rows = ablation.ablate(
+        "chip_pick",
+        variants=("vision_only",),
+        demos=2,
+        work_dir=tmp_path / "work",
+        out_dir=tmp_path / "out",
+        overrides=[*TINY_TRAIN, "train.max_steps=2"],
+        trials=1,
+        progress=False,
+    )
+    assert collected == [("chip_pick", 2, os.getpid())]
+    assert [r["variant"] for r in rows] == ["vision_only"] and rows[0]["trials"] == 1
+    assert json.loads((tmp_path / "out" / "ablation.json").read_text())[0]["trials"] == 1

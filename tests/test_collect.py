@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from gelfusion import collect as collect_lib
 from gelfusion import schema
 from gelfusion.cli import main
-from gelfusion.commands import collect as collect_cmd
 from gelfusion.data.episodes import EpisodeStore
 from gelfusion.errors import DatasetError
 from gelfusion.sim.tasks import wipe
@@ -15,7 +15,7 @@ from gelfusion.sim.tasks import wipe
 
 def test_collect_stores_successful_expert_episodes_in_the_schema(tmp_path):
     out = tmp_path / "wipe.zarr"
-    summary = collect_cmd.collect("wipe", out, episodes=2, seed=0, progress=False)
+    summary = collect_lib.collect("wipe", out, episodes=2, seed=0, progress=False)
     assert summary["episodes"] == 2 and summary["kept"].total() == 2
     store = EpisodeStore(out)
     keys = {schema.CAMERA, schema.GEL_LEFT, schema.GEL_RIGHT, schema.EEF_POS, schema.EEF_ROT}
@@ -35,35 +35,35 @@ def test_collect_stores_successful_expert_episodes_in_the_schema(tmp_path):
 
 def test_rerunning_appends_only_the_missing_episodes(tmp_path):
     out = tmp_path / "wipe.zarr"
-    collect_cmd.collect("wipe", out, episodes=1, seed=0, progress=False)
+    collect_lib.collect("wipe", out, episodes=1, seed=0, progress=False)
     first = EpisodeStore(out).get_episode(0)[schema.ACTION]
-    again = collect_cmd.collect("wipe", out, episodes=1, seed=0, progress=False)
+    again = collect_lib.collect("wipe", out, episodes=1, seed=0, progress=False)
     assert again["new"] == 0 and again["episodes"] == 1
-    more = collect_cmd.collect("wipe", out, episodes=2, seed=0, progress=False)
+    more = collect_lib.collect("wipe", out, episodes=2, seed=0, progress=False)
     assert more["new"] == 1 and more["episodes"] == 2
     np.testing.assert_array_equal(EpisodeStore(out).get_episode(0)[schema.ACTION], first)
 
 
 def test_an_interrupted_collection_keeps_whole_episodes_and_resumes(tmp_path, monkeypatch):
     out = tmp_path / "wipe.zarr"
-    real = collect_cmd.run_slot
+    real = collect_lib.run_slot
 
     def interrupted(env, module, planned, i, seed):
         if i == 1:
             raise KeyboardInterrupt
         return real(env, module, planned, i, seed)
 
-    monkeypatch.setattr(collect_cmd, "run_slot", interrupted)
+    monkeypatch.setattr(collect_lib, "run_slot", interrupted)
     with pytest.raises(KeyboardInterrupt):
-        collect_cmd.collect("wipe", out, episodes=2, seed=0, progress=False)
+        collect_lib.collect("wipe", out, episodes=2, seed=0, progress=False)
     store = EpisodeStore(out)  # validates: lengths agree with episode_ends
     assert store.n_episodes == 1
-    monkeypatch.setattr(collect_cmd, "run_slot", real)
-    assert collect_cmd.collect("wipe", out, episodes=2, seed=0, progress=False)["episodes"] == 2
+    monkeypatch.setattr(collect_lib, "run_slot", real)
+    assert collect_lib.collect("wipe", out, episodes=2, seed=0, progress=False)["episodes"] == 2
 
 
 def test_failed_demonstrations_are_discarded_and_replaced_by_the_same_kind(tmp_path, monkeypatch):
-    real = collect_cmd.record_episode
+    real = collect_lib.record_episode
     calls = []
 
     def first_fails(env, expert, scenario):
@@ -73,19 +73,19 @@ def test_failed_demonstrations_are_discarded_and_replaced_by_the_same_kind(tmp_p
             info = {**info, "success": False, "failure_mode": "floating"}
         return episode, info
 
-    monkeypatch.setattr(collect_cmd, "record_episode", first_fails)
-    summary = collect_cmd.collect("wipe", tmp_path / "w.zarr", episodes=1, seed=0, progress=False)
+    monkeypatch.setattr(collect_lib, "record_episode", first_fails)
+    summary = collect_lib.collect("wipe", tmp_path / "w.zarr", episodes=1, seed=0, progress=False)
     assert summary["episodes"] == 1 and summary["attempts"] == 2
     assert summary["modes"] == {"floating": 1}
     assert calls[0] != calls[1]
-    assert collect_cmd.scenario_key(calls[0]) == collect_cmd.scenario_key(calls[1])
+    assert collect_lib.scenario_key(calls[0]) == collect_lib.scenario_key(calls[1])
 
 
 def test_resuming_with_another_seed_is_refused(tmp_path):
     out = tmp_path / "wipe.zarr"
-    collect_cmd.collect("wipe", out, episodes=1, seed=0, progress=False)
+    collect_lib.collect("wipe", out, episodes=1, seed=0, progress=False)
     with pytest.raises(DatasetError, match="seed"):
-        collect_cmd.collect("wipe", out, episodes=1, seed=1, progress=False)
+        collect_lib.collect("wipe", out, episodes=1, seed=1, progress=False)
 
 
 def test_cli_prints_expert_success_and_the_table(tmp_path, capsys):

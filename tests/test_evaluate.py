@@ -5,7 +5,16 @@ import json
 import numpy as np
 import pytest
 
-from gelfusion.evaluate import aggregate, evaluate, select_scenarios, wilson_interval
+from gelfusion.errors import ConfigError
+from gelfusion.eval import (
+    AgentSpec,
+    TrialResult,
+    aggregate,
+    evaluate,
+    select_scenarios,
+    wilson_interval,
+)
+from gelfusion.eval.report import trial_to_plot
 
 
 def test_wilson_interval_matches_known_values():
@@ -23,7 +32,7 @@ def test_scenarios_default_to_the_papers_trial_counts():
 
 
 def test_expert_as_agent_succeeds_and_results_json_has_schema(tmp_path):
-    res = evaluate("insertion", {"kind": "expert"}, tmp_path, trials=2, progress=False)
+    res = evaluate("insertion", AgentSpec("expert"), tmp_path, trials=2, progress=False)
     data = json.loads((tmp_path / "results.json").read_text())
     for key in (
         "task",
@@ -49,14 +58,12 @@ def test_expert_as_agent_succeeds_and_results_json_has_schema(tmp_path):
 
 
 def test_policy_that_never_moves_floats_on_the_wipe_task(tmp_path):
-    res = evaluate("wipe", {"kind": "hold"}, tmp_path, trials=1, plot=False, progress=False)
+    res = evaluate("wipe", AgentSpec("hold"), tmp_path, trials=1, plot=False, progress=False)
     assert res["success_rate"] == 0.0
     assert res["failure_modes"]["floating"] == 1
 
 
 def test_aggregate_counts_every_failure_mode_even_when_zero():
-    from gelfusion.evaluate import TrialResult
-
     t = TrialResult(0, {}, False, "broken", 5, {}, None)
     s = TrialResult(1, {}, True, None, 5, {}, None)
     agg = aggregate("chip_pick", [t, s], ("broken", "too_gentle"))
@@ -65,8 +72,6 @@ def test_aggregate_counts_every_failure_mode_even_when_zero():
 
 
 def test_the_plot_shows_the_first_success_that_touched_else_the_first_contact():
-    from gelfusion.evaluate import TrialResult, trial_to_plot
-
     def trial(seed, success, contact):
         return TrialResult(seed, {}, success, None, 3, {}, None, trace={"contact": contact})
 
@@ -76,3 +81,22 @@ def test_the_plot_shows_the_first_success_that_touched_else_the_first_contact():
     assert trial_to_plot([no_touch_success, touch_fail, touch_success]) is touch_success
     assert trial_to_plot([no_touch_success, touch_fail]) is touch_fail
     assert trial_to_plot([no_touch_success]) is no_touch_success
+
+
+def test_an_agent_spec_is_checked_when_made_and_saved_with_the_results(tmp_path):
+    with pytest.raises(ConfigError, match="agent kind 'expret' unknown; expected one of policy"):
+        AgentSpec("expret")
+    with pytest.raises(ConfigError, match="needs the exported policy directory"):
+        AgentSpec("policy")
+    res = evaluate(
+        "wipe", AgentSpec("hold", seed=3), tmp_path, trials=1, plot=False, progress=False
+    )
+    assert res["agent"]["kind"] == "hold" and res["agent"]["seed"] == "3"
+
+
+def test_parallel_workers_give_the_same_trials_in_the_same_order(tmp_path):
+    spec = AgentSpec("expert")
+    one = evaluate("wipe", spec, tmp_path / "one", trials=2, plot=False, progress=False)
+    two = evaluate("wipe", spec, tmp_path / "two", trials=2, workers=2, plot=False, progress=False)
+    strip = [{k: v for k, v in t.items() if k != "video"} for t in one["per_trial"]]
+    assert strip == [{k: v for k, v in t.items() if k != "video"} for t in two["per_trial"]]

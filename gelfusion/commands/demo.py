@@ -43,23 +43,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from gelfusion.ablation import collect_store
-    from gelfusion.config import load_preset
-    from gelfusion.evaluate import evaluate, format_table
+    from gelfusion.collect import collect
+    from gelfusion.config import DEFAULT_SIZE, load_preset
+    from gelfusion.eval import AgentSpec, evaluate, format_table
     from gelfusion.train import train
 
     out = Path(args.out)
     store, run_dir = out / f"{args.task}_demos.zarr", out / "run"
     t0 = time.time()
     print(f"[1/3] collecting {args.episodes} expert demonstrations of '{args.task}' -> {store}")
-    collect_store(args.task, store, args.episodes, "small", seed=0, workers=1)
+    collect(args.task, store, args.episodes, seed=0, size=DEFAULT_SIZE)
     overrides = [
         f"train.max_steps={args.steps}",
         "train.warmup_steps=50",
         "train.checkpoint_every_steps=100",
         *(TINY_OVERRIDES if args.tiny else []),
     ]
-    cfg = load_preset("gelfusion", "small", overrides)
+    cfg = load_preset("gelfusion", DEFAULT_SIZE, overrides)
     cfg.data.store = str(store.resolve())
     resume = (run_dir / "checkpoints" / "latest").exists()
     print(f"[2/3] training the small GelFusion policy for {args.steps} steps -> {run_dir}")
@@ -69,8 +69,9 @@ def run(args) -> int:
     video = None if args.no_video else out / "videos"
     res = evaluate(
         args.task,
-        {"kind": "policy", "policy": str((run_dir / "policy").resolve())},
+        AgentSpec(policy=str((run_dir / "policy").resolve())),
         out / "eval",
+        size=cfg.size,
         trials=args.trials,
         video_dir=video,
     )

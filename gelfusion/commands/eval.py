@@ -44,35 +44,36 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--size",
         default=None,
         choices=["small", "paper"],
-        help="simulation image size (default: from the policy's camera size)",
+        help="simulation image size (default: the size the policy was trained at)",
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the policy's diffusion noise")
 
 
 def run(args) -> int:
+    from gelfusion.config import DEFAULT_SIZE
     from gelfusion.errors import ConfigError
-    from gelfusion.evaluate import evaluate, format_table
+    from gelfusion.eval import AgentSpec, evaluate, exported_config, format_table
+    from gelfusion.models.policy import GelFusionPolicy
     from gelfusion.sim.tasks import get_task
 
     get_task(args.task)
     if args.workers < 1:
         raise ConfigError(f"--workers {args.workers}: expected >= 1")
-    spec = {"kind": args.agent, "seed": args.seed}
-    size = args.size or "small"
-    if args.agent == "policy":
-        if not args.policy:
-            raise ConfigError("--policy is required with --agent policy")
-        from gelfusion.models.policy import GelFusionPolicy
-
-        policy = GelFusionPolicy.from_pretrained(args.policy)  # fails early with one line
-        if args.size is None:
-            size = "paper" if max(policy.config.camera_shape) > 128 else "small"
-        spec.update(
-            policy=str(Path(args.policy).resolve()),
-            n_action_steps=args.n_action_steps,
-            num_inference_steps=args.inference_steps,
-        )
-        default_out = Path(args.policy).resolve().parent / "eval" / args.task
+    if args.agent == "policy" and not args.policy:
+        raise ConfigError("--policy is required with --agent policy")
+    policy = str(Path(args.policy).resolve()) if args.agent == "policy" else None
+    spec = AgentSpec(
+        kind=args.agent,
+        policy=policy,
+        n_action_steps=args.n_action_steps,
+        num_inference_steps=args.inference_steps,
+        seed=args.seed,
+    )
+    size = args.size or DEFAULT_SIZE
+    if policy is not None:
+        GelFusionPolicy.from_pretrained(policy)  # a broken export fails here, in one line
+        size = args.size or exported_config(policy).size  # the size it was trained at
+        default_out = Path(policy).parent / "eval" / args.task
     else:
         default_out = Path("runs") / f"eval_{args.agent}" / args.task
     out = Path(args.out) if args.out else default_out

@@ -1,0 +1,243 @@
+"""Scripted-expert demonstrations of a simulated task into an EpisodeStore (`gelfusion collect`).
+
+The demonstrations follow the task's `train_scenarios(n, seed)` (the paper's tables). As in the
+paper, only successful demonstrations are kept: a failed one is discarded, counted, and its slot
+is retried with a fresh scenario of the same kind (see `scenario_key`), so the stored mix keeps
+the table's proportions. Slot i always gets the same scenario sequence, so a rerun of the same
+call appends exactly the missing episodes (resumable); each episode is appended atomically (an
+interrupted run leaves only whole episodes). `workers > 1` runs slots in a pool of its own
+spawned processes and still appends in slot order.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+import queue
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from gelfusion import schema
+from gelfusion.config import DEFAULT_SIZE
+from gelfusion.data.episodes import EpisodeStore
+from gelfusion.envs import make_env
+from gelfusion.errors import ConfigError, DatasetError, SimError
+from gelfusion.geometry import matrix_to_axis_angle, pose10_to_matrix
+from gelfusion.sim.tasks import task_module
+
+MAX_ATTEMPTS = 10  # per slot: a task whose expert fails this often is broken, not unlucky
+log = logging.getLogger(__name__)
+
+
+def scenario_key(sc) -> tuple:
+    """What a replacement must share with a failed scenario: its category, plus the wiping region
+    or the insertion's visual / contact-corrected kind where the scenario has one."""
+    corrected = getattr(sc, "contact_corrected", None)
+    kind = None if corrected is None else ("contact" if corrected else "visual")
+    return (sc.category, getattr(sc, "region", None), kind)
+
+
+def slot_scenario(module, planned: list, i: int, attempt: int, seed: int):
+    """The scenario of slot i at a given attempt: the plan's first, then same-kind replacements."""
+    if attempt == 0:
+        return planned[i]
+    key = scenario_key(planned[i])
+    rank = sum(scenario_key(s) == key for s in planned[:i])  # distinct replacement per slot
+    pool = [
+        s
+        for s in module.train_scenarios(len(planned), seed=seed + 7919 * attempt)
+        if scenario_key(s) == key
+    ]
+    if not pool:  # a kind absent from this pool (tiny plans): any scenario of the pool
+        pool = module.train_scenarios(len(planned), seed=seed + 7919 * attempt)
+    return pool[rank % len(pool)]
+
+
+def record_episode(env, expert, scenario) -> tuple[dict, dict]:
+    """Run the expert once; (episode arrays in the store's layout, final info)."""
+    obs, info = env.reset(seed=scenario.seed, options={"scenario": scenario})
+    expert.reset(env.unwrapped)
+    frames: dict[str, list] = {k: [] for k in obs}
+    actions = []
+    while True:
+        action = np.asarray(expert.act(obs, info), dtype=np.float32)
+        for k, v in obs.items():
+            frames[k].append(v)
+        actions.append(action)
+        obs, _, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            break
+    n = len(actions)
+    episode = {k: np.stack(v) for k, v in frames.items()}
+    episode[schema.ACTION] = np.stack(actions)
+    hz = env.unwrapped.config.control_hz
+    episode[schema.TIMESTAMP] = np.arange(n, dtype=np.float64) / hz
+    # UMI's per-frame copies of the demonstration's first and last commanded pose (pos, rotvec).
+    for key, a in ((schema.DEMO_START_POSE, actions[0]), (schema.DEMO_END_POSE, actions[-1])):
+        T, _ = pose10_to_matrix(a)
+        T = np.asarray(T)
+        pose = np.r_[T[:3, 3], np.asarray(matrix_to_axis_angle(T[:3, :3]))].astype(np.float32)
+        episode[key] = np.repeat(pose[None], n, axis=0)
+    return episode, info
+
+
+def _worker(task: str, size: str, seed: int, n: int, jobs, results) -> None:
+    """Worker process: build one env, run slots from `jobs` until a None arrives."""
+    module = task_module(task)
+    planned = module.train_scenarios(n, seed=seed)
+    env = make_env(task, size=size)
+    try:
+        for i in iter(jobs.get, None):
+            results.put(run_slot(env, module, planned, i, seed))
+    finally:
+        env.close()
+
+
+def run_slot(env, module, planned: list, i: int, seed: int):
+    """(slot, episode or None, meta, [(scenario key, failure mode) of each discarded attempt])."""
+    failures = []
+    for attempt in range(MAX_ATTEMPTS):
+        sc = slot_scenario(module, planned, i, attempt, seed)
+        expert = module.Expert(privileged_contact=True, seed=seed * 1_000_003 + i)
+        episode, info = record_episode(env, expert, sc)
+        if info.get("success"):
+            meta = {
+                "task": env.unwrapped.task_name,
+                "seed": int(sc.seed),
+                "success": True,
+                "source": "sim-expert",
+            }
+            return i, episode, meta, failures, scenario_key(sc)
+        failures.append((scenario_key(sc), info.get("failure_mode")))
+    return i, None, None, failures, scenario_key(planned[i])
+
+
+def _open_store(out: Path, task: str, size: str, seed: int, episodes: int):
+    record = {"task": task, "size": size, "seed": seed}
+    if out.exists():
+        store = EpisodeStore(out, mode="a")
+        found = store.root.attrs.get("gelfusion_collect")
+        if found is not None and {k: found.get(k) for k in record} != record:
+            raise DatasetError(f"{out}: collected with {found}, not {record}; use another --out")
+        if found is not None and found.get("episodes") not in (None, episodes):
+            log.warning(
+                "%s was planned for %s episodes; slots from %s on follow the plan for %s",
+                out,
+                found["episodes"],
+                store.n_episodes,
+                episodes,
+            )
+        return store
+    store = EpisodeStore.create(out)
+    store.root.attrs["gelfusion_collect"] = {**record, "episodes": episodes}
+    return store
+
+
+def collect(
+    task: str,
+    out: Path,
+    episodes: int,
+    seed: int = 0,
+    size: str = DEFAULT_SIZE,
+    workers: int = 1,
+    progress: bool = True,
+) -> dict:
+    """Fill `out` up to `episodes` successful demonstrations; returns a summary dict."""
+    if episodes < 1 or workers < 1:
+        raise ConfigError(f"--episodes={episodes} and --workers={workers} must be >= 1")
+    module = task_module(task)
+    planned = module.train_scenarios(episodes, seed=seed)
+    store = _open_store(Path(out), task, size, seed, episodes)
+    start = store.n_episodes
+    todo = list(range(start, episodes))
+    stats = {"kept": Counter(), "failed": Counter(), "modes": Counter(), "attempts": 0}
+    t0 = time.perf_counter()
+    bar = tqdm(
+        total=episodes,
+        initial=min(start, episodes),
+        desc=f"collect {task}",
+        unit="ep",
+        disable=not progress,
+    )
+
+    def consume(result, pending: dict) -> None:
+        pending[result[0]] = result
+        while store.n_episodes in pending:  # append in slot order, so resuming stays exact
+            i, episode, meta, failures, key = pending.pop(store.n_episodes)
+            stats["attempts"] += len(failures) + (episode is not None)
+            for fkey, mode in failures:
+                stats["failed"][fkey] += 1
+                stats["modes"][mode] += 1
+            if episode is None:
+                raise SimError(
+                    f"{task}: the expert failed slot {i} {MAX_ATTEMPTS} times ({failures[-1][1]}); the task or expert is broken"
+                )
+            store.append_episode(episode, meta)
+            stats["kept"][key] += 1
+            bar.update(1)
+            bar.set_postfix(
+                expert_success=f"{stats['kept'].total() / max(stats['attempts'], 1):.0%}"
+            )
+
+    pending: dict = {}
+    try:
+        if workers == 1 or len(todo) <= 1:
+            env = make_env(task, size=size)
+            try:
+                for i in todo:
+                    consume(run_slot(env, module, planned, i, seed), pending)
+            finally:
+                env.close()
+        else:
+            _run_parallel(task, size, seed, episodes, todo, workers, lambda r: consume(r, pending))
+    finally:
+        bar.close()
+    seconds = time.perf_counter() - t0
+    # Replacements share their slot's kind, so the store's mix is the plan's first n_episodes.
+    stored = Counter(scenario_key(s) for s in planned[: store.n_episodes])
+    planned_counts = Counter(scenario_key(s) for s in planned)
+    return {
+        "store": str(out),
+        "episodes": store.n_episodes,
+        "new": len(todo),
+        "seconds": seconds,
+        "planned": planned_counts,
+        "stored": stored,
+        **stats,
+    }
+
+
+def _run_parallel(task, size, seed, n, todo, workers, consume) -> None:
+    ctx = mp.get_context("spawn")  # fresh interpreters: GL contexts and MuJoCo do not survive fork
+    jobs, results = ctx.Queue(), ctx.Queue()
+    procs = [
+        ctx.Process(target=_worker, args=(task, size, seed, n, jobs, results), daemon=True)
+        for _ in range(min(workers, len(todo)))
+    ]
+    for p in procs:
+        p.start()
+    for i in todo:
+        jobs.put(i)
+    for _ in procs:
+        jobs.put(None)
+    try:
+        for _ in todo:
+            while True:
+                try:
+                    result = results.get(timeout=5.0)
+                    break
+                except queue.Empty:  # check the workers are alive
+                    if not any(p.is_alive() for p in procs):
+                        raise SimError(
+                            f"{task}: every collection worker died (see their errors above)"
+                        ) from None
+            consume(result)
+    finally:
+        for p in procs:
+            if p.is_alive():
+                p.terminate()
+            p.join(timeout=5)
