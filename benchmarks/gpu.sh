@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# GPU checks of issue 9 in one short call (run on a machine with a CUDA GPU; ~3-5 minutes):
+# The GPU inference checks in one short call (run on a machine with a CUDA GPU; ~3-5 minutes):
 # the numeric equivalence tests on CUDA, then the latency table for paper and small GelFusion,
 # reference vs optimised (bf16/fp16, frame cache, FiLM split, fewer steps, compiled UNet with
 # CUDA graphs), written to $OUT (or ./bench_out) as JSON and text.

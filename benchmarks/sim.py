@@ -4,7 +4,7 @@ One env (the sensor press rig with a probe pressing the left pad, so both the co
 no-contact paths of the sensor run), one control step = 50 physics steps of 2 ms + the wrist
 camera + two gel depth renders + two GelSight images. Run at the `small` (wrist 96, pads 64) and
 `paper` (224, 224) sizes, on one core by default (llvmpipe and OpenCV limited to one thread).
-Target (issue 5): >= 100 control steps/s at the small size. Prints a table and the machine.
+Target: >= 100 control steps/s at the small size. Prints a table and the machine.
 
     .venv/bin/python benchmarks/sim.py [--steps 200] [--repeats 3] [--threads 1]
 """
