@@ -1,36 +1,30 @@
-"""Typed experiment configuration: dataclasses are the schema; OmegaConf loads and merges it.
+"""Typed experiment configuration: the dataclasses are the schema, validated in `__post_init__`.
 
 A preset is the size's image shapes (`SIZES`), `presets/base_<size>.yaml` (the network sizes) and
 `presets/<variant>.yaml` (what the paper's variant changes), merged in that order, then
 command-line overrides such as `policy.unet.down_dims=[64,128,256]` or `train.lr=1e-4` (values
-parsed as YAML). Every field has a default, so a YAML file only states what differs. A wrong name
-or value is a one-line `ConfigError` naming the field (with the valid fields, or the expected
-type). To add a field, add it to the dataclass with a default and a comment: loading, overrides,
-`to_dict` and `from_dict` pick it up. Rig files (`gelfusion.hardware.rig`) use the same `build`.
-
-Why OmegaConf rather than draccus: the job here is merging layers (size, base, variant, saved
-run, `a.b=c` overrides) onto dataclasses, which OmegaConf's structured configs do with type
-checks and full key paths in their errors, and every dataclass node closed to unknown keys
-(struct mode). draccus builds one config from argparse-style flags; our commands already parse
-their flags with argparse, and draccus has no notion of stacking presets on each other.
+parsed as YAML). Every field has a default, so a YAML file only states what differs. Loading and
+merging are OmegaConf structured configs (`gelfusion.structured`, which says why OmegaConf): a
+wrong name or value is a one-line `ConfigError` naming the field, with the valid fields or the
+expected type. To add a field, add it to the dataclass with a default and a comment: loading,
+overrides, `to_dict` and `from_dict` pick it up.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import yaml
-from omegaconf import DictConfig, ListConfig, OmegaConf
-from omegaconf.errors import ConfigKeyError, MissingMandatoryValue, OmegaConfBaseException
+from omegaconf import OmegaConf
 
 from gelfusion.errors import ConfigError
 from gelfusion.io import write_text_atomic
 from gelfusion.schema import CAMERA, GEL_LEFT, GEL_RIGHT
+from gelfusion.structured import Source, build, override_sources, read_yaml
 from gelfusion.tactile import DEFAULT_DIFF_THRESHOLD
 
 PRESET_DIR = Path(__file__).parent / "presets"
@@ -335,95 +329,6 @@ class ExperimentConfig:
 # ----------------------------------------------------------------------------- loading
 
 
-class Source(typing.NamedTuple):
-    """One layer merged by `build`: where it came from (for errors) and its values."""
-
-    where: str  # a file path, "override 'a.b=c'", ...; "" for built-in layers
-    values: Any  # a mapping or DictConfig
-    key: str = ""  # the dotted field an override sets
-
-
-def _type_name(hint: Any) -> str:
-    """How a field's type reads in an error: 'a number', 'a list of 2 integers or null', ..."""
-    args = [a for a in typing.get_args(hint) if a is not type(None)]
-    if type(None) in typing.get_args(hint):
-        return " or ".join(_type_name(a) for a in args) + " or null"
-    if len(args) > 1 and typing.get_origin(hint) is not tuple:  # a union of types
-        return " or ".join(_type_name(a) for a in args)
-    if typing.get_origin(hint) is tuple:
-        n = "" if len(args) == 2 and args[1] is Ellipsis else f"{len(args)} "
-        return f"a list of {n}{_type_name(args[0]).removeprefix('a ').removeprefix('an ')}s"
-    if typing.get_origin(hint) is dict or dataclasses.is_dataclass(hint):
-        return "a mapping of fields"
-    names = {bool: "true or false", int: "an integer", float: "a number", str: "a string"}
-    return names.get(hint, getattr(hint, "__name__", str(hint)))
-
-
-def _hint_at(cls: type, dotted: str) -> Any:
-    """The type hint of the field at a dotted path below dataclass `cls` (None if there is none)."""
-    hint: Any = cls
-    for name in dotted.split("."):
-        if not dataclasses.is_dataclass(hint) or name not in typing.get_type_hints(hint):
-            return None
-        hint = typing.get_type_hints(hint)[name]
-    return hint
-
-
-def _describe(err: OmegaConfBaseException, cls: type, source: Source) -> str:
-    """One line from an OmegaConf error: the field, the valid fields or the expected type."""
-    key, owner = getattr(err, "full_key", None), getattr(err, "object_type", None)
-    prefix = f"{source.where}: " if source.where and not source.key else ""
-    if isinstance(err, ConfigKeyError) and key and dataclasses.is_dataclass(owner):
-        names = ", ".join(f.name for f in dataclasses.fields(owner))
-        return f"{prefix}unknown field {key!r}; valid fields: {names}"
-    if isinstance(err, MissingMandatoryValue) and key:
-        return f"{prefix}{key} is required"
-    hint = _hint_at(cls, key) if key else _hint_at(cls, source.key) if source.key else None
-    if hint is not None:
-        value = err.value if key else OmegaConf.select(source.values, source.key)
-        value = OmegaConf.to_object(value) if OmegaConf.is_config(value) else value
-        return f"{prefix}{key or source.key}={value!r} must be {_type_name(hint)}"
-    return f"{source.where or cls.__name__}: {str(err).splitlines()[0]}"
-
-
-def _instantiate(node: Any, path: str) -> Any:
-    """A merged node as Python objects, innermost dataclasses first, so a check that fails in a
-    `__post_init__` is reported under its section's path (`policy.fusion: type='gated' ...`)."""
-    if not isinstance(node, DictConfig):
-        return OmegaConf.to_object(node) if isinstance(node, ListConfig) else node
-    values = {str(k): _instantiate(node[k], f"{path}.{k}" if path else str(k)) for k in node}
-    cls = OmegaConf.get_type(node)
-    if not dataclasses.is_dataclass(cls):
-        return values
-    try:
-        return cls(**values)
-    except (ConfigError, TypeError, ValueError) as e:  # some checks raise plain exceptions
-        section = path.rsplit(".", 1)[-1]
-        named = not path or str(e).startswith(f"{section}:")  # the check names its section
-        raise ConfigError(str(e) if named else f"{path}: {e}") from None
-
-
-def build(cls: type, *sources: Source, path: str = "", label: str = "") -> Any:
-    """`cls` (a dataclass) from its defaults with each source merged over the last, validated.
-
-    OmegaConf checks the names and types of every source as it merges; the dataclasses'
-    `__post_init__` checks run on the result. Errors are one-line `ConfigError`s; `path` is the
-    dotted name of `cls` in its parent, `label` (a file) prefixes errors of the merged result.
-    """
-    merged = OmegaConf.structured(cls)
-    for source in sources:
-        try:
-            merged = OmegaConf.merge(merged, source.values)
-        except OmegaConfBaseException as e:
-            raise ConfigError(_describe(e, cls, source)) from None
-    try:
-        return _instantiate(merged, path)
-    except OmegaConfBaseException as e:
-        raise ConfigError(_describe(e, cls, Source(label, merged))) from None
-    except ConfigError as e:
-        raise ConfigError(f"{label}: {e}" if label else str(e)) from None
-
-
 def to_dict(config: Any) -> dict[str, Any]:
     """Plain nested dict (lists for tuples) ready for YAML/JSON."""
     return OmegaConf.to_container(OmegaConf.structured(config))
@@ -437,39 +342,6 @@ def from_dict(values: dict[str, Any]) -> ExperimentConfig:
 def policy_config_from_dict(values: dict[str, Any]) -> PolicyConfig:
     """Build and validate a `PolicyConfig` (used when loading a checkpoint)."""
     return build(PolicyConfig, Source("policy", values), path="policy")
-
-
-def read_yaml(path: str | Path, what: str = "config", allow_empty: bool = True) -> DictConfig:
-    """A YAML (or JSON) file whose top level is a mapping; anything else is one ConfigError."""
-    path = Path(path)
-    _check(path.is_file(), f"{path}: {what} file not found")
-    try:
-        data = OmegaConf.load(path)
-    except yaml.YAMLError as e:
-        raise ConfigError(f"{path}: not valid YAML ({str(e).splitlines()[0]})") from None
-    except OmegaConfBaseException as e:
-        raise ConfigError(f"{path}: {str(e).splitlines()[0]}") from None
-    _check(isinstance(data, DictConfig), f"{path}: a {what} file must be a mapping of fields")
-    _check(allow_empty or len(data) > 0, f"{path}: the {what} file is empty")
-    return data
-
-
-def parse_override(text: str) -> DictConfig:
-    """'policy.unet.down_dims=[64,128]' -> {'policy': {'unet': {'down_dims': [64, 128]}}}."""
-    key = text.split("=", 1)[0].strip()
-    _check("=" in text, f"override {text!r} must look like section.field=value")
-    _check(all(key.split(".")), f"override {text!r}: empty field name")
-    try:
-        return OmegaConf.from_dotlist([text.strip()])
-    except (yaml.YAMLError, OmegaConfBaseException) as e:
-        raise ConfigError(f"override {text!r}: {str(e).splitlines()[0]}") from None
-
-
-def _overrides(overrides: list[str] | None) -> list[Source]:
-    return [
-        Source(f"override {text!r}", parse_override(text), text.split("=", 1)[0].strip())
-        for text in overrides or []
-    ]
 
 
 # ----------------------------------------------------------------------------- presets
@@ -495,7 +367,7 @@ def load_preset(
         Source(str(base), read_yaml(base, "preset")),
         Source(str(variant), read_yaml(variant, "preset")),
         Source("", {"preset": name, "size": size}),
-        *_overrides(overrides),
+        *override_sources(overrides),
     )
 
 
@@ -511,4 +383,4 @@ def save_config(config: ExperimentConfig, path: str | Path) -> None:
 
 def load_config(path: str | Path, overrides: list[str] | None = None) -> ExperimentConfig:
     """Read a config saved by `save_config` (YAML or JSON), with overrides merged over it."""
-    return build(ExperimentConfig, Source(str(path), read_yaml(path)), *_overrides(overrides))
+    return build(ExperimentConfig, Source(str(path), read_yaml(path)), *override_sources(overrides))

@@ -15,12 +15,13 @@ import numpy as np
 import torch
 
 from gelfusion import schema
-from gelfusion.config import ExperimentConfig, Source, build, read_yaml
+from gelfusion.config import ExperimentConfig
 from gelfusion.data.transforms import stack_observations
 from gelfusion.errors import ConfigError
 from gelfusion.geometry import axis_angle_to_rot6d
 from gelfusion.models.policy import CONFIG_FILE, GelFusionPolicy
 from gelfusion.sim.tasks import expert_class
+from gelfusion.structured import Source, build, read_yaml
 
 AGENT_KINDS = ("policy", "expert", "expert_vision", "hold")
 

@@ -13,7 +13,7 @@
 
 `--rig sim` (or `robot: {type: sim}`) builds the simulated rig: its cameras come from the sim.
 A rig is named (`sim`, `fr5_gelsight`: the files in `gelfusion/rigs/`, shipped in the package)
-or given by path. Files load through `gelfusion.config.build`, so a wrong field or type is the
+or given by path. Files load through `gelfusion.structured.build`, so a wrong field or type is the
 same one-line `ConfigError` as in a preset; `runner`, `sync` and `safety` are typed sections.
 """
 
@@ -26,7 +26,6 @@ from pathlib import Path
 from typing import Any
 
 from gelfusion import schema
-from gelfusion.config import Source, build, read_yaml
 from gelfusion.errors import ConfigError
 from gelfusion.hardware.camera import FrameBuffer, ThreadedCapture
 from gelfusion.hardware.gelsight import GelSight, GelSightConfig
@@ -35,6 +34,7 @@ from gelfusion.hardware.runner import RunnerConfig
 from gelfusion.hardware.safety import SafetyLimits
 from gelfusion.hardware.simrig import SimRigConfig, SimRobot, SimWorld
 from gelfusion.hardware.sync import SyncConfig
+from gelfusion.structured import Source, build, read_yaml
 
 RIGS_DIR = Path(str(resources.files("gelfusion") / "rigs"))  # the rigs shipped in the package
 ROBOT_TIMING = ("latency_s", "gripper_latency_s")
