@@ -100,3 +100,15 @@ def test_parallel_workers_give_the_same_trials_in_the_same_order(tmp_path):
     two = evaluate("wipe", spec, tmp_path / "two", trials=2, workers=2, plot=False, progress=False)
     strip = [{k: v for k, v in t.items() if k != "video"} for t in one["per_trial"]]
     assert strip == [{k: v for k, v in t.items() if k != "video"} for t in two["per_trial"]]
+
+
+def test_the_size_of_an_exported_policy_is_read_from_its_config(tmp_path, tiny_policy):
+    from gelfusion.config import DEFAULT_SIZE, load_preset
+    from gelfusion.eval import exported_config
+
+    tiny_policy.save_pretrained(tmp_path / "bare")
+    assert exported_config(tmp_path / "bare").size == DEFAULT_SIZE
+    trained = load_preset("gelfusion", "paper", ["data.crop_ratio=0.9"])
+    tiny_policy.save_pretrained(tmp_path / "paper", experiment_config=trained)
+    saved = exported_config(tmp_path / "paper")
+    assert (saved.size, saved.data.crop_ratio) == ("paper", 0.9)
