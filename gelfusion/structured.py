@@ -42,16 +42,15 @@ class Source(typing.NamedTuple):
 
 def _type_name(hint: Any) -> str:
     """How a field's type reads in an error: 'a number', 'a list of 2 integers or null', ..."""
-    args = [a for a in typing.get_args(hint) if a is not type(None)]
-    if type(None) in typing.get_args(hint):
-        return " or ".join(_type_name(a) for a in args) + " or null"
-    if len(args) > 1 and typing.get_origin(hint) is not tuple:  # a union of types
-        return " or ".join(_type_name(a) for a in args)
-    if typing.get_origin(hint) is tuple:
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin is dict or dataclasses.is_dataclass(hint):
+        return "a mapping of fields"
+    if origin is tuple:
         n = "" if len(args) == 2 and args[1] is Ellipsis else f"{len(args)} "
         return f"a list of {n}{_type_name(args[0]).removeprefix('a ').removeprefix('an ')}s"
-    if typing.get_origin(hint) is dict or dataclasses.is_dataclass(hint):
-        return "a mapping of fields"
+    if args:  # a union, perhaps with None
+        names = [_type_name(a) for a in args if a is not type(None)]
+        return " or ".join(names + (["null"] if type(None) in args else []))
     names = {bool: "true or false", int: "an integer", float: "a number", str: "a string"}
     return names.get(hint, getattr(hint, "__name__", str(hint)))
 
@@ -60,26 +59,54 @@ def _hint_at(cls: type, dotted: str) -> Any:
     """The type hint of the field at a dotted path below dataclass `cls` (None if there is none)."""
     hint: Any = cls
     for name in dotted.split("."):
+        if typing.get_origin(hint) is dict:  # a mapping's entry: its value type
+            hint = typing.get_args(hint)[1]
+            continue
         if not dataclasses.is_dataclass(hint) or name not in typing.get_type_hints(hint):
             return None
         hint = typing.get_type_hints(hint)[name]
     return hint
 
 
+def _locate(cls: type, values: Any, prefix: str = "") -> str:
+    """The dotted key of the first entry of `values` that fails to merge into `cls` on its own
+    (OmegaConf does not name the key of a bad list element)."""
+    for name, value in values.items():
+        key = f"{prefix}{name}"
+        if dataclasses.is_dataclass(_hint_at(cls, key)) and isinstance(value, dict | DictConfig):
+            found = _locate(cls, value, f"{key}.")
+        else:
+            try:
+                OmegaConf.merge(OmegaConf.structured(cls), _nest(key, value))
+                found = ""
+            except OmegaConfBaseException:
+                found = key
+        if found:
+            return found
+    return ""
+
+
+def _nest(key: str, value: Any) -> dict:
+    for name in reversed(key.split(".")):
+        value = {name: value}
+    return value
+
+
 def _describe(err: OmegaConfBaseException, cls: type, source: Source) -> str:
     """One line from an OmegaConf error: the field, the valid fields or the expected type."""
-    key, owner = getattr(err, "full_key", None), getattr(err, "object_type", None)
+    full_key, owner = getattr(err, "full_key", None), getattr(err, "object_type", None)
     prefix = f"{source.where}: " if source.where and not source.key else ""
-    if isinstance(err, ConfigKeyError) and key and dataclasses.is_dataclass(owner):
+    if isinstance(err, ConfigKeyError) and full_key and dataclasses.is_dataclass(owner):
         names = ", ".join(f.name for f in dataclasses.fields(owner))
-        return f"{prefix}unknown field {key!r}; valid fields: {names}"
-    if isinstance(err, MissingMandatoryValue) and key:
-        return f"{prefix}{key} is required"
-    hint = _hint_at(cls, key) if key else _hint_at(cls, source.key) if source.key else None
+        return f"{prefix}unknown field {full_key!r}; valid fields: {names}"
+    if isinstance(err, MissingMandatoryValue) and full_key:
+        return f"{prefix}{full_key} is required"
+    key = full_key or source.key or _locate(cls, source.values)
+    hint = _hint_at(cls, key) if key else None
     if hint is not None:
-        value = err.value if key else OmegaConf.select(source.values, source.key)
+        value = err.value if full_key else OmegaConf.select(OmegaConf.create(source.values), key)
         value = OmegaConf.to_object(value) if OmegaConf.is_config(value) else value
-        return f"{prefix}{key or source.key}={value!r} must be {_type_name(hint)}"
+        return f"{prefix}{key}={value!r} must be {_type_name(hint)}"
     return f"{source.where or cls.__name__}: {str(err).splitlines()[0]}"
 
 

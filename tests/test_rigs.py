@@ -61,6 +61,16 @@ def test_a_rig_path_still_works_and_a_set_field_beats_the_derived_one(tmp_path):
             "robot: {type: sim}\ncameras: {camera0_rgb: {fps: 30}}\n",
             "cameras.camera0_rgb.device is required",
         ),
+        (
+            "robot: {type: sim}\nsafety: {workspace_min: [a, 0, 0]}\n",
+            "safety.workspace_min=['a', 0, 0] must be a list of 3 numbers",
+        ),
+        (
+            "robot: {type: sim}\ncameras: {camera0_rgb: {device: [1]}}\n",
+            "cameras.camera0_rgb.device=[1] must be an integer or a string",
+        ),
+        ("robot: 3\n", "robot=3 must be a mapping of fields"),
+        ("robot: {type: sim}\nrate_hz: 0\n", "rate_hz=0.0 must be > 0"),
     ],
 )
 def test_a_bad_rig_file_is_one_line_naming_the_file(tmp_path, text, message):

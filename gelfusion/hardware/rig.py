@@ -117,6 +117,8 @@ def load_rig(spec: str) -> RigConfig:
     where = Source(str(path), data)
     defaults = Source("", {"name": path.stem, "path": str(path)})
     rig = build(RigConfig, defaults, where, label=str(path))
+    if rig.rate_hz <= 0:
+        raise ConfigError(f"{path}: rate_hz={rig.rate_hz} must be > 0")
     derived = {
         "runner": {"action_dt": 1.0 / rig.rate_hz, "obs_dt": 1.0 / rig.rate_hz},
         "sync": {
@@ -130,8 +132,6 @@ def load_rig(spec: str) -> RigConfig:
         raise ConfigError(f"{path}: robot needs a 'type' (sim, or a registered adapter)")
     if not rig.is_sim and schema.CAMERA not in rig.cameras:
         raise ConfigError(f"{path}: a hardware rig needs the main camera {schema.CAMERA!r}")
-    if rig.rate_hz <= 0:
-        raise ConfigError(f"{path}: rate_hz={rig.rate_hz} must be > 0")
     return rig
 
 
