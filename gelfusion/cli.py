@@ -1,15 +1,19 @@
 """The `gelfusion` command. Each sub-command lives in `gelfusion/commands/<name>.py` and exposes
 `add_arguments(parser)` and `run(args) -> int`; they are imported lazily so `--help` stays fast.
 
-User mistakes (`GelfusionError`) are printed as one line on stderr with exit code 2, never as a
-traceback.
+User mistakes (`GelfusionError`) and environment failures (a path that cannot be written, a full
+disk, a store another process is creating, an unreadable YAML file) are printed as one line on
+stderr with exit code 2, never as a traceback. Anything else is a bug in gelfusion: its traceback
+is shown, with a line saying so, and the exit code is 1.
 """
 
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
 import sys
+import traceback
 
 from gelfusion.errors import GelfusionError
 
@@ -31,27 +35,70 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-def _available() -> dict[str, tuple[str, str]]:
-    """Commands whose module exists (later issues add the rest)."""
-    found = {}
-    for name, (module, help_) in COMMANDS.items():
-        if importlib.util.find_spec(f"gelfusion.commands.{module}") is not None:
-            found[name] = (module, help_)
-    return found
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a bad argument is one line (exit 2) instead of the usage block."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="gelfusion", description="Visuotactile diffusion policies (GelFusion, CoRL 2025)."
     )
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
-    for name, (module, help_) in _available().items():
+    for name, (module, help_) in COMMANDS.items():
         p = sub.add_parser(name, help=help_, description=help_)
         mod = importlib.import_module(f"gelfusion.commands.{module}")
         mod.add_arguments(p)
         p.set_defaults(_run=mod.run)
     return parser
+
+
+# errno -> what it means for the user, appended to the operating system's message.
+_OS_HINTS = {
+    errno.ENOSPC: "the disk is full; free space or write elsewhere",
+    errno.EDQUOT: "the disk quota is exceeded; free space or write elsewhere",
+    errno.EACCES: "no permission; choose a path you can write or fix its permissions",
+    errno.EPERM: "not permitted; choose a path you can write or fix its permissions",
+    errno.EROFS: "the file system is read-only; write elsewhere",
+}
+# zarr errors raised when a store (or one of its arrays) appears while we create it.
+_ZARR_CONCURRENT = ("ContainsArrayError", "ContainsGroupError", "ContainsArrayAndGroupError")
+
+
+def _one_line(message: str) -> str:
+    """A message on one line; an error re-raised from a DataLoader worker keeps its own last line
+    (torch prefixes it with the worker's traceback)."""
+    lines = [line.strip() for line in str(message).strip().splitlines() if line.strip()]
+    if not lines:
+        return ""
+    if any(line.startswith("Original Traceback") for line in lines):
+        last = lines[-1]
+        return last.split(": ", 1)[1] if ": " in last else last
+    return "; ".join(lines)
+
+
+def environment_error(e: BaseException) -> str | None:
+    """The one-line report of a failure that comes from the machine or the files, not from a bug
+    in gelfusion (None when `e` is not one)."""
+    if isinstance(e, OSError):
+        paths = " -> ".join(str(p) for p in (e.filename, e.filename2) if p is not None)
+        what = e.strerror or _one_line(str(e)) or type(e).__name__
+        hint = _OS_HINTS.get(e.errno)
+        return f"{type(e).__name__}: {paths + ': ' if paths else ''}{what}" + (
+            f" ({hint})" if hint else ""
+        )
+    if type(e).__module__.startswith("zarr") and type(e).__name__ in _ZARR_CONCURRENT:
+        return (
+            f"StoreError: {_one_line(str(e))}: another process created it at the same time; "
+            "write one store from one process"
+        )
+    yaml = sys.modules.get("yaml")
+    if yaml is not None and isinstance(e, yaml.YAMLError):
+        return f"ConfigError: not valid YAML ({_one_line(str(e))})"
+    return None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -60,11 +107,23 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args._run(args) or 0)
     except GelfusionError as e:
-        print(f"{type(e).__name__}: {e}", file=sys.stderr)
+        print(f"{type(e).__name__}: {_one_line(str(e))}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except Exception as e:  # noqa: BLE001 - the boundary: every failure ends in one report
+        line = environment_error(e)
+        if line is not None:
+            print(line, file=sys.stderr)
+            return 2
+        traceback.print_exc()
+        print(
+            f"gelfusion: internal error ({type(e).__name__}); this is a bug in gelfusion, please "
+            "report it with the traceback above",
+            file=sys.stderr,
+        )
+        return 1
 
 
 if __name__ == "__main__":

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import math
 import types
 import typing
 from dataclasses import dataclass, field
@@ -37,8 +38,15 @@ def _one_of(name: str, value: Any, allowed: tuple) -> None:
     _check(value in allowed, f"{name}={value!r} must be one of {', '.join(map(repr, allowed))}")
 
 
+def _finite(value: Any) -> bool:
+    return isinstance(value, int | float) and math.isfinite(value)
+
+
 def _positive(name: str, value: Any) -> None:
-    _check(value > 0, f"{name}={value!r} must be > 0")
+    _check(_finite(value) and value > 0, f"{name}={value!r} must be a finite number > 0")
+
+
+MAX_LR = 1.0  # AdamW learning rates above this are a typo, not a schedule (the paper uses 3e-4)
 
 
 # ----------------------------------------------------------------------------- policy sections
@@ -233,6 +241,7 @@ class DataConfig:
         _check(0.0 <= self.val_ratio < 1.0, f"val_ratio={self.val_ratio!r} must be in [0, 1)")
         _check(0.5 <= self.crop_ratio <= 1.0, f"crop_ratio={self.crop_ratio!r} must be in [0.5, 1]")
         _check(self.num_workers >= 0, f"num_workers={self.num_workers!r} must be >= 0")
+        _check(0 <= self.seed < 2**32, f"seed={self.seed!r} must be in [0, 2**32)")
 
 
 @dataclass
@@ -263,13 +272,23 @@ class TrainConfig:
 
     def __post_init__(self):
         self.betas = tuple(self.betas)
-        for name in ("lr", "vision_lr", "eps", "batch_size", "epochs"):
+        for name in ("lr", "vision_lr"):  # AdamW diverges to NaN far below 1 already
+            value = getattr(self, name)
+            _check(
+                _finite(value) and 0 < value <= MAX_LR,
+                f"{name}={value!r} must be a finite number in (0, {MAX_LR}]",
+            )
+        _check(_finite(self.eps) and 0 < self.eps < 1, f"eps={self.eps!r} must be in (0, 1)")
+        for name in ("batch_size", "epochs"):
             _positive(name, getattr(self, name))
         _check(
             len(self.betas) == 2 and all(0.0 <= b < 1.0 for b in self.betas),
             f"betas={list(self.betas)} must be two numbers in [0, 1)",
         )
-        _check(self.weight_decay >= 0, f"weight_decay={self.weight_decay!r} must be >= 0")
+        _check(
+            _finite(self.weight_decay) and self.weight_decay >= 0,
+            f"weight_decay={self.weight_decay!r} must be a finite number >= 0",
+        )
         _check(
             self.max_steps is None or self.max_steps > 0,
             f"max_steps={self.max_steps!r} must be > 0 or null",
@@ -277,12 +296,16 @@ class TrainConfig:
         _check(self.warmup_steps >= 0, f"warmup_steps={self.warmup_steps!r} must be >= 0")
         _one_of("lr_schedule", self.lr_schedule, ("cosine", "constant"))
         _check(
-            self.grad_clip is None or self.grad_clip > 0,
-            f"grad_clip={self.grad_clip!r} must be > 0 or null",
+            self.grad_clip is None or (_finite(self.grad_clip) and self.grad_clip > 0),
+            f"grad_clip={self.grad_clip!r} must be a finite number > 0 or null",
         )
         _check(0.0 < self.ema_max_decay < 1.0, f"ema_max_decay={self.ema_max_decay!r} not in (0,1)")
-        _positive("ema_power", self.ema_power)
+        _check(
+            _finite(self.ema_power) and self.ema_power > 0,
+            f"ema_power={self.ema_power!r} must be a finite number > 0",
+        )
         _one_of("mixed_precision", self.mixed_precision, ("auto", "bf16", "no"))
+        _check(0 <= self.seed < 2**32, f"seed={self.seed!r} must be in [0, 2**32)")
         _one_of("log_backend", self.log_backend, ("tensorboard", "wandb"))
         _positive("checkpoint_every", self.checkpoint_every)
         _positive("val_every", self.val_every)

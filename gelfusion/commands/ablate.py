@@ -6,6 +6,8 @@ import argparse
 import shlex
 import sys
 
+from gelfusion.commands._args import positive_int
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", required=True, help="wipe | insertion | chip_pick")
@@ -17,17 +19,24 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="presets to compare (default: the paper's six; insertion adds "
         "tactile_resnet34 and tactile_vit)",
     )
-    p.add_argument("--demos", type=int, default=50, help="expert demonstrations to collect/reuse")
-    p.add_argument("--seeds", type=int, default=1, help="training seeds per variant")
     p.add_argument(
-        "--trials", type=int, default=None, help="evaluation trials (default: the paper's)"
+        "--demos", type=positive_int, default=50, help="expert demonstrations to collect/reuse"
+    )
+    p.add_argument("--seeds", type=positive_int, default=1, help="training seeds per variant")
+    p.add_argument(
+        "--trials", type=positive_int, default=None, help="evaluation trials (default: the paper's)"
     )
     p.add_argument(
-        "--steps", type=int, default=None, help="training steps per variant (default: preset)"
+        "--steps",
+        type=positive_int,
+        default=None,
+        help="training steps per variant (default: preset)",
     )
     p.add_argument("--work", default=None, help="store and runs (default: runs/ablate/TASK_SIZE)")
     p.add_argument("--out", default=None, help="report directory (default: results/TASK)")
-    p.add_argument("--workers", type=int, default=1, help="processes for collection and rollouts")
+    p.add_argument(
+        "--workers", type=positive_int, default=1, help="processes for collection and rollouts"
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument(
         "overrides", nargs="*", metavar="field=value", help="config overrides for every variant"

@@ -12,6 +12,8 @@ import argparse
 import json
 import sys
 
+from gelfusion.commands._args import non_negative_int, positive_int, torch_device
+
 PATHS = ("reference", "reference-ddpm100", "cache-fp32", "optimised", "optimised-8steps",
          "optimised-4steps", "optimised-2steps", "optimised-compiled", "optimised-compiled-8steps",
          "optimised-compiled-4steps", "optimised-compiled-2steps")  # fmt: skip
@@ -30,10 +32,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "optimised: + per-network precision (bf16 where it measures faster; fp16 on GPUs without bf16), FiLM split, GEMM convs; -Nsteps: fewer DDIM "
                         "steps; -compiled: + torch.compile of the UNet")  # fmt: skip
     parser.add_argument("--ddpm", action="store_true", help="add the 100-step DDPM reference row")
-    parser.add_argument("--device", default="cpu", help="torch device (cpu, cuda)")
-    parser.add_argument("--calls", type=int, default=50, help="timed calls per row (>= 50)")
-    parser.add_argument("--warmup", type=int, default=5, help="untimed calls before timing")
-    parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: default)")
+    parser.add_argument(
+        "--device", default="cpu", type=torch_device, help="torch device (cpu, cuda)"
+    )
+    parser.add_argument(
+        "--calls", type=positive_int, default=50, help="timed calls per row (>= 50)"
+    )
+    parser.add_argument(
+        "--warmup", type=non_negative_int, default=5, help="untimed calls before timing"
+    )
+    parser.add_argument(
+        "--threads", type=non_negative_int, default=0, help="torch CPU threads (0: default)"
+    )
     parser.add_argument("--json", action="store_true", help="print a JSON list of rows")
     parser.epilog = "Example: gelfusion bench --sizes small --calls 50 --json"
 

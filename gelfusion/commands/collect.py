@@ -15,6 +15,8 @@ import time
 from collections import Counter
 from pathlib import Path
 
+from gelfusion.commands._args import non_negative_int, positive_int
+
 MAX_ATTEMPTS = 10  # per slot: a task whose expert fails this often is broken, not unlucky
 
 
@@ -23,19 +25,25 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--task", required=True, choices=["wipe", "insertion", "chip_pick"], help="simulated task"
     )
     p.add_argument(
-        "--episodes", type=int, default=50, help="successful demonstrations wanted (default 50)"
+        "--episodes",
+        type=positive_int,
+        default=50,
+        help="successful demonstrations wanted (default 50)",
     )
     p.add_argument(
         "--out", required=True, type=Path, help="episode store directory (created or resumed)"
     )
     p.add_argument(
-        "--seed", type=int, default=0, help="scenario seed (same seed -> same demonstrations)"
+        "--seed",
+        type=non_negative_int,
+        default=0,
+        help="scenario seed (same seed -> same demonstrations)",
     )
     p.add_argument(
         "--size", choices=["small", "paper"], default="small", help="image sizes (small: 96/64 px)"
     )
     p.add_argument(
-        "--workers", type=int, default=1, help="parallel simulation processes (default 1)"
+        "--workers", type=positive_int, default=1, help="parallel simulation processes (default 1)"
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 

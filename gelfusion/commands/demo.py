@@ -11,6 +11,8 @@ import argparse
 import time
 from pathlib import Path
 
+from gelfusion.commands._args import positive_int
+
 # Tiny network for the test suite (`--tiny`): same structure, a fraction of the compute.
 TINY_OVERRIDES = [
     "policy.camera_shape=[32,32]",
@@ -31,11 +33,16 @@ TINY_OVERRIDES = [
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", default="wipe", help="simulated task (default: wipe)")
     p.add_argument("--out", default="demo_output", help="output directory (default: ./demo_output)")
-    p.add_argument("--episodes", type=int, default=20, help="expert demonstrations to collect")
     p.add_argument(
-        "--steps", type=int, default=800, help="training steps (the small preset's batch of 16)"
+        "--episodes", type=positive_int, default=20, help="expert demonstrations to collect"
     )
-    p.add_argument("--trials", type=int, default=3, help="test scenarios to evaluate")
+    p.add_argument(
+        "--steps",
+        type=positive_int,
+        default=800,
+        help="training steps (the small preset's batch of 16)",
+    )
+    p.add_argument("--trials", type=positive_int, default=3, help="test scenarios to evaluate")
     p.add_argument(
         "--tiny", action="store_true", help="a tiny network (for tests; seconds, not minutes)"
     )

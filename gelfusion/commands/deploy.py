@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from gelfusion.commands._args import non_negative_int, positive_float, positive_int, torch_device
+
 EPILOG = """\
 examples:
   gelfusion deploy --policy runs/wipe/policy --rig sim --seconds 20
@@ -24,13 +26,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.epilog = EPILOG
     parser.add_argument("--policy", required=True, help="directory written by save_pretrained")
     parser.add_argument("--rig", required=True, help="rig YAML, or a built-in rig name (sim)")
-    parser.add_argument("--seconds", type=float, default=10.0, help="run time (default 10)")
+    parser.add_argument(
+        "--seconds", type=positive_float, default=10.0, help="run time (default 10)"
+    )
     parser.add_argument("--ensemble", action="store_true", help="ACT temporal ensembling of chunks")
     parser.add_argument(
-        "--inference-steps", type=int, default=None, help="denoising steps (default: the policy's)"
+        "--inference-steps",
+        type=positive_int,
+        default=None,
+        help="denoising steps (default: the policy's)",
     )
-    parser.add_argument("--device", default="cpu", help="torch device for the policy (default cpu)")
-    parser.add_argument("--seed", type=int, default=0, help="diffusion noise seed")
+    parser.add_argument(
+        "--device",
+        default="cpu",
+        type=torch_device,
+        help="torch device for the policy (default cpu)",
+    )
+    parser.add_argument("--seed", type=non_negative_int, default=0, help="diffusion noise seed")
     parser.add_argument("--json", default=None, help="also write the report to this JSON file")
 
 

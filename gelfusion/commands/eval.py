@@ -5,13 +5,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from gelfusion.commands._args import non_negative_int, positive_int
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--policy", help="exported policy directory (RUN_DIR/policy)")
     p.add_argument("--task", required=True, help="wipe | insertion | chip_pick")
     p.add_argument(
         "--trials",
-        type=int,
+        type=positive_int,
         default=None,
         help="number of trials (default: the paper's: 20 wipe/insertion, 10 chip_pick)",
     )
@@ -23,15 +25,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--out", default=None, help="output directory (default: POLICY/../eval/TASK)")
     p.add_argument("--video", default=None, metavar="DIR", help="write one mp4 per trial here")
-    p.add_argument("--workers", type=int, default=1, help="parallel rollout processes")
+    p.add_argument("--workers", type=positive_int, default=1, help="parallel rollout processes")
     p.add_argument(
         "--n-action-steps",
-        type=int,
+        type=positive_int,
         default=6,
         help="actions executed per predicted 16-step chunk (receding horizon, UMI: 6)",
     )
     p.add_argument(
-        "--inference-steps", type=int, default=None, help="DDIM steps (default: the policy's)"
+        "--inference-steps",
+        type=positive_int,
+        default=None,
+        help="DDIM steps (default: the policy's)",
     )
     p.add_argument(
         "--agent",
@@ -46,7 +51,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         choices=["small", "paper"],
         help="simulation image size (default: from the policy's camera size)",
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of the policy's diffusion noise")
+    p.add_argument(
+        "--seed", type=non_negative_int, default=0, help="seed of the policy's diffusion noise"
+    )
 
 
 def run(args) -> int:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from gelfusion.commands._args import positive_float, positive_int
+
 EPILOG = """\
 examples:
   gelfusion record --rig configs/rigs/fr5_gelsight.yaml --out data/wipe_real.zarr --task wipe
@@ -39,8 +41,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="",
         help='for --input script: "SECONDS:COMMAND,..." (start, stop, discard, quit)',
     )
-    parser.add_argument("--max-episodes", type=int, default=None, help="stop after this many saved")
-    parser.add_argument("--seconds", type=float, default=None, help="stop after this long")
+    parser.add_argument(
+        "--max-episodes", type=positive_int, default=None, help="stop after this many saved"
+    )
+    parser.add_argument("--seconds", type=positive_float, default=None, help="stop after this long")
 
 
 def parse_script(text: str):

@@ -10,22 +10,32 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from gelfusion.commands._args import non_negative_int, positive_int
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--task", required=True, choices=["wipe", "insertion", "chip_pick"], help="simulated task"
     )
     p.add_argument(
-        "--seed", type=int, default=0, help="episode seed: reset(seed) samples the scenario"
+        "--seed",
+        type=non_negative_int,
+        default=0,
+        help="episode seed: reset(seed) samples the scenario",
     )
     p.add_argument("--out", required=True, type=Path, help="output video (.mp4)")
     p.add_argument(
-        "--test-index", type=int, default=None, help="play test scenario i instead of a seeded one"
+        "--test-index",
+        type=non_negative_int,
+        default=None,
+        help="play test scenario i instead of a seeded one",
     )
     p.add_argument(
         "--size", choices=["small", "paper"], default="small", help="image sizes (small: 96/64 px)"
     )
-    p.add_argument("--height", type=int, default=256, help="panel height in the video (px)")
+    p.add_argument(
+        "--height", type=positive_int, default=256, help="panel height in the video (px)"
+    )
     p.add_argument(
         "--vision-contact",
         action="store_true",

@@ -7,6 +7,8 @@ import json
 import time
 from pathlib import Path
 
+from gelfusion.commands._args import positive_float
+
 EPILOG = """\
 examples:
   gelfusion sensors --config configs/rigs/fr5_gelsight.yaml --seconds 5 --out sensor_check
@@ -31,7 +33,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         required=True,
         help="rig YAML, or a built-in rig name (sim)",
     )
-    parser.add_argument("--seconds", type=float, default=3.0, help="measurement time (default 3)")
+    parser.add_argument(
+        "--seconds", type=positive_float, default=3.0, help="measurement time (default 3)"
+    )
     parser.add_argument(
         "--out", default="sensor_check", help="folder for one PNG per stream (default sensor_check)"
     )

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import argparse
 
+from gelfusion.commands._args import non_negative_int
+
 SHAPES = ("sphere", "cube", "screw")
 
 
@@ -126,7 +128,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="image sizes (paper: 224 px pads)",
     )
     parser.add_argument("--out", default="sim_sensor.png", help="figure path (PNG)")
-    parser.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
+    parser.add_argument("--seed", type=non_negative_int, default=0, help="sensor-noise seed")
     parser.add_argument(
         "--optics",
         choices=("lambert", "taxim"),

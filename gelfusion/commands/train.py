@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import os
 
+from gelfusion.commands._args import positive_int
+
 EPILOG = """\
 examples:
   gelfusion train --preset gelfusion --size small --data wipe.zarr --out runs/wipe --epochs 50
@@ -52,14 +54,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     length = parser.add_mutually_exclusive_group()
     length.add_argument(
         "--epochs",
-        type=int,
+        type=positive_int,
         default=None,
         help="passes over the training set (default: the preset's, 50)",
     )
     length.add_argument(
-        "--steps", type=int, default=None, help="optimizer steps (instead of epochs)"
+        "--steps", type=positive_int, default=None, help="optimizer steps (instead of epochs)"
     )
-    parser.add_argument("--batch-size", type=int, default=None, help="batch over all processes")
+    parser.add_argument(
+        "--batch-size", type=positive_int, default=None, help="batch over all processes"
+    )
     parser.add_argument(
         "--resume",
         action="store_true",
