@@ -25,6 +25,31 @@ from gelfusion.hardware.schedule import ActionSchedule
 from gelfusion.hardware.sync import PoseSample, SyncedObservation, Synchronizer
 
 
+def _finite(value: Any) -> bool:
+    return isinstance(value, int | float) and bool(np.isfinite(value))
+
+
+def _call_within(fn, arg, timeout_s: float):
+    """fn(arg) on a helper thread; a call still running after timeout_s is a HardwareError (the
+    thread is left behind, as a hung native call cannot be interrupted), its exception is raised."""
+    result: dict[str, Any] = {}
+
+    def target():
+        try:
+            result["value"] = fn(arg)
+        except BaseException as e:  # noqa: BLE001 - handed to the caller
+            result["error"] = e
+
+    thread = threading.Thread(target=target, name="warm-up inference", daemon=True)
+    thread.start()
+    thread.join(timeout_s)
+    if thread.is_alive():
+        raise HardwareError(f"warm-up: predict_action did not return within {timeout_s:g} s")
+    if "error" in result:
+        raise result["error"]
+    return result.get("value")
+
+
 class PolicyLike(Protocol):
     """Anything that maps a batched observation dict to (B, H, 10) absolute actions."""
 
@@ -49,11 +74,23 @@ class RunnerConfig:
     ensemble_decay: float = 0.1
     inference_period_s: float = 0.0  # minimum time between inference starts (0: back to back)
     gripper_force: float = 10.0  # grip force limit sent with every command (N), clamped by safety
+    warmup_timeout_s: float = 60.0  # the first predict_action (imports, compilation) may take this
 
     def __post_init__(self):
-        for name in ("control_hz", "action_dt", "obs_dt"):
-            if not getattr(self, name) > 0:
-                raise ConfigError(f"runner: {name}={getattr(self, name)} must be > 0")
+        for name in ("control_hz", "action_dt", "obs_dt", "warmup_timeout_s"):
+            value = getattr(self, name)
+            if not (_finite(value) and value > 0):
+                raise ConfigError(f"runner: {name}={value!r} must be a finite number > 0")
+        for name in ("exec_latency_s", "inference_period_s", "gripper_force"):
+            value = getattr(self, name)
+            if not (_finite(value) and value >= 0):
+                raise ConfigError(f"runner: {name}={value!r} must be a finite number >= 0")
+        if not (_finite(self.ensemble_decay) and self.ensemble_decay >= 0):
+            raise ConfigError(
+                f"runner: ensemble_decay={self.ensemble_decay!r} must be a finite number >= 0"
+            )
+        if not (_finite(self.crop_ratio) and 0 < self.crop_ratio <= 1):
+            raise ConfigError(f"runner: crop_ratio={self.crop_ratio!r} must be in (0, 1]")
         if self.n_obs_steps < 1 or self.tactile_obs_steps < 1:
             raise ConfigError(
                 f"runner: n_obs_steps={self.n_obs_steps}, tactile_obs_steps="
@@ -197,8 +234,9 @@ class Runner:
             if time.monotonic() > deadline:
                 raise HardwareError(f"no valid observation within {timeout_s:.0f} s: {window}")
             time.sleep(1.0 / self.config.control_hz)
+        batch = to_policy_batch([w.data for w in window], self.config)
         t0 = time.monotonic()
-        self.policy.predict_action(to_policy_batch([w.data for w in window], self.config))
+        _call_within(self.policy.predict_action, batch, self.config.warmup_timeout_s)
         self.report.warmup_s = time.monotonic() - t0
 
     def _infer_loop(self) -> None:
@@ -253,19 +291,20 @@ class Runner:
         bounds = {f"camera {k}": lim.sensor_timeout_s for k in self.sync.cameras}
         bounds |= {"robot state": lim.robot_timeout_s, "policy": lim.policy_timeout_s}
         bounds |= watchdog_bounds or {}
-        reset = getattr(self.policy, "reset", None)
-        if callable(reset):
-            reset()
-        self.schedule.set_hold(self.robot.last_command)
-        self.warmup()
-        start = time.monotonic()
-        watchdog = Watchdog(bounds, start)
-        self._last_chunk = start
-        self._thread = threading.Thread(target=self._infer_loop, name="inference", daemon=True)
-        self._thread.start()
         period = 1.0 / cfg.control_hz
-        deadline, prev = start, None
-        try:
+        start = time.monotonic()
+        try:  # from the first policy call on, any failure stops the robot before it propagates
+            reset = getattr(self.policy, "reset", None)
+            if callable(reset):
+                reset()
+            self.schedule.set_hold(self.robot.last_command)
+            self.warmup()
+            start = time.monotonic()
+            watchdog = Watchdog(bounds, start)
+            self._last_chunk = start
+            self._thread = threading.Thread(target=self._infer_loop, name="inference", daemon=True)
+            self._thread.start()
+            deadline, prev = start, None
             while not self._stop.is_set():
                 now = time.monotonic()
                 if now - start >= duration_s:
@@ -288,9 +327,12 @@ class Runner:
             raise
         finally:
             self._stop.set()
-            self._thread.join(timeout=lim.policy_timeout_s)
-            if self._thread.is_alive():  # stuck in predict_action: the robot must not wait for it
-                self.robot.stop("inference did not return within policy_timeout_s after the run")
+            if self._thread is not None:
+                self._thread.join(timeout=lim.policy_timeout_s)
+                if self._thread.is_alive():  # stuck in predict_action: the robot must not wait
+                    self.robot.stop(
+                        "inference did not return within policy_timeout_s after the run"
+                    )
             self.report.duration_s = time.monotonic() - start
         if self._policy_error is not None:
             self.robot.stop(f"policy error: {self._policy_error}")

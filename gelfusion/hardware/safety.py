@@ -20,6 +20,17 @@ from gelfusion.errors import ConfigError, HardwareError
 from gelfusion.geometry import axis_angle_to_matrix, matrix_to_axis_angle
 from gelfusion.hardware.robot import PoseCommand, Robot, RobotState
 
+POSITIVE_LIMITS = (
+    "max_linear_speed",
+    "max_angular_speed",
+    "gripper_max",
+    "max_gripper_force",
+    "sensor_timeout_s",
+    "robot_timeout_s",
+    "policy_timeout_s",
+    "max_command_dt_s",
+)
+
 
 @dataclass
 class SafetyLimits:
@@ -39,14 +50,22 @@ class SafetyLimits:
 
     def __post_init__(self):
         lo, hi = np.asarray(self.workspace_min, float), np.asarray(self.workspace_max, float)
-        if lo.shape != (3,) or hi.shape != (3,) or not np.all(lo < hi):
+        if lo.shape != (3,) or hi.shape != (3,) or not np.all(np.isfinite(np.r_[lo, hi])):
+            raise ConfigError(
+                f"safety: workspace_min {lo.tolist()} and workspace_max {hi.tolist()} must be "
+                "three finite numbers each (x, y, z in metres)"
+            )
+        if not np.all(lo < hi):
             raise ConfigError(
                 f"safety: workspace_min {list(lo)} must be below workspace_max {list(hi)} on x, y, z"
             )
-        for name in ("max_linear_speed", "max_angular_speed", "max_gripper_force"):
-            if not getattr(self, name) > 0:
-                raise ConfigError(f"safety: {name}={getattr(self, name)} must be > 0")
-        if not 0 <= self.gripper_min < self.gripper_max:
+        # Every bound must be a finite positive number: inf disables a limit, NaN makes every
+        # comparison false (a NaN timeout never fires), a negative dt extrapolates past the box.
+        for name in POSITIVE_LIMITS:
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and np.isfinite(value) and value > 0):
+                raise ConfigError(f"safety: {name}={value!r} must be a finite number > 0")
+        if not (np.isfinite(self.gripper_min) and 0 <= self.gripper_min < self.gripper_max):
             raise ConfigError(
                 f"safety: need 0 <= gripper_min ({self.gripper_min}) < gripper_max ({self.gripper_max})"
             )
@@ -104,11 +123,18 @@ class SafetyFilter:
         if dist > max_step:
             pos = last.pos + step * (max_step / dist)  # stays in the box: both ends are inside
             report.clipped["linear speed"] += 1
-        R_last = axis_angle_to_matrix(last.rotvec)
-        delta = matrix_to_axis_angle(R_last.T @ axis_angle_to_matrix(cmd.rotvec))
-        angle = float(np.linalg.norm(delta))
-        max_angle = L.max_angular_speed * dt
         rotvec = np.asarray(cmd.rotvec, float)
+        with np.errstate(all="ignore"):  # a huge rotation vector overflows: refused below
+            turn = float(np.linalg.norm(rotvec))
+            if np.isfinite(turn) and turn > np.pi:  # the same rotation, with an angle in [0, pi]
+                rotvec = matrix_to_axis_angle(axis_angle_to_matrix(rotvec))
+            R_last = axis_angle_to_matrix(last.rotvec)
+            delta = matrix_to_axis_angle(R_last.T @ axis_angle_to_matrix(rotvec))
+            angle = float(np.linalg.norm(delta))
+        if not (np.isfinite(turn) and np.isfinite(angle) and np.all(np.isfinite(rotvec))):
+            report.rejected["non-finite"] += 1
+            return None
+        max_angle = L.max_angular_speed * dt
         if angle > max_angle:
             rotvec = matrix_to_axis_angle(
                 R_last @ axis_angle_to_matrix(delta * (max_angle / angle))
@@ -125,7 +151,13 @@ class SafetyFilter:
         force = float(np.clip(cmd.gripper_force, 0.0, L.max_gripper_force))
         if force != cmd.gripper_force:
             report.clipped["gripper force"] += 1
-        return PoseCommand(pos, rotvec, width, force)
+        # Rounding of the speed step must not leave the box by an ulp; finite inputs so large that
+        # the rotation arithmetic overflows are refused like non-finite ones.
+        pos = np.clip(pos, L.workspace_min, L.workspace_max)
+        if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(rotvec))):
+            report.rejected["non-finite"] += 1
+            return None
+        return PoseCommand(pos, np.asarray(rotvec, float), width, force)
 
 
 class SafeRobot:
