@@ -27,3 +27,7 @@ class SimError(GelfusionError):
 
 class HardwareError(GelfusionError):
     """A sensor or robot that cannot be opened or misbehaves."""
+
+
+class TrainingError(GelfusionError):
+    """Training diverged (a NaN or infinite loss or weights) or its run directory is in use."""

@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import logging
 import math
+import os
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,7 +30,7 @@ from torch import nn
 from torch.utils.data import DataLoader
 
 from gelfusion.config import ExperimentConfig, to_dict
-from gelfusion.errors import CheckpointError
+from gelfusion.errors import CheckpointError, GelfusionError, TrainingError
 from gelfusion.training import checkpoint as ckpt
 from gelfusion.training.ema import EMA
 from gelfusion.training.logs import Meter, append_metrics, truncate_metrics
@@ -100,37 +102,43 @@ class Trainer:
         )
         check_batch_size(t.batch_size, acc.num_processes)
         self.train_ds, self.val_ds = build_datasets(cfg, Path(store))  # validates store vs preset
-        prepare_run_dir(acc, cfg, self.run_dir, resume=resume, overwrite=overwrite)
-
-        set_seed(t.seed)  # identical initial weights on every process
-        self.policy = GelFusionPolicy(cfg.policy)
-        self._fit_normalizer()
-        groups = self.policy.parameter_groups(t.lr, t.vision_lr, t.weight_decay)
-        self.optimizer = torch.optim.AdamW(groups, lr=t.lr, betas=t.betas, eps=t.eps)
-        self.steps_per_epoch = len(self._train_batches())
-        self.total_steps = t.max_steps or t.epochs * self.steps_per_epoch
-        self.epochs = math.ceil(self.total_steps / self.steps_per_epoch)
-        if t.warmup_steps >= self.total_steps and acc.is_main_process:
-            log.warning(
-                "train.warmup_steps=%d >= the run's %d steps: lr never reaches train.lr",
-                t.warmup_steps,
-                self.total_steps,
+        self._run_lock = prepare_run_dir(acc, cfg, self.run_dir, resume=resume, overwrite=overwrite)
+        try:  # a failure from here on releases the run directory at once
+            set_seed(t.seed)  # identical initial weights on every process
+            self.policy = GelFusionPolicy(cfg.policy)
+            self._fit_normalizer()
+            groups = self.policy.parameter_groups(t.lr, t.vision_lr, t.weight_decay)
+            self.optimizer = torch.optim.AdamW(groups, lr=t.lr, betas=t.betas, eps=t.eps)
+            self.steps_per_epoch = len(self._train_batches())
+            self.total_steps = t.max_steps or t.epochs * self.steps_per_epoch
+            self.epochs = math.ceil(self.total_steps / self.steps_per_epoch)
+            if t.warmup_steps >= self.total_steps and acc.is_main_process:
+                log.warning(
+                    "train.warmup_steps=%d >= the run's %d steps: lr never reaches train.lr",
+                    t.warmup_steps,
+                    self.total_steps,
+                )
+            self.scheduler = get_scheduler(  # diffusers' "constant" would skip the warm-up
+                "constant_with_warmup" if t.lr_schedule == "constant" else t.lr_schedule,
+                self.optimizer,
+                num_warmup_steps=t.warmup_steps,
+                num_training_steps=self.total_steps,
             )
-        self.scheduler = get_scheduler(  # diffusers' "constant" would skip the warm-up
-            "constant_with_warmup" if t.lr_schedule == "constant" else t.lr_schedule,
-            self.optimizer,
-            num_warmup_steps=t.warmup_steps,
-            num_training_steps=self.total_steps,
-        )
-        self.policy.to(acc.device)
-        self.ema = EMA(self.policy, t.ema_power, t.ema_max_decay) if t.ema else None
-        self.model, self.optimizer = acc.prepare(_LossModule(self.policy), self.optimizer)
-        self.loader = self._train_loader()
-        self.step, self.epoch, self.batch_in_epoch = 0, 0, 0
-        self.best_val_loss: float | None = None
-        set_seed(t.seed, device_specific=True)  # a different diffusion-noise stream per process
-        if resume:
-            self._resume()
+            self.policy.to(acc.device)
+            self.ema = EMA(self.policy, t.ema_power, t.ema_max_decay) if t.ema else None
+            self.model, self.optimizer = acc.prepare(_LossModule(self.policy), self.optimizer)
+            self.loader = self._train_loader()
+            self.step, self.epoch, self.batch_in_epoch = 0, 0, 0
+            self.best_val_loss: float | None = None
+            set_seed(t.seed, device_specific=True)  # a different diffusion-noise stream per process
+            if resume:
+                self._resume()
+        except BaseException:
+            self.close()
+            raise
+
+    def __del__(self) -> None:
+        self.close()
 
     # ------------------------------------------------------------------------------ the loop
     def fit(self) -> TrainResult:
@@ -139,7 +147,7 @@ class Trainer:
         bar, meter, train_log, val_loss = self._progress_bar(), Meter(), {}, None
         while self.step < self.total_steps:
             self.loader.batch_sampler.set_epoch(self.epoch, start_batch=self.batch_in_epoch)
-            for batch in self.loader:
+            for batch in self._batches():
                 loss, info = self.train_step(self._to_device(batch))
                 self.step, self.batch_in_epoch = self.step + 1, self.batch_in_epoch + 1
                 meter.add(loss, info)
@@ -157,6 +165,7 @@ class Trainer:
         self._check_replicas()
         policy_dir = self._export()
         self.acc.end_training()
+        self.close()
         return TrainResult(
             self.step,
             self.epoch,
@@ -166,6 +175,36 @@ class Trainer:
             self.run_dir,
             policy_dir,
         )
+
+    def close(self) -> None:
+        """Release the run directory (the lock also goes when the process ends)."""
+        if getattr(self, "_run_lock", None) is not None:
+            os.close(self._run_lock)
+            self._run_lock = None
+
+    def _batches(self):
+        """The loader's batches; a store error re-raised from a DataLoader worker keeps its one
+        line (torch prepends the worker's traceback to the message)."""
+        try:
+            yield from self.loader
+        except GelfusionError as e:
+            lines = [line for line in str(e).splitlines() if line.strip()]
+            if len(lines) > 1 and lines[-1].startswith(f"{type(e).__module__}."):
+                raise type(e)(lines[-1].split(": ", 1)[-1]) from None
+            raise
+
+    def _check_finite(self, what: str) -> None:
+        """A diverged run stops with one line instead of checkpointing or exporting NaN weights.
+        The same verdict on every process: the weights are identical, the loss is reduced."""
+        t = self.cfg.train
+        raise TrainingError(
+            f"train: {what} at step {self.step} (train.lr={t.lr:g}, train.grad_clip="
+            f"{t.grad_clip}); lower train.lr or set train.grad_clip. Nothing was exported; the "
+            "last finite checkpoint is kept"
+        )
+
+    def _weights_finite(self) -> bool:
+        return all(bool(torch.isfinite(p).all()) for p in self.policy.parameters())
 
     def train_step(self, batch: dict) -> tuple[torch.Tensor, dict]:
         """One optimizer step on a device batch: loss (DDP, autocast), backward, clip, AdamW, LR, EMA."""
@@ -314,6 +353,8 @@ class Trainer:
     def _log_train(self, meter: Meter, bar) -> dict:
         values = meter.flush(self.acc, "train", self.cfg.train.batch_size)
         values["train/lr"] = self.scheduler.get_last_lr()[-1]  # the main group's
+        if not math.isfinite(values.get("train/loss", 0.0)):
+            self._check_finite(f"the training loss is {values['train/loss']}")
         self._log(values)
         bar.set_postfix(
             loss=f"{values['train/loss']:.4f}",
@@ -335,6 +376,8 @@ class Trainer:
         """Checkpoint the full training state (every process's RNG included); main writes it."""
         from accelerate.utils import gather_object
 
+        if not self._weights_finite():
+            self._check_finite("the weights are NaN or infinite")
         rng = gather_object([ckpt.rng_state()])  # one entry per process
         if self.acc.is_main_process:
             state = {
@@ -404,16 +447,19 @@ class Trainer:
 
     def _export(self) -> Path:
         """RUN_DIR/policy: the EMA weights, config and normaliser, swapped in atomically."""
-        import os
-        import shutil
-
         out = self.run_dir / "policy"
+        policy = self.ema.model if self.ema is not None else self.policy
+        if not all(bool(torch.isfinite(p).all()) for p in policy.parameters()):
+            self._check_finite("the exported (EMA) weights are NaN or infinite")
         if self.acc.is_main_process:
-            policy = self.ema.model if self.ema is not None else self.policy
             tmp, old = self.run_dir / ".policy.tmp", self.run_dir / ".policy.old"
             shutil.rmtree(tmp, ignore_errors=True)
             shutil.rmtree(old, ignore_errors=True)
-            policy.save_pretrained(tmp, experiment_config=self.cfg)
+            try:  # a failure (full disk) leaves the previous export and no temporary
+                policy.save_pretrained(tmp, experiment_config=self.cfg)
+            except BaseException:
+                shutil.rmtree(tmp, ignore_errors=True)
+                raise
             if out.exists():
                 os.replace(out, old)
             os.replace(tmp, out)
@@ -424,4 +470,8 @@ class Trainer:
 
 def train(cfg: ExperimentConfig, store: str | Path, run_dir: str | Path, **kwargs) -> TrainResult:
     """Train `cfg` on `store` into `run_dir` (see `Trainer`)."""
-    return Trainer(cfg, store, run_dir, **kwargs).fit()
+    trainer = Trainer(cfg, store, run_dir, **kwargs)
+    try:
+        return trainer.fit()
+    finally:
+        trainer.close()

@@ -22,6 +22,7 @@ from torch.utils.data import Dataset
 
 from gelfusion.data.episodes import EpisodeStore
 from gelfusion.data.transforms import Augmentation, ImageTransform, resize_frames, window_indices
+from gelfusion.data.validation import frame_error
 from gelfusion.errors import ConfigError, DatasetError
 from gelfusion.geometry import axis_angle_to_rot6d
 from gelfusion.schema import (
@@ -199,7 +200,11 @@ class SequenceDataset(Dataset):
             arr = st.array(key)
             for e in range(st.n_episodes):
                 s, t = st.episode_bounds(e)
-                out[s:t] = resize_frames(arr[s:t], size)  # one episode at a time bounds the peak
+                try:
+                    frames = arr[s:t]
+                except Exception:  # noqa: BLE001 - any codec/IO failure is a corrupt chunk
+                    raise DatasetError(frame_error(st, key, arr, s, t)) from None
+                out[s:t] = resize_frames(frames, size)  # one episode at a time bounds the peak
             images[key] = out
         return images, "cache"
 
@@ -211,7 +216,12 @@ class SequenceDataset(Dataset):
             self._reader = (os.getpid(), EpisodeStore(self.store_path, validate=False))
         arr = self._reader[1].array(key)
         uniq, inverse = np.unique(idx, return_inverse=True)
-        frames = np.stack([arr[int(j)] for j in uniq])[inverse]
+        try:
+            frames = np.stack([arr[int(j)] for j in uniq])[inverse]
+        except Exception:  # noqa: BLE001 - any codec/IO failure is a corrupt chunk
+            raise DatasetError(
+                frame_error(self._reader[1], key, arr, int(uniq[0]), int(uniq[-1]) + 1)
+            ) from None
         return resize_frames(frames, self.image_sizes[key])
 
     # ---- samples --------------------------------------------------------------------------

@@ -24,6 +24,7 @@ an interrupted append: it is corruption.
 
 from __future__ import annotations
 
+import errno
 import logging
 import os
 import shutil
@@ -35,6 +36,7 @@ import numpy as np
 
 from gelfusion.data.validation import check_store, describe_store
 from gelfusion.errors import DatasetError
+from gelfusion.io import atomic_path
 from gelfusion.schema import IMAGE_KEYS, SCHEMA
 
 log = logging.getLogger(__name__)
@@ -54,6 +56,11 @@ class EpisodeMeta:
 
 
 META_DTYPES = {"task": str, "seed": np.int64, "success": bool, "source": str}
+
+
+def _first_line(e: BaseException) -> str:
+    text = str(e).strip()
+    return text.splitlines()[0] if text else type(e).__name__
 
 
 def default_compressor(image: bool):
@@ -104,6 +111,7 @@ class EpisodeStore:
             raise DatasetError(
                 f"{self.name}: cannot open as zarr ({type(e).__name__}: {e})"
             ) from None
+        self._check_metadata()
         if "meta" not in self.root or "episode_ends" not in self.root["meta"]:
             raise DatasetError(f"{self.name}: meta/episode_ends is missing (not an episode store)")
         self.zarr_format = self.root.metadata.zarr_format
@@ -112,6 +120,38 @@ class EpisodeStore:
             self.recover()
         if validate:
             self.validate()
+
+    def _member_names(self, group: str) -> list[str]:
+        """Names of the folders under `group/` (arrays, in a healthy store), from the files."""
+        if self.path.suffix == ".zip":
+            with zipfile.ZipFile(self.path) as zf:
+                parts = (n.split("/") for n in zf.namelist() if n.startswith(f"{group}/"))
+                return sorted({p[1] for p in parts if len(p) > 2})
+        folder = self.path / group
+        return sorted(p.name for p in folder.iterdir() if p.is_dir()) if folder.is_dir() else []
+
+    def _check_metadata(self) -> None:
+        """Every array under data/ and meta/ opens: a damaged `.zarray`/`zarr.json` is a one-line
+        error naming the array (zarr itself fails on listing the group, naming nothing)."""
+        import zarr
+
+        for group in ("data", "meta"):
+            try:
+                if group not in self.root:
+                    continue
+                list(self.root[group].array_keys())
+                continue
+            except Exception:  # noqa: BLE001 - find which member is damaged
+                pass
+            for name in self._member_names(group):
+                try:
+                    zarr.open_array(self._store, path=f"{group}/{name}", mode="r")
+                except Exception as e:  # noqa: BLE001 - any parse failure is damaged metadata
+                    raise DatasetError(
+                        f"{self.name}: {group}/{name} has damaged metadata "
+                        f"({type(e).__name__}: {_first_line(e)})"
+                    ) from None
+            raise DatasetError(f"{self.name}: {group}/ has damaged metadata")
 
     def _lock_writer(self) -> None:
         """One writer at a time: a second one's recovery would cut the first one's open episode.
@@ -135,11 +175,18 @@ class EpisodeStore:
     # ---- creation -------------------------------------------------------------------------
     @classmethod
     def create(
-        cls, path: str | os.PathLike, image_compressor=None, overwrite: bool = False
+        cls,
+        path: str | os.PathLike,
+        image_compressor=None,
+        overwrite: bool = False,
+        attrs: dict | None = None,
     ) -> EpisodeStore:
-        """Create an empty v2-format directory store and open it for appending."""
-        import zarr
+        """Create an empty v2-format directory store and open it for appending.
 
+        Atomic: the store is built in a hidden sibling and renamed into place, so a kill during
+        creation leaves no store (never one without `meta/episode_ends`). `attrs` are extra root
+        attributes written in the same step.
+        """
         path = Path(path)
         if path.suffix == ".zip":
             raise DatasetError(f"{path.name}: create a directory store, then export_zip()")
@@ -148,16 +195,52 @@ class EpisodeStore:
                 raise DatasetError(f"{path}: already exists (pass overwrite=True to replace it)")
             if not any((path / m).exists() for m in (".zgroup", "zarr.json")):
                 raise DatasetError(f"{path}: exists and is not a zarr store; refusing to delete it")
-            shutil.rmtree(path)
-        root = zarr.open_group(path, mode="w", zarr_format=2)
-        root.attrs["gelfusion"] = {
-            "format": "episode-store/1",
-            "image_compressor": (image_compressor or default_compressor(True)).get_config(),
-        }
-        root.require_group("data")
-        meta = root.require_group("meta")
-        meta.create_array("episode_ends", shape=(0,), chunks=(META_CHUNK,), dtype=np.int64)
-        return cls(path, mode="a")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            cls._build_empty(path, image_compressor, attrs)
+        except OSError as e:
+            if e.errno not in (errno.ENOTEMPTY, errno.EEXIST):
+                raise
+            raise DatasetError(
+                f"{path}: another process created this store at the same time; write one store "
+                "from one process"
+            ) from None
+        try:
+            return cls(path, mode="a")
+        except DatasetError as e:
+            if "another writer" in str(e):
+                raise DatasetError(
+                    f"{path}: another process created this store at the same time and is "
+                    "writing it; write one store from one process"
+                ) from None
+            raise
+
+    @staticmethod
+    def _build_empty(path: Path, image_compressor, attrs: dict | None) -> None:
+        """Build the empty store in a hidden sibling, then rename it to `path` (replacing one)."""
+        import zarr
+
+        with atomic_path(path, keep_suffix=False) as tmp:
+            root = zarr.open_group(tmp, mode="w", zarr_format=2)
+            root.attrs.update(
+                {
+                    **(attrs or {}),
+                    "gelfusion": {
+                        "format": "episode-store/1",
+                        "image_compressor": (
+                            image_compressor or default_compressor(True)
+                        ).get_config(),
+                        "complete_chunks": True,  # every chunk is written, even all-zero ones
+                    },
+                }
+            )
+            root.require_group("data")
+            meta = root.require_group("meta")
+            meta.create_array("episode_ends", shape=(0,), chunks=(META_CHUNK,), dtype=np.int64)
+            if path.exists():  # overwrite: move the old store aside, then rename the new one in
+                old = path.with_name(f".{path.name}.{os.getpid()}.old")
+                os.replace(path, old)
+                shutil.rmtree(old, ignore_errors=True)
 
     # ---- reading --------------------------------------------------------------------------
     def _load_ends(self) -> None:
@@ -167,16 +250,31 @@ class EpisodeStore:
                 f"{self.name}: meta/episode_ends has shape {raw.shape} dtype {raw.dtype}, "
                 "expected (E,) int64"
             )
-        ends = np.asarray(raw[:], dtype=np.int64)
-        # A trailing entry that is not beyond its predecessor is a commit cut short after the
-        # resize (still at fill value 0): the episode was never committed.
+        try:
+            ends = np.asarray(raw[:], dtype=np.int64)
+        except Exception as e:  # noqa: BLE001 - any codec/IO failure is a damaged chunk
+            raise DatasetError(
+                f"{self.name}: meta/episode_ends cannot be decoded ({type(e).__name__}: "
+                f"{_first_line(e)})"
+            ) from None
+        # Trailing zeros are a commit cut short after the resize (still at the fill value 0):
+        # those episodes were never committed.
         n = len(ends)
-        while n > 0 and ends[n - 1] <= (ends[n - 2] if n > 1 else 0):
+        while n > 0 and ends[n - 1] == 0:
             n -= 1
         self._torn_ends = len(ends) - n
         self.episode_ends = ends[:n]
+        if n and self.episode_ends[0] <= 0:
+            raise DatasetError(
+                f"{self.name}: meta/episode_ends[0]={self.episode_ends[0]} must be > 0 "
+                "(cumulative frame counts)"
+            )
         if n > 1 and np.any(np.diff(self.episode_ends) <= 0):
-            raise DatasetError(f"{self.name}: meta/episode_ends is not strictly increasing")
+            i = int(np.argmax(np.diff(self.episode_ends) <= 0))
+            raise DatasetError(
+                f"{self.name}: meta/episode_ends is not strictly increasing (entry {i + 1}: "
+                f"{self.episode_ends[i + 1]} after {self.episode_ends[i]})"
+            )
 
     @property
     def n_episodes(self) -> int:
@@ -257,10 +355,26 @@ class EpisodeStore:
             for k in self.meta_keys:
                 if meta[k].shape[0] > self.n_episodes:
                     meta[k].resize((self.n_episodes,))
-        if dropped or self._torn_ends:
-            log.warning("%s: removed %d frames of an interrupted append", self.name, dropped)
+        partial = self._remove_partial_files()
+        if dropped or self._torn_ends or partial:
+            log.warning(
+                "%s: removed %d frames and %d partial chunk files of an interrupted append",
+                self.name,
+                dropped,
+                partial,
+            )
         self._torn_ends = 0
         return dropped
+
+    def _remove_partial_files(self) -> int:
+        """Delete the `<chunk>.<uuid>.partial` files a writer killed mid-chunk leaves (zarr writes
+        a chunk there, then renames it): never part of the store, they only confuse checks."""
+        if self.path.suffix == ".zip":
+            return 0
+        found = [f for f in self.path.rglob("*.partial") if f.is_file()]
+        for f in found:
+            f.unlink(missing_ok=True)
+        return len(found)
 
     def _prepare(self, episode: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], int]:
         """Check an episode's keys, lengths, shapes and dtypes; cast floats to the stored dtype."""
@@ -333,21 +447,27 @@ class EpisodeStore:
             meta = EpisodeMeta(**(meta or {}))
         meta = asdict(meta)
         start = self.n_frames
-        try:
-            for k, v in episode.items():  # 1. frames beyond the committed length
-                arr = self.array(k) if k in self else self._create_array(k, v)
-                self._write_tail(arr, start, v)
-            meta_group = self.root["meta"]
-            for k, dtype in META_DTYPES.items():  # 2. per-episode meta
-                if k not in meta_group:
-                    meta_group.create_array(k, shape=(0,), chunks=(META_CHUNK,), dtype=dtype)
-                self._write_tail(meta_group[k], self.n_episodes, np.array([meta[k]], dtype=dtype))
-            # 3. commit: episode_ends last (a cut between resize and write leaves fill value 0)
-            self._write_tail(meta_group["episode_ends"], self.n_episodes, np.array([start + n]))
-        except BaseException:
-            self._load_ends()
-            self.recover()
-            raise
+        import zarr
+
+        # Every chunk is written, even an all-zero one, so a missing chunk file is damage.
+        with zarr.config.set({"array.write_empty_chunks": True}):
+            try:
+                for k, v in episode.items():  # 1. frames beyond the committed length
+                    arr = self.array(k) if k in self else self._create_array(k, v)
+                    self._write_tail(arr, start, v)
+                meta_group = self.root["meta"]
+                for k, dtype in META_DTYPES.items():  # 2. per-episode meta
+                    if k not in meta_group:
+                        meta_group.create_array(k, shape=(0,), chunks=(META_CHUNK,), dtype=dtype)
+                    self._write_tail(
+                        meta_group[k], self.n_episodes, np.array([meta[k]], dtype=dtype)
+                    )
+                # 3. commit: episode_ends last (a cut between resize and write leaves fill value 0)
+                self._write_tail(meta_group["episode_ends"], self.n_episodes, np.array([start + n]))
+            except BaseException:
+                self._load_ends()
+                self.recover()
+                raise
         self.episode_ends = np.append(self.episode_ends, start + n)
 
     # ---- checks, description, export --------------------------------------------------------

@@ -86,20 +86,24 @@ def save_checkpoint(
     name = f"step_{int(meta['step']):06d}"
     tmp = root / f".tmp-{name}-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir()
-    with open(tmp / "state.pt", "wb") as f:
-        torch.save(state, f)
-        f.flush()
-        os.fsync(f.fileno())
-    meta = {**meta, "format_version": FORMAT_VERSION, "state_sha256": _sha256(tmp / "state.pt")}
-    with open(tmp / "meta.json", "w") as f:
-        json.dump(meta, f, indent=1, default=str)
-        f.flush()
-        os.fsync(f.fileno())
-    final, n = root / name, 1
-    while final.exists():  # the same step saved again (e.g. at an epoch end): never overwrite
-        final, n = root / f"{name}.{n}", n + 1
-    os.replace(tmp, final)
+    try:  # a failure (full disk, Ctrl-C) removes the partial directory; `latest` is untouched
+        tmp.mkdir()
+        with open(tmp / "state.pt", "wb") as f:
+            torch.save(state, f)
+            f.flush()
+            os.fsync(f.fileno())
+        meta = {**meta, "format_version": FORMAT_VERSION, "state_sha256": _sha256(tmp / "state.pt")}
+        with open(tmp / "meta.json", "w") as f:
+            json.dump(meta, f, indent=1, default=str)
+            f.flush()
+            os.fsync(f.fileno())
+        final, n = root / name, 1
+        while final.exists():  # the same step saved again (e.g. at an epoch end): never overwrite
+            final, n = root / f"{name}.{n}", n + 1
+        os.replace(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
     for link in links:
         _point(root, link, final.name)
     _fsync_dir(root)
@@ -121,10 +125,28 @@ def _prune(root: Path) -> None:
     for child in root.iterdir():
         if child.name in LINKS or child.name in keep:
             continue
+        if child.name.startswith(".") and not _left_by_dead_process(child.name):
+            continue  # a live writer's temporary (the run lock makes that this process)
         if child.is_symlink():  # a link temporary left by a kill
             child.unlink()
         elif child.name.startswith(("step_", ".tmp-")):
             shutil.rmtree(child, ignore_errors=True)
+
+
+def _left_by_dead_process(name: str) -> bool:
+    """Whether a temporary named `...-<pid>` belongs to this process or to one no longer alive."""
+    pid = name.rsplit("-", 1)[-1]
+    if not pid.isdigit():
+        return True
+    if int(pid) == os.getpid():
+        return True
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return True
+    except PermissionError:  # alive, another user's
+        return False
+    return False
 
 
 def find_checkpoint(root: Path, link: str = "latest") -> Path | None:

@@ -8,6 +8,8 @@ from pathlib import Path
 
 import torch
 
+from gelfusion.io import write_text_atomic
+
 ATTENTION_NAMES = ("W_V", "W_T_left", "W_T_right")  # the paper's [W_V, W_T^l, W_T^r]
 
 
@@ -60,4 +62,4 @@ def truncate_metrics(path: Path, step: int) -> None:
                 keep.append(line + "\n")
         except (json.JSONDecodeError, KeyError, TypeError):
             continue  # a line cut short by the kill
-    path.write_text("".join(keep))
+    write_text_atomic(path, "".join(keep))

@@ -12,7 +12,9 @@ from typing import Any
 import torch
 
 from gelfusion.config import ExperimentConfig, load_config, save_config, to_dict
-from gelfusion.errors import ConfigError, DatasetError, GelfusionError
+from gelfusion.data.validation import chunk_file_problems
+from gelfusion.errors import ConfigError, DatasetError, GelfusionError, TrainingError
+from gelfusion.io import atomic_path
 
 log = logging.getLogger(__name__)
 
@@ -111,16 +113,60 @@ def _is_nonempty_dir(path: Path) -> bool:
     return path.is_dir() and any(path.iterdir())
 
 
-def _prepare(cfg: ExperimentConfig, run_dir: Path, resume: bool, overwrite: bool) -> None:
+def _holds_a_run(run_dir: Path) -> bool:
+    """A gelfusion run directory: its config.yaml (written before anything else) is a config.
+    Other run-like names alone (tb/, policy/, checkpoints/) prove nothing: users have those too."""
+    config_file = run_dir / "config.yaml"
+    if not config_file.is_file():
+        return False
+    try:
+        load_config(config_file)
+    except Exception:  # noqa: BLE001 - unreadable or not ours: not a run
+        return False
+    return True
+
+
+def lock_run_dir(run_dir: Path) -> int:
+    """One process per run directory (as the episode store has one writer): an flock on the
+    directory, dropped by the kernel when the process dies. Returns the descriptor to keep."""
+    import fcntl
+
+    fd = os.open(run_dir, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        raise TrainingError(
+            f"--out {run_dir}: another training process is using this run directory; wait for "
+            "it to finish or use another --out"
+        ) from None
+    return fd
+
+
+def _prepare(cfg: ExperimentConfig, run_dir: Path, resume: bool, overwrite: bool) -> int:
     if run_dir.exists() and not run_dir.is_dir():
         raise ConfigError(f"--out {run_dir}: exists and is not a directory")
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ConfigError(f"--out {run_dir}: cannot write there ({e.strerror or e})") from None
+    lock = lock_run_dir(run_dir)  # before anything is read, deleted or written
+    try:
+        _prepare_locked(cfg, run_dir, resume, overwrite)
+    except BaseException:
+        os.close(lock)
+        raise
+    return lock
+
+
+def _prepare_locked(cfg: ExperimentConfig, run_dir: Path, resume: bool, overwrite: bool) -> None:
     config_file = run_dir / "config.yaml"
     if _is_nonempty_dir(run_dir):
-        is_run = any((run_dir / name).exists() for name in RUN_FILES)
+        is_run = _holds_a_run(run_dir)
         if resume and config_file.exists():
             saved = to_dict(load_config(config_file))
             check_resume_config(saved, to_dict(cfg), config_file, error=ConfigError)
-        elif resume and not is_run:
+        elif resume:
             raise ConfigError(
                 f"--out {run_dir}: not a gelfusion run directory (no config.yaml), "
                 "nothing to resume"
@@ -134,39 +180,39 @@ def _prepare(cfg: ExperimentConfig, run_dir: Path, resume: bool, overwrite: bool
                     target.unlink()
         elif overwrite:
             raise ConfigError(
-                f"--out {run_dir}: not empty and not a gelfusion run (no config.yaml);"
-                " refusing to delete it, choose another --out"
+                f"--out {run_dir}: not empty and not a gelfusion run (no readable config.yaml);"
+                " refusing to delete anything in it, choose another --out"
             )
-        elif not resume:
+        else:
             raise ConfigError(
-                f"--out {run_dir}: already holds a run; pass --resume to continue it "
-                "or --overwrite to replace it"
+                f"--out {run_dir}: not empty; pass --resume to continue the run in it "
+                "or --overwrite to replace it (or choose another --out)"
             )
     elif resume:
         log.warning("%s: nothing to resume yet, starting a new run", run_dir)
     try:
-        run_dir.mkdir(parents=True, exist_ok=True)
         probe = run_dir / f".write-test-{os.getpid()}"
         probe.write_text("ok")
         probe.unlink()
         if not config_file.exists():
-            tmp = run_dir / ".config.tmp.yaml"  # the suffix picks YAML
-            save_config(cfg, tmp)
-            os.replace(tmp, config_file)
+            with atomic_path(config_file) as tmp:  # the .yaml suffix picks YAML
+                save_config(cfg, tmp)
     except OSError as e:
         raise ConfigError(f"--out {run_dir}: cannot write there ({e.strerror or e})") from None
 
 
 def prepare_run_dir(
     acc, cfg: ExperimentConfig, run_dir: Path, *, resume: bool, overwrite: bool
-) -> None:
-    """Main process creates/checks RUN_DIR and writes config.yaml; its error reaches every process."""
+) -> int | None:
+    """Main process locks, creates/checks RUN_DIR and writes config.yaml; its error reaches every
+    process. Returns the main process's lock descriptor (None elsewhere), held for the run."""
     from accelerate.utils import broadcast_object_list
 
     error: list = [None]
+    lock = None
     if acc.is_main_process:
         try:
-            _prepare(cfg, run_dir, resume, overwrite)
+            lock = _prepare(cfg, run_dir, resume, overwrite)
         except GelfusionError as e:
             error = [(type(e), str(e))]
     if acc.num_processes > 1:
@@ -174,6 +220,7 @@ def prepare_run_dir(
     if error[0] is not None:
         cls, message = error[0]
         raise cls(message)
+    return lock
 
 
 # ----------------------------------------------------------------------------- data
@@ -200,6 +247,14 @@ def open_store_for(cfg: ExperimentConfig, store: Path):
     episodes.validate(required=required_keys(cfg))
     if episodes.n_episodes == 0:
         raise DatasetError(f"{store.name}: has no episodes")
+    damaged = chunk_file_problems(episodes)  # missing or torn chunk files, before the first step
+    if damaged:
+        extra = (
+            f" (and {len(damaged) - 1} more; see gelfusion inspect --check)"
+            if len(damaged) > 1
+            else ""
+        )
+        raise DatasetError(damaged[0] + extra)
     return episodes
 
 
