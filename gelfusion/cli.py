@@ -95,6 +95,11 @@ def environment_error(e: BaseException) -> str | None:
             f"StoreError: {_one_line(str(e))}: another process created it at the same time; "
             "write one store from one process"
         )
+    if isinstance(e, UnicodeDecodeError):  # a config, rig or JSON file full of binary
+        return (
+            f"ConfigError: a file that should be text (YAML, JSON) is not UTF-8 ({e.reason} at "
+            f"byte {e.start})"
+        )
     yaml = sys.modules.get("yaml")
     if yaml is not None and isinstance(e, yaml.YAMLError):
         return f"ConfigError: not valid YAML ({_one_line(str(e))})"
@@ -103,7 +108,10 @@ def environment_error(e: BaseException) -> str | None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:  # --help, or a bad argument (already reported in one line)
+        return int(e.code or 0)
     try:
         return int(args._run(args) or 0)
     except GelfusionError as e:

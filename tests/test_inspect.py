@@ -70,7 +70,7 @@ def test_check_decodes_images_and_reports_a_corrupt_chunk(tmp_path, capsys):
     assert main(["inspect", str(path), "--check"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith(
-        "DatasetError: wipe.zarr: data/camera0_rgb episode 1 (frames 8-15) cannot be decoded"
+        "DatasetError: wipe.zarr: data/camera0_rgb frame 10 (episode 1) cannot be decoded"
     )
     assert "\n" not in err
 

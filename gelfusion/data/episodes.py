@@ -197,7 +197,7 @@ class EpisodeStore:
                 raise DatasetError(f"{path}: exists and is not a zarr store; refusing to delete it")
         path.parent.mkdir(parents=True, exist_ok=True)
         try:
-            cls._build_empty(path, image_compressor, attrs)
+            cls._build_empty(path, image_compressor, attrs, overwrite)
         except OSError as e:
             if e.errno not in (errno.ENOTEMPTY, errno.EEXIST):
                 raise
@@ -216,7 +216,7 @@ class EpisodeStore:
             raise
 
     @staticmethod
-    def _build_empty(path: Path, image_compressor, attrs: dict | None) -> None:
+    def _build_empty(path: Path, image_compressor, attrs: dict | None, overwrite: bool) -> None:
         """Build the empty store in a hidden sibling, then rename it to `path` (replacing one)."""
         import zarr
 
@@ -237,7 +237,7 @@ class EpisodeStore:
             root.require_group("data")
             meta = root.require_group("meta")
             meta.create_array("episode_ends", shape=(0,), chunks=(META_CHUNK,), dtype=np.int64)
-            if path.exists():  # overwrite: move the old store aside, then rename the new one in
+            if overwrite and path.exists():  # move the old store aside, rename the new one in
                 old = path.with_name(f".{path.name}.{os.getpid()}.old")
                 os.replace(path, old)
                 shutil.rmtree(old, ignore_errors=True)

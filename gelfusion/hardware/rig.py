@@ -113,9 +113,11 @@ def load_rig(spec: str) -> RigConfig:
             f"rig {spec!r}: no such file (and no built-in rig {RIGS_DIR / (spec + '.yaml')})"
         )
     try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as e:
+        data = yaml.safe_load(path.read_text())
+    except (yaml.YAMLError, UnicodeDecodeError) as e:
         raise ConfigError(f"{path}: not valid YAML ({str(e).splitlines()[0]})") from None
+    if data is None:
+        raise ConfigError(f"{path}: empty rig file (expected robot, cameras, safety, ...)")
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping at the top level")
     cams = data.pop("cameras", None) or {}
