@@ -67,12 +67,27 @@ def store(clean_store, tmp_path) -> Path:
 # ----------------------------------------------------------------- environment errors, one line
 
 
-def test_an_output_under_a_file_is_one_line_naming_the_path(tmp_path, capsys):
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["collect", "--task", "wipe", "--out", "{out}"],
+        ["record", "--rig", "sim", "--out", "{out}"],
+        ["eval", "--task", "wipe", "--policy", "p", "--out", "{out}"],
+        ["eval", "--task", "wipe", "--policy", "p", "--video", "{out}"],
+        ["render", "--task", "wipe", "--out", "{out}"],
+        ["sim-sensor", "--out", "{out}"],
+        ["sensors", "--rig", "sim", "--out", "{out}"],
+        ["deploy", "--policy", "p", "--rig", "sim", "--json", "{out}"],
+    ],
+    ids=lambda a: " ".join(a[:1] + [x for x in a if x.startswith("--")][-1:]),
+)
+def test_an_unwritable_output_is_refused_before_any_work_naming_the_path(tmp_path, capsys, argv):
     blocker = tmp_path / "file"
     blocker.write_text("x")
-    err = one_line(capsys, ["sensors", "--rig", "sim", "--out", blocker / "frames"])
-    assert str(blocker) in err and "Traceback" not in err
-    assert blocker.read_text() == "x"
+    out = blocker / "sub" / "out.mp4"
+    err = one_line(capsys, [a.replace("{out}", str(out)) for a in argv], 2, "", str(blocker))
+    assert "not a directory" in err and blocker.read_text() == "x"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]
 
 
 @pytest.mark.parametrize(

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
+from pathlib import Path
 
 
 def _int(text: str) -> int:
@@ -67,3 +69,20 @@ def torch_device(text: str) -> str:
     elif device.type != "cpu":
         raise argparse.ArgumentTypeError(f"{text!r}: only cpu and cuda devices are supported")
     return text
+
+
+def output_path(text: str) -> Path:
+    """A file or directory this command will write: refused now, before any work (a robot run, a
+    collection), when a file stands where a directory must be or the place is not writable."""
+    path = Path(text)
+    if path.exists():
+        place = path if path.is_dir() else path.parent
+    else:
+        place = path.parent
+        while not place.exists() and place != place.parent:
+            place = place.parent
+        if not place.is_dir():
+            raise argparse.ArgumentTypeError(f"{text}: {place} is a file, not a directory")
+    if not os.access(place, os.W_OK | os.X_OK):
+        raise argparse.ArgumentTypeError(f"{text}: {place} is not writable")
+    return path

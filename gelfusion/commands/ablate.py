@@ -6,7 +6,7 @@ import argparse
 import shlex
 import sys
 
-from gelfusion.commands._args import positive_int
+from gelfusion.commands._args import output_path, positive_int
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -32,8 +32,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="training steps per variant (default: preset)",
     )
-    p.add_argument("--work", default=None, help="store and runs (default: runs/ablate/TASK_SIZE)")
-    p.add_argument("--out", default=None, help="report directory (default: results/TASK)")
+    p.add_argument(
+        "--work",
+        default=None,
+        type=output_path,
+        help="store and runs (default: runs/ablate/TASK_SIZE)",
+    )
+    p.add_argument(
+        "--out", default=None, type=output_path, help="report directory (default: results/TASK)"
+    )
     p.add_argument(
         "--workers", type=positive_int, default=1, help="processes for collection and rollouts"
     )

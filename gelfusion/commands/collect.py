@@ -15,7 +15,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from gelfusion.commands._args import non_negative_int, positive_int
+from gelfusion.commands._args import non_negative_int, output_path, positive_int
 
 MAX_ATTEMPTS = 10  # per slot: a task whose expert fails this often is broken, not unlucky
 
@@ -31,7 +31,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="successful demonstrations wanted (default 50)",
     )
     p.add_argument(
-        "--out", required=True, type=Path, help="episode store directory (created or resumed)"
+        "--out",
+        required=True,
+        type=output_path,
+        help="episode store directory (created or resumed)",
     )
     p.add_argument(
         "--seed",

@@ -11,7 +11,7 @@ import argparse
 import time
 from pathlib import Path
 
-from gelfusion.commands._args import positive_int
+from gelfusion.commands._args import output_path, positive_int
 
 # Tiny network for the test suite (`--tiny`): same structure, a fraction of the compute.
 TINY_OVERRIDES = [
@@ -32,7 +32,12 @@ TINY_OVERRIDES = [
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", default="wipe", help="simulated task (default: wipe)")
-    p.add_argument("--out", default="demo_output", help="output directory (default: ./demo_output)")
+    p.add_argument(
+        "--out",
+        default="demo_output",
+        type=output_path,
+        help="output directory (default: ./demo_output)",
+    )
     p.add_argument(
         "--episodes", type=positive_int, default=20, help="expert demonstrations to collect"
     )

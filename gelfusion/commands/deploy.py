@@ -5,7 +5,13 @@ from __future__ import annotations
 import argparse
 import json
 
-from gelfusion.commands._args import non_negative_int, positive_float, positive_int, torch_device
+from gelfusion.commands._args import (
+    non_negative_int,
+    output_path,
+    positive_float,
+    positive_int,
+    torch_device,
+)
 
 EPILOG = """\
 examples:
@@ -43,7 +49,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="torch device for the policy (default cpu)",
     )
     parser.add_argument("--seed", type=non_negative_int, default=0, help="diffusion noise seed")
-    parser.add_argument("--json", default=None, help="also write the report to this JSON file")
+    parser.add_argument(
+        "--json", default=None, type=output_path, help="also write the report to this JSON file"
+    )
 
 
 class _PolicyCall:

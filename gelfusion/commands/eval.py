@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from gelfusion.commands._args import non_negative_int, positive_int
+from gelfusion.commands._args import non_negative_int, output_path, positive_int
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -23,8 +23,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         choices=["test", "train"],
         help="the documented test set (default) or training scenarios",
     )
-    p.add_argument("--out", default=None, help="output directory (default: POLICY/../eval/TASK)")
-    p.add_argument("--video", default=None, metavar="DIR", help="write one mp4 per trial here")
+    p.add_argument(
+        "--out",
+        default=None,
+        type=output_path,
+        help="output directory (default: POLICY/../eval/TASK)",
+    )
+    p.add_argument(
+        "--video",
+        default=None,
+        type=output_path,
+        metavar="DIR",
+        help="write one mp4 per trial here",
+    )
     p.add_argument("--workers", type=positive_int, default=1, help="parallel rollout processes")
     p.add_argument(
         "--n-action-steps",

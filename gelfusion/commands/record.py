@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from gelfusion.commands._args import positive_float, positive_int
+from gelfusion.commands._args import output_path, positive_float, positive_int
 
 EPILOG = """\
 examples:
@@ -25,7 +25,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.epilog = EPILOG
     parser.add_argument("--rig", required=True, help="rig YAML, or a built-in rig name (sim)")
-    parser.add_argument("--out", required=True, help="episode store to create or append to")
+    parser.add_argument(
+        "--out", required=True, type=output_path, help="episode store to create or append to"
+    )
     parser.add_argument("--task", default="", help="task name stored with each episode")
     parser.add_argument(
         "--input",

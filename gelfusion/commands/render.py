@@ -8,9 +8,8 @@ a strip with the step, the privileged force/progress numbers of `info` and, at t
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
-from gelfusion.commands._args import non_negative_int, positive_int
+from gelfusion.commands._args import non_negative_int, output_path, positive_int
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -23,7 +22,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=0,
         help="episode seed: reset(seed) samples the scenario",
     )
-    p.add_argument("--out", required=True, type=Path, help="output video (.mp4)")
+    p.add_argument("--out", required=True, type=output_path, help="output video (.mp4)")
     p.add_argument(
         "--test-index",
         type=non_negative_int,

@@ -7,7 +7,7 @@ import json
 import time
 from pathlib import Path
 
-from gelfusion.commands._args import positive_float
+from gelfusion.commands._args import output_path, positive_float
 
 EPILOG = """\
 examples:
@@ -37,7 +37,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--seconds", type=positive_float, default=3.0, help="measurement time (default 3)"
     )
     parser.add_argument(
-        "--out", default="sensor_check", help="folder for one PNG per stream (default sensor_check)"
+        "--out",
+        default="sensor_check",
+        type=output_path,
+        help="folder for one PNG per stream (default sensor_check)",
     )
     parser.add_argument(
         "--capture-background", action="store_true", help="calibrate and save GelSight backgrounds"

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import argparse
 
-from gelfusion.commands._args import non_negative_int
+from gelfusion.commands._args import non_negative_int, output_path
 
 SHAPES = ("sphere", "cube", "screw")
 
@@ -127,7 +127,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="paper",
         help="image sizes (paper: 224 px pads)",
     )
-    parser.add_argument("--out", default="sim_sensor.png", help="figure path (PNG)")
+    parser.add_argument(
+        "--out", default="sim_sensor.png", type=output_path, help="figure path (PNG)"
+    )
     parser.add_argument("--seed", type=non_negative_int, default=0, help="sensor-noise seed")
     parser.add_argument(
         "--optics",
