@@ -109,19 +109,27 @@ def test_os_errors_of_any_command_are_one_line_with_path_and_hint(monkeypatch, c
 def test_a_full_disk_during_a_checkpoint_is_one_line_and_leaves_no_temporary(
     clean_store, tmp_path, capsys, monkeypatch
 ):
-    run = tmp_path / "run"
-    assert main(train_args(clean_store, run, "--steps", "2")) == 0
-    capsys.readouterr()
-    before = os.readlink(run / "checkpoints" / "latest")
+    from gelfusion.training import checkpoint
 
-    def full_disk(obj, f, *a, **k):
+    real, calls = checkpoint.torch.save, []
+
+    def full_disk_on_the_second_save(obj, f, *a, **k):  # the first checkpoint fits, then not
+        calls.append(1)
+        if len(calls) == 1:
+            return real(obj, f, *a, **k)
         f.write(b"partial")
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), getattr(f, "name", None))
 
-    monkeypatch.setattr("gelfusion.training.checkpoint.torch.save", full_disk)
-    one_line(capsys, train_args(clean_store, run, "--resume", "--steps", "4"), 2, "", "disk")
-    assert not [p for p in (run / "checkpoints").iterdir() if p.name.startswith(".tmp-")]
-    assert os.readlink(run / "checkpoints" / "latest") == before
+    monkeypatch.setattr(checkpoint.torch, "save", full_disk_on_the_second_save)
+    run = tmp_path / "run"
+    one_line(capsys, train_args(clean_store, run, "--steps", "4"), 2, "OSError:", "disk is full")
+    assert len(calls) == 2
+    root = run / "checkpoints"
+    assert not [p for p in root.iterdir() if p.name.startswith(".tmp-")]
+    monkeypatch.undo()
+    state, meta = checkpoint.load_checkpoint(checkpoint.find_checkpoint(root, "latest"))
+    assert meta["step"] < 4  # the last complete checkpoint is kept
+    assert not (run / "policy").exists()
 
 
 def test_two_writers_creating_one_store_is_one_line(tmp_path, monkeypatch):
@@ -321,18 +329,13 @@ def test_a_second_train_on_one_run_directory_is_refused(clean_store, tmp_path, c
     from gelfusion.training.setup import lock_run_dir
 
     run = tmp_path / "run"
-    assert main(train_args(clean_store, run, "--steps", "1")) == 0
-    capsys.readouterr()
+    run.mkdir()
+    (run / "metrics.jsonl").write_text('{"step": 1}\n')
     before = tree_digest(run)
     held = lock_run_dir(run)  # another training process has it
     try:
-        one_line(
-            capsys,
-            train_args(clean_store, run, "--resume", "--steps", "2"),
-            2,
-            "TrainingError:",
-            "another training process",
-        )
+        argv = train_args(clean_store, run, "--resume", "--steps", "2")
+        one_line(capsys, argv, 2, "TrainingError:", "another training process")
     finally:
         os.close(held)
     assert tree_digest(run) == before

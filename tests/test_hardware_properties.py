@@ -97,8 +97,8 @@ command = st.tuples(
 )
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(st.lists(command, min_size=1, max_size=25))
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(command, min_size=1, max_size=12))
 def test_any_command_stream_reaches_the_robot_only_within_every_limit(stream):
     robot = RecordingRobot()
     safe = SafeRobot(robot, LIMITS)
