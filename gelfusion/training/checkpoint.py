@@ -7,6 +7,14 @@ Layout of RUN_DIR/checkpoints/:
     best   -> step_000100
 A kill at any moment leaves `latest` pointing at a complete directory (or absent before the first
 save); directories no link points to are removed after each save.
+
+Why not `Accelerator.save_state`/`load_state`: it resumes bit-identically too (measured with
+benchmarks/resume_accelerate.py: the same weight digests as an uninterrupted run), but the
+scheduler, EMA and data position are not `prepare`d objects, so it would store them as custom
+state that `load_state` unpickles with `weights_only=False` (a checkpoint could run code; ours
+loads with `weights_only=True`); it skips RNG states it cannot load with an info-level log line
+(a silently different resume; ours fails or warns); and it writes in place, with no checksum, so
+the atomic swap and the sha256 below would still be needed around it.
 """
 
 from __future__ import annotations
