@@ -154,7 +154,7 @@ def read_yaml(path: str | Path, what: str = "config", allow_empty: bool = True) 
     _check(path.is_file(), f"{path}: {what} file not found")
     try:
         data = OmegaConf.load(path)
-    except yaml.YAMLError as e:
+    except (yaml.YAMLError, UnicodeDecodeError) as e:
         raise ConfigError(f"{path}: not valid YAML ({str(e).splitlines()[0]})") from None
     except OmegaConfBaseException as e:
         raise ConfigError(f"{path}: {str(e).splitlines()[0]}") from None

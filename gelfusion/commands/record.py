@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from gelfusion.commands._args import output_path, positive_float, positive_int
+
 EPILOG = """\
 examples:
   gelfusion record --rig fr5_gelsight --out data/wipe_real.zarr --task wipe
@@ -23,7 +25,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.epilog = EPILOG
     parser.add_argument("--rig", required=True, help="rig YAML, or a built-in rig name (sim)")
-    parser.add_argument("--out", required=True, help="episode store to create or append to")
+    parser.add_argument(
+        "--out", required=True, type=output_path, help="episode store to create or append to"
+    )
     parser.add_argument("--task", default="", help="task name stored with each episode")
     parser.add_argument(
         "--input",
@@ -39,8 +43,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="",
         help='for --input script: "SECONDS:COMMAND,..." (start, stop, discard, quit)',
     )
-    parser.add_argument("--max-episodes", type=int, default=None, help="stop after this many saved")
-    parser.add_argument("--seconds", type=float, default=None, help="stop after this long")
+    parser.add_argument(
+        "--max-episodes", type=positive_int, default=None, help="stop after this many saved"
+    )
+    parser.add_argument("--seconds", type=positive_float, default=None, help="stop after this long")
 
 
 def parse_script(text: str):
