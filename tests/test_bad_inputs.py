@@ -443,9 +443,12 @@ def test_a_rig_safety_limit_that_is_not_finite_and_positive_is_one_line(
 ):
     from gelfusion.hardware.rig import RIGS_DIR
 
-    text = (RIGS_DIR / "sim.yaml").read_text()
+    import yaml
+
+    data = yaml.safe_load((RIGS_DIR / "sim.yaml").read_text())
+    data.setdefault("safety", {})[field] = yaml.safe_load(value)  # '.nan' -> nan, '.inf' -> inf
     rig = tmp_path / "rig.yaml"
-    rig.write_text(text + f"  {field}: {value}\n")
+    rig.write_text(yaml.safe_dump(data))
     one_line(capsys, ["sensors", "--rig", rig, "--out", tmp_path / "o"], 2, "ConfigError:", field)
     assert not (tmp_path / "o").exists()
 
