@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -14,20 +15,18 @@ from gelfusion.sim.env import DOWN
 DOWN6 = matrix_to_rot6d(DOWN)
 
 
-class PressBoard(GelSightGripperEnv):
-    """The ENV_API.md example: a held block above a board whose height is random per episode."""
+BOX = mujoco.mjtGeom.mjGEOM_BOX
 
-    def scene_fragments(self):
-        return {
-            "worldbody": """
-            <body name="board" pos="0 0 0.05">
-              <geom name="board" type="box" size="0.15 0.15 0.01" rgba="0.95 0.95 0.95 1"/>
-            </body>
-            <body name="block" pos="0 0.3 0.02">
-              <freejoint/>
-              <geom name="block" type="box" size="0.025 0.015 0.02" mass="0.05"/>
-            </body>"""
-        }
+
+class PressBoard(GelSightGripperEnv):
+    """A held block above a board whose height is random per episode."""
+
+    def build_scene(self, spec):
+        board = spec.worldbody.add_body(name="board", pos=[0, 0, 0.05])
+        board.add_geom(name="board", type=BOX, size=[0.15, 0.15, 0.01], rgba=[0.95, 0.95, 0.95, 1])
+        block = spec.worldbody.add_body(name="block", pos=[0, 0.3, 0.02])
+        block.add_freejoint()
+        block.add_geom(name="block", type=BOX, size=[0.025, 0.015, 0.02], mass=0.05)
 
     def randomize(self, rng):
         self.board_top = float(rng.uniform(0.03, 0.08))
@@ -46,10 +45,9 @@ class PressBoard(GelSightGripperEnv):
 class Table(GelSightGripperEnv):
     """Empty gripper above a fixed table top at z = 0.12."""
 
-    def scene_fragments(self):
-        return {
-            "worldbody": '<body name="table" pos="0 0 0.1"><geom name="table" type="box" size="0.2 0.2 0.02"/></body>'
-        }
+    def build_scene(self, spec):
+        table = spec.worldbody.add_body(name="table", pos=[0, 0, 0.1])
+        table.add_geom(name="table", type=BOX, size=[0.2, 0.2, 0.02])
 
     def initial_pose(self, rng):
         return np.array([0.0, 0.0, 0.2]), DOWN
@@ -142,13 +140,23 @@ def test_invalid_action_raises_sim_error(board_env):
         board_env.step(np.r_[np.nan, np.zeros(9)])
 
 
-def test_unknown_scene_section_raises_sim_error():
+def test_a_scene_that_does_not_compile_raises_sim_error():
     class Bad(GelSightGripperEnv):
-        def scene_fragments(self):
-            return {"wordlbody": "<body/>"}
+        def build_scene(self, spec):
+            spec.worldbody.add_geom(type=BOX, size=[0.1, 0.1, 0.1], material="no_such_material")
 
-    with pytest.raises(SimError, match="unknown section 'wordlbody'"):
+    with pytest.raises(SimError, match="Bad: the scene does not compile"):
         Bad(SimConfig(render=False))
+
+
+def test_a_bare_gripper_episode_only_ends_by_truncation():
+    env = Table(SimConfig(render=False, max_episode_steps=2))
+    _, info = env.reset(seed=0)
+    assert info["done"] is False and "success" not in info
+    hold = np.r_[0.0, 0.0, 0.2, DOWN6, 0.05]
+    _, reward, terminated, truncated, info = env.step(hold)
+    assert (terminated, truncated, reward) == (False, False, 0.0)
+    assert env.step(hold)[2:4] == (False, True)
 
 
 def test_control_rate_must_divide_into_physics_steps():

@@ -6,31 +6,31 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import gymnasium as gym
 import numpy as np
 import pytest
 
 from gelfusion.geometry import matrix_to_rot6d
 from gelfusion.sim.env import DOWN
-from gelfusion.sim.tasks import chip_pick as cp
-from gelfusion.sim.tasks.chip_pick_expert import Expert, run_episode
+from gelfusion.sim.tasks import chip_pick
+from gelfusion.sim.tasks.chip_pick import judge, scenarios, scene
+from gelfusion.sim.tasks.chip_pick.expert import Expert, run_episode
 
 ROT6D = np.asarray(matrix_to_rot6d(DOWN)).ravel()
 
 
 @pytest.fixture(scope="module")
 def env():
-    e = cp.ChipPickEnv(size="small")
+    e = chip_pick.ChipPickEnv(size="small")
     yield e
     e.close()
 
 
-def grasp_width(env, sc: cp.Scenario, force: float) -> float:
+def grasp_width(env, sc: scenarios.Scenario, force: float) -> float:
     """Open-loop width command that squeezes `sc` with about `force` (uses its true stiffness)."""
     return sc.length - force * (env.grasp_compliance() + 1 / sc.stiffness)
 
 
-def scripted(env, sc, width: float, release_xy=cp.PLATE_XY, max_steps=cp.MAX_STEPS):
+def scripted(env, sc, width: float, release_xy=scene.PLATE_XY, max_steps=chip_pick.MAX_STEPS):
     """Hand-written pick: descend, close to `width`, lift, carry to `release_xy`, open. Final info."""
     obs, info = env.reset(options={"scenario": sc})
     start = obs["robot0_eef_pos"].astype(float)
@@ -38,7 +38,7 @@ def scripted(env, sc, width: float, release_xy=cp.PLATE_XY, max_steps=cp.MAX_STE
     grasp = np.array([start[0], start[1], gz])
     lifted = grasp + [0, 0, 0.06]
     over = np.array([release_xy[0], release_xy[1], gz + 0.06])
-    low = np.array([release_xy[0], release_xy[1], cp.PLATE_TOP + 0.035])
+    low = np.array([release_xy[0], release_xy[1], scene.PLATE_TOP + 0.035])
     near = max(sc.length + 0.003, width)
     closing = [*np.linspace(0.08, near, 8), *np.linspace(near, width, 12)]  # fast, then gently
     plan = [(start + min(t / 6, 1) * (grasp - start), 0.08) for t in range(1, 12)]
@@ -55,70 +55,52 @@ def scripted(env, sc, width: float, release_xy=cp.PLATE_XY, max_steps=cp.MAX_STE
 
 
 def test_test_set_is_ten_fixed_chips_covering_every_size_decile():
-    a, b = cp.test_scenarios(), cp.test_scenarios()
+    a, b = scenarios.test_scenarios(), scenarios.test_scenarios()
     assert len(a) == 10 and a == b
-    lo, hi = cp.LENGTH_RANGE
+    lo, hi = scenarios.LENGTH_RANGE
     deciles = sorted(int((s.length - lo) / (hi - lo) * 10) for s in a)
     assert deciles == list(range(10))
 
 
 def test_train_scenarios_are_seeded_and_span_the_stiffness_range():
-    a = cp.train_scenarios(50, seed=0)
-    assert a == cp.train_scenarios(50, seed=0) and a != cp.train_scenarios(50, seed=1)
+    a = scenarios.train_scenarios(50, seed=0)
+    assert a == scenarios.train_scenarios(50, seed=0) and a != scenarios.train_scenarios(50, seed=1)
     k = np.array([s.stiffness for s in a])
     assert k.min() < 800 and k.max() > 2000  # a 5x spread: no fixed width fits all chips
 
 
-def test_same_seed_gives_the_same_first_observation(env):
-    o1, _ = env.reset(seed=5)
-    s1 = env.scenario
-    o2, _ = env.reset(seed=5)
-    assert env.scenario == s1
-    for key in o1:
-        np.testing.assert_array_equal(o1[key], o2[key])
-    o3, _ = env.reset(seed=6)
-    assert env.scenario != s1
-
-
-def test_gym_make_builds_the_registered_env():
-    e = gym.make("gelfusion/ChipPick-v0", size="small", render=False)
-    obs, info = e.reset(seed=0)
-    assert obs["robot0_gripper_width"].shape == (1,) and "chip_force_left" in info
-    e.close()
-
-
 def test_in_band_grasp_delivered_to_the_plate_succeeds_and_proxy_tracks_force(env):
-    sc = cp.test_scenarios()[3]
-    info = scripted(env, sc, grasp_width(env, sc, cp.TARGET_FORCE))
+    sc = scenarios.test_scenarios()[3]
+    info = scripted(env, sc, grasp_width(env, sc, judge.TARGET_FORCE))
     assert info["success"] and info["failure_mode"] is None, info["failure_mode"]
-    assert abs(info["relative_force"] - 1) < cp.BAND
+    assert abs(info["relative_force"] - 1) < judge.BAND
     assert not info["chip_broken"]
 
 
 def test_squeezing_past_the_breaking_force_breaks_the_chip(env):
-    sc = cp.test_scenarios()[0]
+    sc = scenarios.test_scenarios()[0]
     info = scripted(env, sc, sc.length - 0.010)
     assert info["chip_broken"] and info["failure_mode"] == "broken" and not info["success"]
     assert info["done"] and info["step"] < 40  # ends at the crack, during the closing
-    assert tuple(env.model.geom_rgba[env.facet_geoms[0]]) == pytest.approx(cp.BROKEN_RGBA)
+    assert tuple(env.model.geom_rgba[env.facet_geoms[0]]) == pytest.approx(scene.BROKEN_RGBA)
 
 
 def test_a_light_grasp_is_too_gentle_even_when_delivered(env):
-    sc = cp.test_scenarios()[5]
+    sc = scenarios.test_scenarios()[5]
     info = scripted(env, sc, grasp_width(env, sc, 0.6))
-    assert not info["chip_broken"] and info["relative_force"] < 1 - cp.BAND
+    assert not info["chip_broken"] and info["relative_force"] < 1 - judge.BAND
     assert info["failure_mode"] == "too_gentle"
 
 
 def test_releasing_the_chip_off_the_plate_is_missed_plate(env):
-    sc = cp.test_scenarios()[2]
-    info = scripted(env, sc, grasp_width(env, sc, cp.TARGET_FORCE), release_xy=(-0.15, 0.0))
-    assert not info["chip_broken"] and abs(info["relative_force"] - 1) < cp.BAND
+    sc = scenarios.test_scenarios()[2]
+    info = scripted(env, sc, grasp_width(env, sc, judge.TARGET_FORCE), release_xy=(-0.15, 0.0))
+    assert not info["chip_broken"] and abs(info["relative_force"] - 1) < judge.BAND
     assert info["failure_mode"] == "missed_plate"
 
 
 def test_gel_residual_grows_with_grip_force(env):
-    sc = cp.test_scenarios()[7]
+    sc = scenarios.test_scenarios()[7]
     env.reset(options={"scenario": sc})
     gz = env.chip_rest_z()
     for _ in range(11):
@@ -131,20 +113,13 @@ def test_gel_residual_grows_with_grip_force(env):
     assert np.all(np.diff(forces) > 0) and np.all(np.diff(proxies) > 0)
 
 
-@pytest.mark.parametrize("index", [1, 6])
-def test_privileged_expert_picks_test_chips(env, index):
-    out = run_episode(env, Expert(privileged_contact=True), cp.test_scenarios()[index])
-    assert out["success"], out["failure_mode"]
-    assert out["steps"] <= 100
-
-
 @pytest.mark.slow
 def test_privileged_expert_succeeds_on_the_test_set_and_vision_only_does_not():
-    env = cp.ChipPickEnv(size="small")
+    env = chip_pick.ChipPickEnv(size="small")
     rates = {}
     for privileged in (True, False):
         expert = Expert(privileged_contact=privileged)
-        wins = [run_episode(env, expert, sc)["success"] for sc in cp.test_scenarios()]
+        wins = [run_episode(env, expert, sc)["success"] for sc in scenarios.test_scenarios()]
         rates[privileged] = float(np.mean(wins))
     env.close()
     assert rates[True] >= 0.95
@@ -156,4 +131,4 @@ def test_unknown_gel_image_size_needs_a_measured_demo_proxy():
     from gelfusion.sim.env import SimConfig
 
     with pytest.raises(SimError, match="demonstration force proxy for 80 px"):
-        cp.ChipPickEnv(config=SimConfig(gel_size=(80, 80)))
+        chip_pick.ChipPickEnv(config=SimConfig(gel_size=(80, 80)))

@@ -6,15 +6,15 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import gelfusion.sim.tasks  # noqa: F401  (registers the envs)
-from gelfusion.errors import SimError
 from gelfusion.geometry import matrix_to_rot6d
+from gelfusion.sim import Outcome
 from gelfusion.sim.env import DOWN
-from gelfusion.sim.tasks import insertion as task
-from gelfusion.sim.tasks.insertion_expert import Expert
+from gelfusion.sim.tasks.insertion import judge, scenarios, scene
+from gelfusion.sim.tasks.insertion.expert import Expert
+from gelfusion.sim.tasks.insertion.judge import InsertionProgress, PegState
 
 ROT6D = np.asarray(matrix_to_rot6d(DOWN), dtype=np.float32).reshape(6)
-GRASP_Z = 2 * task.PEG_HALF_LENGTH - 0.008  # TCP height that holds the peg by its top
+GRASP_Z = 2 * scene.PEG_HALF_LENGTH - 0.008  # TCP height that holds the peg by its top
 TIP_BELOW_TCP = GRASP_Z  # the peg's tip hangs this far below the TCP once held
 
 
@@ -25,15 +25,15 @@ def env():
     e.close()
 
 
-def scenario(**kw) -> task.Scenario:
+def scenario(**kw) -> scenarios.Scenario:
     base = dict(seed=1, category="fixed", peg_xy=(0.15, 0.0), box_xy=(-0.25, -0.25), box_yaw=0.0)
-    return task.Scenario(**{**base, **kw})
+    return scenarios.Scenario(**{**base, **kw})
 
 
 class Driver:
     """Hand-written actions: hold a TCP target and width for a number of control steps."""
 
-    def __init__(self, env, sc: task.Scenario):
+    def __init__(self, env, sc: scenarios.Scenario):
         self.env = env
         self.obs, self.info = env.reset(options={"scenario": sc})
         self.done = False
@@ -54,8 +54,8 @@ class Driver:
         self.hold([*peg_xy, GRASP_Z + 0.1], 0.0175, 10)
 
     def carry_over(self, xy, tip_height: float) -> None:
-        self.hold([*xy, task.BOX_TOP + 0.04 + TIP_BELOW_TCP], 0.0175, 20)
-        self.hold([*xy, task.BOX_TOP + tip_height + TIP_BELOW_TCP], 0.0175, 12)
+        self.hold([*xy, scene.BOX_TOP + 0.04 + TIP_BELOW_TCP], 0.0175, 20)
+        self.hold([*xy, scene.BOX_TOP + tip_height + TIP_BELOW_TCP], 0.0175, 12)
 
     def press_down(self, xy, to_tip_z: float, step: float = 0.0015) -> None:
         z = self.info["peg_tip"][2]
@@ -67,13 +67,13 @@ class Driver:
 # --- scene and scenarios --------------------------------------------------------------------
 def test_plate_boxes_cover_each_cell_except_its_hole():
     rng = np.random.default_rng(0)
-    for _, (sides, inradius, rotation), frame_half in task.HOLES.values():
-        poly = task.regular_polygon(sides, inradius, rotation)
-        boxes = task.holed_cell(poly, frame_half)
-        pts = rng.uniform(-task.CELL_HALF, task.CELL_HALF, (3000, 2))
+    for _, (sides, inradius, rotation), frame_half in scene.HOLES.values():
+        poly = scene.regular_polygon(sides, inradius, rotation)
+        boxes = scene.holed_cell(poly, frame_half)
+        pts = rng.uniform(-scene.CELL_HALF, scene.CELL_HALF, (3000, 2))
         covered = np.zeros(len(pts), bool)
         for c, half, yaw in boxes:
-            local = (pts - c) @ task.yaw_matrix(yaw)  # rows: points in the box frame
+            local = (pts - c) @ scene.yaw_matrix(yaw)  # rows: points in the box frame
             covered |= np.all(np.abs(local) <= half, axis=1)
         edges = np.roll(poly, -1, axis=0) - poly
         cross = edges[:, 0] * (pts[:, None, 1] - poly[:, 1]) - edges[:, 1] * (
@@ -85,13 +85,13 @@ def test_plate_boxes_cover_each_cell_except_its_hole():
 
 
 def test_round_hole_clearance_is_a_few_millimetres_and_distractors_admit_the_peg():
-    assert 0.001 <= task.CLEARANCE <= 0.003
+    assert 0.001 <= scene.CLEARANCE <= 0.003
     for name in ("square", "triangle"):
-        assert task.HOLES[name][1][1] > task.PEG_RADIUS  # the peg fits: wrong_hole is physical
+        assert scene.HOLES[name][1][1] > scene.PEG_RADIUS  # the peg fits: wrong_hole is physical
 
 
 def test_test_scenarios_are_twelve_fixed_and_eight_random():
-    scs = task.test_scenarios()
+    scs = scenarios.test_scenarios()
     fixed = [s for s in scs if s.category == "fixed"]
     assert len(scs) == 20 and len(fixed) == 12 and sum(s.category == "random" for s in scs) == 8
     combos = {(s.params["peg_angle_deg"], s.params["box_rotation_deg"]) for s in fixed}
@@ -100,7 +100,7 @@ def test_test_scenarios_are_twelve_fixed_and_eight_random():
 
 
 def test_train_scenarios_follow_table2_and_the_one_third_contact_mix():
-    scs = task.train_scenarios(50, seed=0)
+    scs = scenarios.train_scenarios(50, seed=0)
     counts = {
         c: sum(s.category == c for s in scs)
         for c in ("rot0", "rot90", "rot180", "rot270", "random")
@@ -109,28 +109,10 @@ def test_train_scenarios_follow_table2_and_the_one_third_contact_mix():
     assert sum(s.contact_corrected for s in scs) == 17
     for s in scs:
         if s.category != "random":
-            assert np.allclose(s.box_xy, task.TABLE2[int(s.category[3:])], atol=0.011)
-        assert np.hypot(*s.peg_xy) <= 0.25 and task._box_clear_of(s.peg_xy, s.box_xy)
+            assert np.allclose(s.box_xy, scenarios.TABLE2[int(s.category[3:])], atol=0.011)
+        assert np.hypot(*s.peg_xy) <= 0.25 and scenarios._box_clear_of(s.peg_xy, s.box_xy)
         err = np.hypot(*s.align_error)
-        assert (err > task.CLEARANCE) == s.contact_corrected
-
-
-def test_same_seed_gives_the_same_first_observation():
-    e = gym.make("gelfusion/Insertion-v0")
-    try:
-        a, _ = e.reset(seed=7)
-        b, _ = e.reset(seed=7)
-        c, _ = e.reset(seed=8)
-    finally:
-        e.close()
-    assert all(np.array_equal(a[k], b[k]) for k in a)
-    assert not np.array_equal(a["camera0_rgb"], c["camera0_rgb"])
-
-
-def test_reset_rejects_a_scenario_of_the_wrong_type():
-    e = task.InsertionEnv(render=False)
-    with pytest.raises(SimError, match="Scenario"):
-        e.reset(options={"scenario": {"seed": 1}})
+        assert (err > scene.CLEARANCE) == s.contact_corrected
 
 
 def test_info_carries_privileged_state_and_the_outcome_only_at_the_end(env):
@@ -149,7 +131,7 @@ def test_aligned_insertion_and_release_succeeds(env):
     hole = d.info["target_hole"]
     d.pick(sc.peg_xy)
     d.carry_over(hole, 0.01)
-    d.press_down(hole, task.BOX_TOP - task.INSERT_DEPTH - 0.004, step=0.003)
+    d.press_down(hole, scene.BOX_TOP - judge.INSERT_DEPTH - 0.004, step=0.003)
     info = d.hold([*hole, d.info["peg_tip"][2] + TIP_BELOW_TCP], 0.045, 6)
     assert info.get("success") is True and info["failure_mode"] is None
 
@@ -160,7 +142,7 @@ def test_pressing_on_the_rim_is_a_continuous_collision(env):
     beside = d.info["target_hole"] + np.array([0.004, 0.0])  # 4 mm off: the tip lands on the rim
     d.pick(sc.peg_xy)
     d.carry_over(beside, 0.01)
-    d.press_down(beside, task.BOX_TOP - 0.01)
+    d.press_down(beside, scene.BOX_TOP - 0.01)
     assert d.info.get("failure_mode") == "continuous_collision" and not d.info["success"]
 
 
@@ -168,19 +150,19 @@ def test_hitting_the_box_away_from_the_hole_is_a_transition_collision(env):
     sc = scenario()
     d = Driver(env, sc)
     d.pick(sc.peg_xy)
-    solid = task.hole_centres(sc.box_xy, sc.box_yaw)["round"] + np.array([0.08, 0.08])
+    solid = scene.hole_centres(sc.box_xy, sc.box_yaw)["round"] + np.array([0.08, 0.08])
     d.carry_over(solid, 0.01)
-    d.press_down(solid, task.BOX_TOP - 0.01, step=0.003)
+    d.press_down(solid, scene.BOX_TOP - 0.01, step=0.003)
     assert d.info.get("failure_mode") == "transition_collision"
 
 
 def test_lowering_into_a_distractor_is_wrong_hole(env):
     sc = scenario(box_yaw=np.pi / 2)
     d = Driver(env, sc)
-    square = task.hole_centres(sc.box_xy, sc.box_yaw)["square"]
+    square = scene.hole_centres(sc.box_xy, sc.box_yaw)["square"]
     d.pick(sc.peg_xy)
     d.carry_over(square, 0.01)
-    d.press_down(square, task.BOX_TOP - 0.015, step=0.003)
+    d.press_down(square, scene.BOX_TOP - 0.015, step=0.003)
     assert d.info.get("failure_mode") == "wrong_hole"
 
 
@@ -189,43 +171,55 @@ def test_opening_the_gripper_in_the_air_is_a_grasp_failure(env):
     d = Driver(env, sc)
     d.pick(sc.peg_xy)
     assert d.info["progress"]["lifted"] and d.info["held"]
-    d.hold([*sc.peg_xy, GRASP_Z + 0.1], 0.045, task.DROP_STEPS + 10)
+    d.hold([*sc.peg_xy, GRASP_Z + 0.1], 0.045, judge.DROP_STEPS + 10)
     assert d.info.get("failure_mode") == "grasp_failure"
 
 
 # --- the judge on plain state ----------------------------------------------------------------
-def held_state(tip, force=0.0, held=True, width=0.017) -> task.PegState:
-    return task.PegState(
+def held_state(tip, force=0.0, held=True, width=0.017) -> PegState:
+    return PegState(
         peg_tip=np.asarray(tip, float),
         peg_axis=np.array([0.0, 0.0, 1.0]),
         held=held,
         peg_box_force=force,
-        time_over_limit=0.1 if force > task.FORCE_LIMIT else 0.0,
+        time_over_limit=0.1 if force > judge.FORCE_LIMIT else 0.0,
         gripper_box_force=0.0,
         gripper_width=width,
     )
 
 
+def run_judge(states) -> InsertionProgress:
+    p = InsertionProgress.start(scenario())
+    for s in states:
+        p = judge.judge(p, s)
+    return p
+
+
 def test_force_over_the_limit_only_briefly_is_tolerated_but_sustained_is_not():
-    judge = task.InsertionJudge(scenario())
-    rim = np.array([*(judge.target + [0.003, 0.0]), task.BOX_TOP])
-    judge.update(held_state(rim + [0, 0, 0.1]))  # lifted
-    judge.update(held_state(rim, force=5.0))
-    judge.update(held_state(rim, force=0.5))
-    assert not judge.done and judge.touched
-    for _ in range(3):
-        judge.update(held_state(rim, force=5.0))
-    assert judge.failure_mode == "continuous_collision"
+    rim = np.array([*(InsertionProgress.start(scenario()).target + [0.003, 0.0]), scene.BOX_TOP])
+    brief = [held_state(rim + [0, 0, 0.1]), held_state(rim, force=5.0), held_state(rim, force=0.5)]
+    p = run_judge(brief)  # lifted, a brief push on the rim, eased off
+    assert not p.outcome.done and p.touched and p.outcome.phase == "align"
+    p = run_judge(brief + [held_state(rim, force=5.0)] * 3)
+    assert p.outcome.failure_mode == "continuous_collision"
 
 
 def test_forceful_insertion_is_a_failure_even_if_the_peg_ends_in_the_hole():
-    judge = task.InsertionJudge(scenario())
-    top = np.array([*judge.target, task.BOX_TOP])
-    judge.update(held_state(top + [0, 0, 0.1]))
-    for z in (0.0, -0.001, -0.002):
-        judge.update(held_state(top + [0.002, 0, z], force=8.0))
-    judge.update(held_state(top + [0, 0, -0.03], held=False, width=0.045))
-    assert judge.done and not judge.success and judge.failure_mode == "continuous_collision"
+    top = np.array([*InsertionProgress.start(scenario()).target, scene.BOX_TOP])
+    states = [held_state(top + [0, 0, 0.1])]
+    states += [held_state(top + [0.002, 0, z], force=8.0) for z in (0.0, -0.001, -0.002)]
+    states += [held_state(top + [0, 0, -0.03], held=False, width=0.045)]
+    p = run_judge(states)
+    assert p.outcome == Outcome(True, False, "continuous_collision", "align")
+
+
+def test_judge_is_pure_and_a_clean_release_in_the_hole_succeeds():
+    top = np.array([*InsertionProgress.start(scenario()).target, scene.BOX_TOP])
+    states = [held_state(top + [0, 0, 0.1]), held_state(top + [0, 0, -0.03])]
+    before = run_judge(states)
+    after = judge.judge(before, held_state(top + [0, 0, -0.03], held=False, width=0.045))
+    assert not before.outcome.done and before.outcome.phase == "insert"  # unchanged by the call
+    assert after.outcome == Outcome(True, True, None, "release")
 
 
 # --- the scripted expert ---------------------------------------------------------------------
@@ -233,7 +227,7 @@ def run_expert(env, sc, privileged=True) -> tuple[dict, Expert]:
     expert = Expert(privileged_contact=privileged, seed=0)
     obs, info = env.reset(options={"scenario": sc})
     expert.reset(env)
-    for _ in range(task.MAX_STEPS):
+    for _ in range(env.unwrapped.max_steps):
         obs, _, terminated, truncated, info = env.step(expert.act(obs, info))
         if terminated or truncated:
             break
@@ -241,7 +235,7 @@ def run_expert(env, sc, privileged=True) -> tuple[dict, Expert]:
 
 
 def test_expert_succeeds_by_vision_alone_and_by_contact_correction(env):
-    scs = task.test_scenarios()
+    scs = scenarios.test_scenarios()
     for sc in (scs[0], scs[2], scs[17]):  # visual, contact-corrected, random contact-corrected
         info, expert = run_expert(env, sc)
         assert info.get("success") is True, (sc, info.get("failure_mode"))
@@ -249,19 +243,19 @@ def test_expert_succeeds_by_vision_alone_and_by_contact_correction(env):
 
 
 def test_expert_without_touch_presses_on_the_rim_and_fails(env):
-    info, _ = run_expert(env, task.test_scenarios()[2], privileged=False)
+    info, _ = run_expert(env, scenarios.test_scenarios()[2], privileged=False)
     assert info.get("success") is False and info["failure_mode"] == "continuous_collision"
 
 
 @pytest.mark.slow
 def test_expert_succeeds_on_at_least_95_percent_of_test_scenarios(env):
-    wins = [run_expert(env, sc)[0].get("success") is True for sc in task.test_scenarios()]
+    wins = [run_expert(env, sc)[0].get("success") is True for sc in scenarios.test_scenarios()]
     assert np.mean(wins) >= 0.95, wins
 
 
 @pytest.mark.slow
 def test_without_touch_the_expert_fails_clearly_more_often(env):
-    scs = task.test_scenarios()
+    scs = scenarios.test_scenarios()
     touch = np.mean([run_expert(env, sc)[0].get("success") is True for sc in scs])
     vision = np.mean(
         [run_expert(env, sc, privileged=False)[0].get("success") is True for sc in scs]

@@ -1,8 +1,7 @@
-"""The wiping task: outcomes of hand-written passes, the expert, scenario sets, determinism, sensing."""
+"""The wiping task: outcomes of hand-written passes, the expert on slopes, scenario sets, sensing."""
 
 from __future__ import annotations
 
-import gymnasium as gym
 import numpy as np
 import pytest
 
@@ -10,8 +9,10 @@ from gelfusion import tactile
 from gelfusion.geometry import matrix_to_rot6d
 from gelfusion.sim.env import DOWN
 from gelfusion.sim.tasks import wipe
-from gelfusion.sim.tasks.wipe import FELT_BOTTOM, GRIP_WIDTH, Expert, WipeEnv
-from gelfusion.sim.tasks.wipe_scenarios import TABLE1, Scenario, wipe_path
+from gelfusion.sim.tasks.wipe import Expert, WipeEnv
+from gelfusion.sim.tasks.wipe.judge import ERASE_FORCE, RESIDUAL_LIMIT
+from gelfusion.sim.tasks.wipe.scenarios import TABLE1, Scenario, wipe_path
+from gelfusion.sim.tasks.wipe.scene import FELT_BOTTOM, GRIP_WIDTH
 
 ROT6D = np.asarray(matrix_to_rot6d(DOWN)).reshape(-1)
 
@@ -56,20 +57,21 @@ def hand_pass(env, sc: Scenario, depth: float, open_at_x=None, stop_at_x=None, f
 
 def test_pressing_pass_in_the_working_band_erases_the_line(env):
     info = hand_pass(env, line_scenario(), depth=0.006)
-    assert info["success"] and info["failure_mode"] is None
-    assert info["ink_remaining"] <= wipe.RESIDUAL_LIMIT
+    assert info["success"] and info["failure_mode"] is None and info["phase"] == "wiped"
+    assert info["ink_remaining"] <= RESIDUAL_LIMIT
 
 
 def test_hovering_1cm_above_the_board_is_floating(env):
     info = hand_pass(env, line_scenario(), depth=-0.01)
     assert not info["success"] and info["failure_mode"] == "floating"
     assert info["ink_remaining"] == pytest.approx(info["ink_total"])
+    assert info["phase"] == "approach"  # the felt never reached the board
 
 
 def test_touching_below_the_erase_force_leaves_the_ink_floating(env):
     info = hand_pass(env, line_scenario(), depth=0.0015)  # ~2 N: touching, not erasing
-    assert info["failure_mode"] == "floating"
-    assert 0.0 < info["peak_force"] < wipe.ERASE_FORCE
+    assert info["failure_mode"] == "floating" and info["phase"] == "contact"
+    assert 0.0 < info["peak_force"] < ERASE_FORCE
 
 
 def test_pushing_3cm_into_the_board_is_overpressure(env):
@@ -84,7 +86,7 @@ def test_opening_the_gripper_mid_pass_loses_the_eraser_as_overpressure(env):
 
 def test_lifting_halfway_leaves_more_than_10cm_floating(env):
     info = hand_pass(env, line_scenario(), depth=0.006, stop_at_x=0.05)
-    assert info["failure_mode"] == "floating"
+    assert info["failure_mode"] == "floating" and info["phase"] == "wipe"
     assert 0.1 < info["ink_remaining"] < info["ink_total"]
 
 
@@ -101,19 +103,6 @@ def test_sloped_board_fixed_height_pass_fails_while_the_expert_follows_it(env):
         if terminated or truncated:
             break
     assert info["success"]
-
-
-@pytest.mark.parametrize("index", [0, 16])  # a top line, a zigzag
-def test_expert_succeeds_on_test_scenarios(env, index):
-    sc = wipe.test_scenarios()[index]
-    obs, info = env.reset(seed=sc.seed, options={"scenario": sc})
-    expert = Expert(privileged_contact=True)
-    expert.reset(env)
-    while True:
-        obs, _, terminated, truncated, info = env.step(expert.act(obs, info))
-        if terminated or truncated:
-            break
-    assert info["success"], info["failure_mode"]
 
 
 def run_expert(env, scenarios, privileged: bool) -> list[bool]:
@@ -157,19 +146,6 @@ def test_50_training_scenarios_follow_table_1():
     assert counts == TABLE1
 
 
-def test_same_seed_gives_the_same_first_observation():
-    e = WipeEnv(size="small")
-    try:
-        a, _ = e.reset(seed=123)
-        b, _ = e.reset(seed=123)
-        c, _ = e.reset(seed=124)
-    finally:
-        e.close()
-    for k in a:
-        np.testing.assert_array_equal(a[k], b[k])
-    assert not np.array_equal(a["robot0_eef_pos"], c["robot0_eef_pos"])
-
-
 def test_gel_image_shows_more_contact_the_harder_the_eraser_presses():
     e = WipeEnv(size="small")
     try:
@@ -189,14 +165,3 @@ def test_gel_image_shows_more_contact_the_harder_the_eraser_presses():
         e.close()
     assert forces[0] == 0.0 and forces[1] > 2.0 and forces[2] > forces[1] + 2.0
     assert proxies[0] < proxies[1] < proxies[2]
-
-
-def test_gym_make_builds_the_registered_env_at_the_small_size():
-    e = gym.make("gelfusion/Wipe-v0", size="small")
-    try:
-        obs, info = e.reset(seed=0)
-        assert obs["camera0_rgb"].shape == (96, 96, 3)
-        assert obs["gel_left_rgb"].shape == (64, 64, 3)
-        assert "board_force" in info and "success" not in info
-    finally:
-        e.close()

@@ -53,27 +53,27 @@ def info_lines(info: dict, limit: int = 6) -> list[str]:
 def run(args) -> int:
     from gelfusion import schema
     from gelfusion.errors import ConfigError
-    from gelfusion.sim.tasks import get_task, task_module
+    from gelfusion.sim import get_task, make_env
     from gelfusion.video import VideoWriter, text_strip, tile_panel
 
     if args.out.suffix.lower() != ".mp4":
         raise ConfigError(f"--out {args.out}: expected a .mp4 file name")
-    spec, module = get_task(args.task), task_module(args.task)
+    spec = get_task(args.task)
     options = None
     if args.test_index is not None:
-        scenarios = module.test_scenarios()
+        scenarios = spec.test_scenarios()
         if not 0 <= args.test_index < len(scenarios):
             raise ConfigError(
                 f"--test-index {args.test_index}: {args.task} has test scenarios 0..{len(scenarios) - 1}"
             )
         options = {"scenario": scenarios[args.test_index]}
-    env = getattr(module, spec.env_class)(size=args.size)
-    expert = module.Expert(privileged_contact=not args.vision_contact, seed=args.seed)
+    env = make_env(args.task, size=args.size)
+    expert = spec.expert_factory()(privileged_contact=not args.vision_contact, seed=args.seed)
     labels = ["wrist", "gel left", "gel right"]
     try:
         obs, info = env.reset(seed=args.seed, options=options)
         expert.reset(env)
-        with VideoWriter(args.out, fps=int(env.config.control_hz)) as video:
+        with VideoWriter(args.out, fps=int(env.unwrapped.config.control_hz)) as video:
             while True:
                 images = [obs[schema.CAMERA], obs[schema.GEL_LEFT], obs[schema.GEL_RIGHT]]
                 panel = tile_panel(images, height=args.height, labels=labels)
@@ -87,7 +87,9 @@ def run(args) -> int:
                     last = tile_panel(
                         [panel, text_strip(info_lines(info), args.height)], args.height
                     )
-                    for _ in range(int(env.config.control_hz)):  # hold the outcome for a second
+                    for _ in range(
+                        int(env.unwrapped.config.control_hz)
+                    ):  # hold the outcome for a second
                         video.write(last)
                     break
     finally:

@@ -13,23 +13,26 @@ import argparse
 SHAPES = ("sphere", "cube", "screw")
 
 
-def _probe_geoms(shape: str) -> str:
-    """MJCF geoms of a probe whose contact tip is the body origin, pointing along +y (into the pad)."""
-    if shape == "sphere":  # the real fixture's 4 mm steel ball
-        return '<geom type="sphere" size="0.002" pos="0 -0.002 0" rgba="0.7 0.7 0.75 1"/>'
-    if shape == "cube":  # 6 mm cube pressed face first, turned 30 degrees about the press axis
-        return '<geom type="box" size="0.003 0.003 0.003" pos="0 -0.003 0" euler="0 0.5236 0" rgba="0.8 0.5 0.2 1"/>'
-    if shape == "screw":  # M4-like screw across the pad: 1.4 mm core, 1 mm-pitch thread ridges
-        ridges = "".join(
-            f'<geom type="cylinder" size="0.002 0.0002" pos="{x:.4f} -0.002 0" euler="0 1.5708 0" '
-            'rgba="0.6 0.6 0.6 1"/>'
-            for x in [-0.008 + 0.001 * i for i in range(17)]
-        )
-        core = '<geom type="cylinder" size="0.0014 0.009" pos="0 -0.002 0" euler="0 1.5708 0" rgba="0.6 0.6 0.6 1"/>'
-        return core + ridges
-    from gelfusion.errors import ConfigError
+def _add_probe(body, shape: str) -> None:
+    """Geoms of a probe whose contact tip is the body origin, pointing along +y (into the pad)."""
+    import mujoco
 
-    raise ConfigError(f"--press {shape!r}: expected one of {', '.join(SHAPES)}")
+    def add(kind, size, pos, rgba, euler=None):
+        geom = body.add_geom(type=kind, size=[*size, 0, 0][:3], pos=pos, rgba=rgba)
+        if euler is not None:
+            geom.alt.type, geom.alt.euler = mujoco.mjtOrientation.mjORIENTATION_EULER, euler
+
+    g = mujoco.mjtGeom
+    if shape == "sphere":  # the real fixture's 4 mm steel ball
+        add(g.mjGEOM_SPHERE, [0.002], [0, -0.002, 0], [0.7, 0.7, 0.75, 1])
+    elif shape == "cube":  # 6 mm cube pressed face first, turned 30 degrees about the press axis
+        add(g.mjGEOM_BOX, [0.003] * 3, [0, -0.003, 0], [0.8, 0.5, 0.2, 1], euler=[0, 0.5236, 0])
+    else:  # "screw": M4-like screw across the pad: 1.4 mm core, 1 mm-pitch thread ridges
+        grey, across = [0.6, 0.6, 0.6, 1], [0, 1.5708, 0]
+        add(g.mjGEOM_CYLINDER, [0.0014, 0.009], [0, -0.002, 0], grey, euler=across)
+        for i in range(17):
+            x = round(-0.008 + 0.001 * i, 4)
+            add(g.mjGEOM_CYLINDER, [0.002, 0.0002], [x, -0.002, 0], grey, euler=across)
 
 
 def make_press_rig(shape: str = "sphere", size: str = "small", **config_overrides):
@@ -39,7 +42,10 @@ def make_press_rig(shape: str = "sphere", size: str = "small", **config_override
     from gelfusion.geometry import matrix_to_rot6d
     from gelfusion.sim.env import DOWN, GelSightGripperEnv, SimConfig
 
-    geoms = _probe_geoms(shape)
+    if shape not in SHAPES:
+        from gelfusion.errors import ConfigError
+
+        raise ConfigError(f"--press {shape!r}: expected one of {', '.join(SHAPES)}")
 
     class PressRig(GelSightGripperEnv):
         """Probe on a mocap body; `press(depth)` puts its tip `depth` metres past a gel surface."""
@@ -47,8 +53,8 @@ def make_press_rig(shape: str = "sphere", size: str = "small", **config_override
         task_name = f"press_{shape}"
         width = 0.03
 
-        def scene_fragments(self):
-            return {"worldbody": f'<body name="probe" mocap="true" pos="0 0 1">{geoms}</body>'}
+        def build_scene(self, spec):
+            _add_probe(spec.worldbody.add_body(name="probe", mocap=True, pos=[0, 0, 1]), shape)
 
         def initial_width(self, rng):
             return self.width

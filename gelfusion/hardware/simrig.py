@@ -20,40 +20,31 @@ from gelfusion.errors import HardwareError, SimError
 from gelfusion.geometry import axis_angle_to_matrix, matrix_to_rot6d
 from gelfusion.hardware.camera import FrameBuffer
 from gelfusion.hardware.robot import PoseCommand, RobotState
-
-SIM_TASK_ENVS = {
-    "wipe": "gelfusion/Wipe-v0",
-    "insertion": "gelfusion/Insertion-v0",
-    "chip_pick": "gelfusion/ChipPick-v0",
-}
+from gelfusion.sim.contract import TASKS
 
 
 @dataclass
 class SimRigConfig:
     """Which simulated scene, at what image size and real-time rates."""
 
-    task: str = "wipe"  # a task env (see SIM_TASK_ENVS) or "base" (the bare gripper)
+    task: str = "wipe"  # a registered task (gelfusion.sim.TASKS) or "base" (the bare gripper)
     size: str = "small"  # image sizes: "small" (96/64 px) or "paper" (224 px)
     seed: int = 0
     world_hz: float = 20.0  # physics + rendering steps per wall-clock second (cameras and state)
 
     def __post_init__(self):
-        if self.task != "base" and self.task not in SIM_TASK_ENVS:
-            raise SimError(f"sim rig: task {self.task!r} is not one of {['base', *SIM_TASK_ENVS]}")
+        if self.task != "base" and self.task not in TASKS:
+            raise SimError(f"sim rig: task {self.task!r} is not one of {['base', *TASKS]}")
 
 
 def make_sim_env(config: SimRigConfig):
     """The env the rig steps: physics step = 1 / world_hz, no episode truncation."""
-    from gelfusion.sim import GelSightGripperEnv, SimConfig
+    from gelfusion.sim import GelSightGripperEnv, SimConfig, make_env
 
     sim = SimConfig.for_size(config.size, control_hz=config.world_hz, max_episode_steps=2**31 - 1)
     if config.task == "base":
         return GelSightGripperEnv(sim)
-    import gymnasium as gym
-
-    import gelfusion.sim.tasks  # noqa: F401  (registers the gym ids)
-
-    return gym.make(SIM_TASK_ENVS[config.task], config=sim).unwrapped
+    return make_env(config.task, size=config.size, config=sim).unwrapped
 
 
 class SimWorld:

@@ -2,9 +2,12 @@
 
 The gripper follows a 10-D absolute action (TCP position, 6D rotation rows, gripper width) through
 a compliant weld to a mocap target, so it behaves like an impedance-controlled arm: commanding the
-TCP 5 mm into a surface presses with a force that grows with those 5 mm. Tasks subclass
-`GelSightGripperEnv` and override the hooks in the "task hooks" block (scene MJCF fragments,
-randomisation, an object already grasped, info, reward, termination); see notes/ENV_API.md.
+TCP 5 mm into a surface presses with a force that grows with those 5 mm. The base env owns the
+episode: seeding, `reset(seed=..., options={"scenario": ...})` (a scenario's own seed when no seed
+is given), the step/info loop and termination, which follows the `Outcome` the task's judge
+returns after every control step. Tasks subclass it and override the hooks in the "task hooks"
+block (scene objects added to the gripper's `mujoco.MjSpec`, the scenario, randomisation, an
+object already grasped, per-step effects, the judge's state snapshot, info, reward).
 Observations follow the dataset schema; `info` holds privileged state (never for the policy).
 """
 
@@ -22,12 +25,12 @@ from gymnasium import spaces
 from gelfusion import schema
 from gelfusion.errors import SimError
 from gelfusion.geometry import matrix_to_axis_angle, rot6d_to_matrix
+from gelfusion.sim.contract import CONTROL_HZ, Outcome
 from gelfusion.sim.gelsight import GelSightConfig, GelSightModel
 from gelfusion.sim.render import MultiCameraRenderer
 
 ASSETS = Path(__file__).parent / "assets"
 GRIPPER_XML = ASSETS / "gripper.xml"
-SECTIONS = ("default", "asset", "worldbody", "contact", "equality", "tendon", "actuator", "sensor")
 SIDES = ("left", "right")
 MAX_WIDTH = 0.09  # m, gap between the gel surfaces when fully open
 # Gripper pointing down (+z of the TCP frame along world -z), fingers opening along world -+y.
@@ -39,7 +42,7 @@ SIZES = {"small": ((96, 96), (64, 64)), "paper": ((224, 224), (224, 224))}
 class SimConfig:
     """Simulation settings shared by every task; `SimConfig.for_size("small"|"paper")` for presets."""
 
-    control_hz: float = 10.0  # policy / action rate
+    control_hz: float = float(CONTROL_HZ)  # policy / action rate
     physics_dt: float = 0.002  # s per MuJoCo step
     camera_size: tuple[int, int] = (96, 96)  # wrist camera (height, width)
     gel_size: tuple[int, int] = (64, 64)  # each GelSight image (height, width)
@@ -100,6 +103,13 @@ class Contact:
     pos: np.ndarray  # world position (3,)
 
 
+@dataclass(frozen=True)
+class _NoTask:
+    """The bare gripper's progress: an episode that only ends by truncation."""
+
+    outcome: Outcome = Outcome()
+
+
 def _quat(R: np.ndarray) -> np.ndarray:
     q = np.empty(4)
     mujoco.mju_mat2Quat(q, np.ascontiguousarray(R, dtype=np.float64).ravel())
@@ -115,9 +125,10 @@ def _nlerp(q0: np.ndarray, q1: np.ndarray, a: float) -> np.ndarray:
 class GelSightGripperEnv(gym.Env):
     """Floating GelSight gripper; a task is a subclass overriding the hooks below."""
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": CONTROL_HZ}
     task_name = "base"
     default_max_steps = 300  # a task's episode limit when no config is given
+    scenario_type: type | None = None  # the task's Scenario class: what options["scenario"] takes
 
     def __init__(
         self,
@@ -135,17 +146,20 @@ class GelSightGripperEnv(gym.Env):
         self.config = config
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": self.config.control_hz}
-        xml = self.compose_xml()
+        spec = mujoco.MjSpec.from_file(str(GRIPPER_XML))
         try:
-            self.model = mujoco.MjModel.from_xml_string(xml, self.scene_asset_files())
-        except ValueError as err:
-            raise SimError(f"{type(self).__name__}: scene MJCF does not compile: {err}") from err
+            self.build_scene(spec)
+            self.model = spec.compile()
+        except (ValueError, KeyError) as err:
+            raise SimError(f"{type(self).__name__}: the scene does not compile: {err}") from err
         self.data = mujoco.MjData(self.model)
         self._ids()
         self._apply_config()
         self._renderer: MultiCameraRenderer | None = None
         self._noise_rng = np.random.default_rng(0)
         self._step_count = 0
+        self.scenario = None
+        self.progress = _NoTask()  # the task's own from the first reset
         ch, cw = self.config.camera_size
         gh, gw = self.config.gel_size
         img = lambda h, w: spaces.Box(0, 255, (h, w, 3), np.uint8)  # noqa: E731
@@ -173,13 +187,12 @@ class GelSightGripperEnv(gym.Env):
             }
 
     # ------------------------------------------------------------------ task hooks
-    def scene_fragments(self) -> dict[str, str]:
-        """MJCF text appended to sections of the gripper model, keyed by section (see SECTIONS)."""
-        return {}
+    def build_scene(self, spec: mujoco.MjSpec) -> None:
+        """Add the task's objects (bodies, geoms, materials, contacts) to the gripper's spec."""
 
-    def scene_asset_files(self) -> dict[str, bytes]:
-        """Files (meshes, textures) referenced by name in the fragments: {filename: bytes}."""
-        return {}
+    def sample_scenario(self, rng: np.random.Generator):
+        """The scenario `reset` plays when `options` names none (the first draw from `rng`)."""
+        return None
 
     def initial_pose(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """TCP (position (3,), rotation 3x3) at reset; default 30 cm above the ground, pointing down."""
@@ -190,7 +203,7 @@ class GelSightGripperEnv(gym.Env):
         return 0.08
 
     def randomize(self, rng: np.random.Generator) -> None:
-        """Randomise the scene for this episode (object poses, model.body_pos of static bodies, ...).
+        """Set up `self.scenario` in the scene (object poses, model.body_pos of static bodies, ...).
 
         Called on every reset after the gripper is placed and before the settle steps; set every
         randomised quantity each time, the model is reused across episodes.
@@ -201,45 +214,51 @@ class GelSightGripperEnv(gym.Env):
         return None
 
     def after_control_step(self) -> None:
-        """Called after the physics of each control step (e.g. erase ink, break a chip)."""
+        """The task's own effects after the physics of each control step (erase ink, break a chip)."""
+
+    def initial_progress(self) -> Any:
+        """The judge's progress at reset: any frozen value with an `outcome` (`Outcome`)."""
+        return _NoTask()
+
+    def judge_state(self) -> Any:
+        """The snapshot of privileged state the judge decides on after a control step."""
+        return None
+
+    @staticmethod
+    def judge(progress: Any, state: Any) -> Any:
+        """Pure: the progress after one control step (its `outcome` ends the episode or not)."""
+        return progress
 
     def task_info(self) -> dict[str, Any]:
-        """Privileged task state added to info (progress, success, failure_mode, ...)."""
+        """Privileged task state added to info (forces, positions, progress, ...)."""
         return {}
 
     def task_reward(self, info: dict[str, Any]) -> float:
-        return 0.0
+        return float(self.outcome.success)
 
-    def task_terminated(self, info: dict[str, Any]) -> bool:
-        return False
+    # ------------------------------------------------------------------ episode state
+    @property
+    def outcome(self) -> Outcome:
+        """The judge's latest verdict on this episode."""
+        return self.progress.outcome
+
+    @property
+    def max_steps(self) -> int:
+        """Control steps before truncation (what evaluation loops read)."""
+        return self.config.max_episode_steps
 
     # ------------------------------------------------------------------ scene
-    def compose_xml(self) -> str:
-        """The gripper MJCF with the task's fragments appended to their sections."""
-        xml = GRIPPER_XML.read_text()
-        for section, text in self.scene_fragments().items():
-            if section not in SECTIONS:
-                raise SimError(
-                    f"{type(self).__name__}.scene_fragments: unknown section {section!r}; expected one of {SECTIONS}"
-                )
-            at = xml.rfind(f"</{section}>")
-            xml = xml[:at] + text + "\n  " + xml[at:]
-        return xml
-
     def _ids(self) -> None:
         m = self.model
-        name = lambda t, n: mujoco.mj_name2id(m, t, n)  # noqa: E731
-        self.gripper_body = name(mujoco.mjtObj.mjOBJ_BODY, "gripper")
-        self.mocap_id = m.body_mocapid[name(mujoco.mjtObj.mjOBJ_BODY, "target")]
-        self.gripper_qadr = m.jnt_qposadr[name(mujoco.mjtObj.mjOBJ_JOINT, "gripper_free")]
-        self.gripper_dofadr = m.jnt_dofadr[name(mujoco.mjtObj.mjOBJ_JOINT, "gripper_free")]
-        self.finger_qadr = {
-            s: m.jnt_qposadr[name(mujoco.mjtObj.mjOBJ_JOINT, f"{s}_finger")] for s in SIDES
-        }
-        self.width_act = name(mujoco.mjtObj.mjOBJ_ACTUATOR, "width")
-        self.pad_geom = {s: name(mujoco.mjtObj.mjOBJ_GEOM, f"{s}_gel") for s in SIDES}
-        self.depth_cam = {s: name(mujoco.mjtObj.mjOBJ_CAMERA, f"{s}_gel_depth") for s in SIDES}
-        self.wrist_cam = name(mujoco.mjtObj.mjOBJ_CAMERA, "wrist")
+        self.gripper_body = m.body("gripper").id
+        self.mocap_id = int(m.body("target").mocapid[0])
+        free = m.joint("gripper_free")
+        self.gripper_qadr, self.gripper_dofadr = int(free.qposadr[0]), int(free.dofadr[0])
+        self.finger_qadr = {s: int(m.joint(f"{s}_finger").qposadr[0]) for s in SIDES}
+        self.width_act = m.actuator("width").id
+        self.pad_geom = {s: m.geom(f"{s}_gel").id for s in SIDES}
+        self.depth_cam = {s: m.camera(f"{s}_gel_depth").id for s in SIDES}
+        self.wrist_cam = m.camera("wrist").id
         self.pad_size = 2.0 * float(m.geom_size[self.pad_geom["left"], 0])
         # distance from the depth camera to the gel surface along its axis
         self.gel_surface_dist = float(abs(m.cam_pos[self.depth_cam["left"], 1]))
@@ -247,8 +266,7 @@ class GelSightGripperEnv(gym.Env):
     def _apply_config(self) -> None:
         m, c = self.model, self.config
         m.opt.timestep = c.physics_dt
-        eq = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_EQUALITY, "coupling")
-        m.eq_solref[eq] = (c.coupling_timeconst, c.coupling_dampratio)
+        m.eq("coupling").solref[:] = (c.coupling_timeconst, c.coupling_dampratio)
         m.actuator_gainprm[self.width_act, 0] = c.gripper_kp
         m.actuator_biasprm[self.width_act, 1] = -c.gripper_kp
         m.actuator_forcerange[self.width_act] = (-c.gripper_force_limit, c.gripper_force_limit)
@@ -269,10 +287,23 @@ class GelSightGripperEnv(gym.Env):
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """A new episode: `options["scenario"]` (or one drawn from the seeded generator) set up
+        and settled. Without a seed, a given scenario plays with its own seed."""
+        scenario = (options or {}).get("scenario")
+        if scenario is not None:
+            if self.scenario_type is None or not isinstance(scenario, self.scenario_type):
+                expected = getattr(self.scenario_type, "__module__", "no scenario")
+                raise SimError(
+                    f"{type(self).__name__}.reset: options['scenario'] must be a Scenario of "
+                    f"{expected}, got {type(scenario).__name__}"
+                )
+            if seed is None:
+                seed = int(scenario.seed)
         super().reset(seed=seed)
         rng = self.np_random
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
+        self.scenario = scenario if scenario is not None else self.sample_scenario(rng)
         pos, R = self.initial_pose(rng)
         self._set_tcp(np.asarray(pos, float), np.asarray(R, float))
         self._set_width(self.initial_width(rng))
@@ -285,6 +316,7 @@ class GelSightGripperEnv(gym.Env):
         self._noise_rng = np.random.default_rng(rng.integers(2**63))
         self._step_count = 0
         self._last_pen = None
+        self.progress = self.initial_progress()
         obs = self._observation()
         return obs, self._info()
 
@@ -309,10 +341,16 @@ class GelSightGripperEnv(gym.Env):
         self._step_count += 1
         self.after_control_step()
         obs = self._observation()
+        if not self.outcome.done:
+            self.progress = self.judge(self.progress, self.judge_state())
         info = self._info()
-        terminated = bool(self.task_terminated(info))
         truncated = self._step_count >= self.config.max_episode_steps
-        return obs, float(self.task_reward(info)), terminated, truncated, info
+        return obs, float(self.task_reward(info)), self.outcome.terminal, truncated, info
+
+    @property
+    def last_step(self) -> bool:
+        """This control step is the episode's last before truncation."""
+        return self._step_count >= self.config.max_episode_steps
 
     def render(self):
         """rgb_array: the wrist camera at the configured size."""
@@ -391,6 +429,10 @@ class GelSightGripperEnv(gym.Env):
                 self._last_pen["right"], 0, self.config.gelsight.max_indentation
             )
         info.update(self.task_info())
+        outcome = self.outcome
+        info["phase"], info["done"] = outcome.phase, outcome.done
+        if outcome.done:
+            info["success"], info["failure_mode"] = outcome.success, outcome.failure_mode
         return info
 
     # ------------------------------------------------------------------ state helpers
@@ -405,16 +447,16 @@ class GelSightGripperEnv(gym.Env):
         return float(sum(self.data.qpos[self.finger_qadr[s]] for s in SIDES))
 
     def body_id(self, name: str) -> int:
-        i = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, name)
-        if i < 0:
-            raise SimError(f"{type(self).__name__}: no body named {name!r} in the scene")
-        return i
+        try:
+            return self.model.body(name).id
+        except KeyError:
+            raise SimError(f"{type(self).__name__}: no body named {name!r} in the scene") from None
 
     def geom_id(self, name: str) -> int:
-        i = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, name)
-        if i < 0:
-            raise SimError(f"{type(self).__name__}: no geom named {name!r} in the scene")
-        return i
+        try:
+            return self.model.geom(name).id
+        except KeyError:
+            raise SimError(f"{type(self).__name__}: no geom named {name!r} in the scene") from None
 
     def body_pose(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         b = self.body_id(name)
@@ -471,8 +513,8 @@ class GelSightGripperEnv(gym.Env):
             mujoco.mj_contactForce(m, d, i, f6)
             out.append(
                 Contact(
-                    geom=mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, other) or "",
-                    body=mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, m.geom_bodyid[other]) or "",
+                    geom=m.geom(other).name,
+                    body=m.body(m.geom_bodyid[other]).name,
                     normal_force=float(max(f6[0], 0.0)),
                     pos=c.pos.copy(),
                 )

@@ -12,8 +12,8 @@
   Behind each pad an orthographic depth camera looks out through it; the finger's own geoms are in
   a geom group of their own (3 left, 4 right) so the sensor can hide them.
 
-  Tasks append MJCF to the asset, worldbody, contact, equality, tendon, actuator and sensor
-  sections (see gelfusion/sim/env.py and notes/ENV_API.md).
+  Tasks add their objects to this model's mujoco.MjSpec (GelSightGripperEnv.build_scene, see
+  gelfusion/sim/env.py and the scene.py of each task in gelfusion/sim/tasks/).
 -->
 <mujoco model="gelfusion_gripper">
   <compiler angle="radian" autolimits="true"/>

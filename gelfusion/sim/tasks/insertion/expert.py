@@ -18,7 +18,8 @@ import numpy as np
 
 from gelfusion.geometry import matrix_to_rot6d
 from gelfusion.sim.env import DOWN
-from gelfusion.sim.tasks import insertion as task
+from gelfusion.sim.tasks.insertion.judge import INSERT_DEPTH
+from gelfusion.sim.tasks.insertion.scene import BOX_TOP, PEG_HALF_LENGTH
 
 OPEN_WIDTH = 0.045
 CLOSE_WIDTH = 0.0175  # a light grip (~1.5 N per pad): pushed on the rim, the peg slides in the gel
@@ -42,7 +43,7 @@ class Expert:
         self.env = env.unwrapped
         sc = self.env.scenario
         rng = np.random.default_rng([self.seed, sc.seed])
-        self.hole = np.asarray(self.env.judge.target, dtype=float)
+        self.hole = np.asarray(self.env.target_hole, dtype=float)
         self.hole_estimate = self.hole + np.asarray(sc.align_error)
         self.grasp_xy = np.asarray(sc.peg_xy) + rng.normal(0.0, 0.0005, 2)  # visual, ~0.5 mm
         self.target = self.env.data.mocap_pos[self.env.mocap_id].copy()
@@ -97,7 +98,7 @@ class Expert:
     def act(self, obs, info) -> np.ndarray:
         self.count += 1
         p = self.phase
-        top = 2 * task.PEG_HALF_LENGTH
+        top = 2 * PEG_HALF_LENGTH
         if p == "approach":
             if self._toward([*self.grasp_xy, top + 0.05], FAST):
                 self.phase = "descend"
@@ -109,32 +110,32 @@ class Expert:
             if self.count >= CLOSE_STEPS:
                 self.phase = "lift"
         elif p == "lift":
-            carry_z = task.BOX_TOP + HOVER + top - GRASP_BELOW_TOP
+            carry_z = BOX_TOP + HOVER + top - GRASP_BELOW_TOP
             if self._toward([*self.target[:2], carry_z], SLOW) and self._settled():
                 self._measure_grasp(info)
                 self.phase = "transport"
         elif p == "transport":
-            if self._toward(self._tcp_for_tip(self.hole_estimate, task.BOX_TOP + HOVER), FAST):
+            if self._toward(self._tcp_for_tip(self.hole_estimate, BOX_TOP + HOVER), FAST):
                 self.phase = "lower"
         elif p == "lower":
-            if self._toward(self._tcp_for_tip(self.hole_estimate, task.BOX_TOP + 0.012), SLOW):
+            if self._toward(self._tcp_for_tip(self.hole_estimate, BOX_TOP + 0.012), SLOW):
                 self.phase = "align"
         elif p == "align":
             # servo the peg's tip (as the camera sees it before it hides the hole) onto the estimate
-            if self._servo_tip(info, self.hole_estimate, task.BOX_TOP + 0.004):
+            if self._servo_tip(info, self.hole_estimate, BOX_TOP + 0.004):
                 self.phase = "insert"
         elif p == "insert":
-            if info["peg_tip"][2] < task.BOX_TOP - task.INSERT_DEPTH - 0.004:
+            if info["peg_tip"][2] < BOX_TOP - INSERT_DEPTH - 0.004:
                 self.phase, self.count = "release", 0
-            elif self._touching(info) and info["peg_tip"][2] > task.BOX_TOP - 0.004:
+            elif self._touching(info) and info["peg_tip"][2] > BOX_TOP - 0.004:
                 # fine alignment: the peg is on the rim, not in the hole; correct the estimate
                 self.phase, self.corrections = "back_off", self.corrections + 1
                 self.hole_estimate = self.hole.copy()
             else:  # slowly until the tip is past the rim, then faster down the hole
-                past_rim = info["peg_tip"][2] < task.BOX_TOP - 0.004
+                past_rim = info["peg_tip"][2] < BOX_TOP - 0.004
                 self.target = self.target - np.array([0.0, 0.0, 0.004 if past_rim else INSERT_STEP])
         elif p == "back_off":
-            lift = task.BOX_TOP + 0.003 - info["peg_tip"][2]
+            lift = BOX_TOP + 0.003 - info["peg_tip"][2]
             self.target = self.target + np.array(
                 [0.0, 0.0, float(np.clip(lift, 0.0, 0.002)) + 0.001]
             )

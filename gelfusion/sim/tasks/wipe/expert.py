@@ -15,7 +15,9 @@ import numpy as np
 
 from gelfusion.geometry import matrix_to_rot6d
 from gelfusion.sim.env import DOWN
-from gelfusion.sim.tasks.wipe_scenarios import wipe_path
+from gelfusion.sim.tasks.wipe.judge import PASS_MARGIN
+from gelfusion.sim.tasks.wipe.scenarios import wipe_path
+from gelfusion.sim.tasks.wipe.scene import FELT_BOTTOM, GRIP_WIDTH
 
 CONTACT_FORCE = 1.0  # N: the descent stops here and force regulation starts
 SETTLE_TOLERANCE = 1.5  # N: the pass starts once the force is this close to the target
@@ -45,8 +47,6 @@ class Expert:
         self.env = None
 
     def reset(self, env) -> None:
-        from gelfusion.sim.tasks.wipe import FELT_BOTTOM, GRIP_WIDTH, PASS_MARGIN
-
         u = self.env = env.unwrapped
         self._felt_bottom, self._width = FELT_BOTTOM, GRIP_WIDTH
         sc = u.scenario

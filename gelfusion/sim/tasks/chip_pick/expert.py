@@ -7,9 +7,9 @@ computed from what vision gives: the chip's length seen by the camera (with a re
 error) and a nominal stiffness, since stiffness cannot be seen; that is the "task needs touch"
 baseline.
 
-`python -m gelfusion.sim.tasks.chip_pick_expert --calibrate [--size small|paper]` runs the
+`python -m gelfusion.sim.tasks.chip_pick.expert --calibrate [--size small|paper]` runs the
 privileged expert on train_scenarios(50, seed=0) and prints the mean and spread of the force
-proxy at maximal deformation: the value stored in chip_pick.DEMO_FORCE_PROXY.
+proxy at maximal deformation: the value stored in chip_pick.judge.DEMO_FORCE_PROXY.
 """
 
 from __future__ import annotations
@@ -20,12 +20,14 @@ import numpy as np
 
 from gelfusion.geometry import matrix_to_rot6d
 from gelfusion.sim.env import DOWN
-from gelfusion.sim.tasks.chip_pick import (
-    PLATE_TOP,
-    PLATE_XY,
+from gelfusion.sim.tasks.chip_pick.env import ChipPickEnv
+from gelfusion.sim.tasks.chip_pick.judge import TARGET_FORCE
+from gelfusion.sim.tasks.chip_pick.scenarios import (
     STIFFNESS_RANGE,
-    TARGET_FORCE,
+    test_scenarios,
+    train_scenarios,
 )
+from gelfusion.sim.tasks.chip_pick.scene import PLATE_TOP, PLATE_XY
 
 LIFT = 0.06  # m above the grasp height
 RELEASE_ABOVE_PLATE = (
@@ -150,8 +152,6 @@ def run_episode(env, expert: Expert, scenario) -> dict:
 
 
 def main(argv=None) -> int:
-    from gelfusion.sim.tasks import chip_pick
-
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument(
         "--calibrate", action="store_true", help="measure the demonstrations' force proxy"
@@ -162,14 +162,8 @@ def main(argv=None) -> int:
     p.add_argument("--test", action="store_true", help="run the 10 test scenarios instead")
     args = p.parse_args(argv)
     # calibrating: no band yet (NaN), so "success" means intact and delivered to the plate
-    env = chip_pick.ChipPickEnv(
-        size=args.size, demo_force_proxy=float("nan") if args.calibrate else None
-    )
-    scen = (
-        chip_pick.test_scenarios()
-        if args.test
-        else chip_pick.train_scenarios(args.episodes, seed=0)
-    )
+    env = ChipPickEnv(size=args.size, demo_force_proxy=float("nan") if args.calibrate else None)
+    scen = test_scenarios() if args.test else train_scenarios(args.episodes, seed=0)
     expert = Expert(privileged_contact=not args.vision)
     proxies, wins = [], 0
     for sc in scen:
