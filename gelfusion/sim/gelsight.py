@@ -10,12 +10,15 @@ a flat gel reproduces the background exactly. Sensor noise is Gaussian per pixel
 
 from __future__ import annotations
 
+import importlib.util
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
 import numpy as np
+
+from gelfusion.errors import SimError
 
 ASSETS = Path(__file__).parent / "assets"
 # Taxim's pyramid, sigma as fractions of the image width (coarse to fine).
@@ -53,10 +56,6 @@ class GelSightConfig:
 
 def taxim_calibration(sensor: str = "gelsight") -> Path:
     """Folder of a calibration shipped by the MIT-licensed `taxim` package (optional extra)."""
-    import importlib.util
-
-    from gelfusion.errors import SimError
-
     spec = importlib.util.find_spec("taxim")
     if spec is None or spec.origin is None:
         raise SimError(
@@ -72,8 +71,6 @@ def load_background(
     spec: str, height: int, width: int, taxim_sensor: str = "gelsight"
 ) -> np.ndarray:
     """uint8 (height, width, 3) background of the undeformed gel, resized from an RGB image."""
-    from gelfusion.errors import SimError
-
     if spec == "taxim":  # the real sensor's no-contact frame, RGB
         img = np.load(taxim_calibration(taxim_sensor) / "dataPack.npz")["f0"]
     else:
@@ -155,8 +152,6 @@ class GelSightModel:
         self.config = config or GelSightConfig()
         self.height, self.width = height, width
         self.pixel_m = pad_size_m / height  # metres per pixel (the view is pad_size_m tall)
-        from gelfusion.errors import SimError
-
         cfg = self.config
         if cfg.optics not in ("lambert", "taxim"):
             raise SimError(f"GelSightConfig.optics={cfg.optics!r}: expected 'lambert' or 'taxim'")
