@@ -13,7 +13,6 @@ from gelfusion.geometry import matrix_to_rot6d
 from gelfusion.sim.env import DOWN
 from gelfusion.sim.tasks import chip_pick
 from gelfusion.sim.tasks.chip_pick import judge, scenarios, scene
-from gelfusion.sim.tasks.chip_pick.expert import Expert, run_episode
 
 ROT6D = np.asarray(matrix_to_rot6d(DOWN)).ravel()
 
@@ -111,19 +110,6 @@ def test_gel_residual_grows_with_grip_force(env):
         forces.append(info["chip_force_left"])
         proxies.append(info["force_proxy"])
     assert np.all(np.diff(forces) > 0) and np.all(np.diff(proxies) > 0)
-
-
-@pytest.mark.slow
-def test_privileged_expert_succeeds_on_the_test_set_and_vision_only_does_not():
-    env = chip_pick.ChipPickEnv(size="small")
-    rates = {}
-    for privileged in (True, False):
-        expert = Expert(privileged_contact=privileged)
-        wins = [run_episode(env, expert, sc)["success"] for sc in scenarios.test_scenarios()]
-        rates[privileged] = float(np.mean(wins))
-    env.close()
-    assert rates[True] >= 0.95
-    assert rates[False] <= rates[True] - 0.3
 
 
 def test_unknown_gel_image_size_needs_a_measured_demo_proxy():

@@ -79,19 +79,37 @@ def test_observation_matches_the_schema(task, rendered):
     assert info["phase"] == task.phases[0] and info["done"] is False and "success" not in info
 
 
-def test_expert_reproduces_the_recorded_behaviour_on_every_test_scenario(task, rendered):
+def replay(task, rendered, privileged: bool) -> list[dict]:
+    """The expert on every test scenario, as the table records it (physics without images where
+    the judge does not read them; the first observation always rendered)."""
     physics = rendered if task.name in JUDGED_FROM_IMAGES else make_env(task.name, render=False)
-    expert = task.expert_factory()(privileged_contact=True, seed=BEHAVIOUR["expert_seed"])
-    got = []
+    expert = task.expert_factory()(privileged_contact=privileged, seed=BEHAVIOUR["expert_seed"])
+    rows = []
     for sc in task.test_scenarios():
         if physics is rendered:
-            got.append(play(rendered, expert, sc))
-            continue
-        obs, _ = rendered.reset(seed=sc.seed, options={"scenario": sc})
-        got.append({**play(physics, expert, sc), "first_obs_sha256": observation_sha256(obs)})
-        assert physics.unwrapped.outcome.phase == task.phases[-1]  # success reaches the last phase
-    assert got == BEHAVIOUR["tasks"][task.name]
-    assert all(r["success"] for r in got)  # the documented expert success on the test sets
+            rows.append(play(rendered, expert, sc))
+        else:
+            obs, _ = rendered.reset(seed=sc.seed, options={"scenario": sc})
+            rows.append({**play(physics, expert, sc), "first_obs_sha256": observation_sha256(obs)})
+        outcome = physics.unwrapped.outcome
+        assert outcome.phase in task.phases and outcome.failure_mode in (None, *task.failure_modes)
+        assert outcome.phase == task.phases[-1] or not outcome.success  # success: the last phase
+    return rows
+
+
+def test_expert_reproduces_the_recorded_behaviour_on_every_test_scenario(task, rendered):
+    rows = replay(task, rendered, privileged=True)
+    assert rows == BEHAVIOUR["tasks"][task.name]
+    assert all(r["success"] for r in rows)  # the documented expert success on the test sets
+
+
+@pytest.mark.slow
+def test_vision_estimate_expert_reproduces_its_recorded_failures(task, rendered):
+    rows = replay(task, rendered, privileged=False)
+    assert rows == BEHAVIOUR["vision_tasks"][task.name]
+    assert {r["failure_mode"] for r in rows} - {None} <= set(task.failure_modes)
+    # each task needs touch: without it the expert succeeds clearly less often (README table)
+    assert sum(r["success"] for r in rows) <= 0.8 * len(rows)
 
 
 def test_a_policy_that_never_moves_fails_with_a_registered_failure_mode(task):

@@ -245,19 +245,3 @@ def test_expert_succeeds_by_vision_alone_and_by_contact_correction(env):
 def test_expert_without_touch_presses_on_the_rim_and_fails(env):
     info, _ = run_expert(env, scenarios.test_scenarios()[2], privileged=False)
     assert info.get("success") is False and info["failure_mode"] == "continuous_collision"
-
-
-@pytest.mark.slow
-def test_expert_succeeds_on_at_least_95_percent_of_test_scenarios(env):
-    wins = [run_expert(env, sc)[0].get("success") is True for sc in scenarios.test_scenarios()]
-    assert np.mean(wins) >= 0.95, wins
-
-
-@pytest.mark.slow
-def test_without_touch_the_expert_fails_clearly_more_often(env):
-    scs = scenarios.test_scenarios()
-    touch = np.mean([run_expert(env, sc)[0].get("success") is True for sc in scs])
-    vision = np.mean(
-        [run_expert(env, sc, privileged=False)[0].get("success") is True for sc in scs]
-    )
-    assert vision <= touch - 0.2, (touch, vision)

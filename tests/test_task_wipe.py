@@ -105,29 +105,6 @@ def test_sloped_board_fixed_height_pass_fails_while_the_expert_follows_it(env):
     assert info["success"]
 
 
-def run_expert(env, scenarios, privileged: bool) -> list[bool]:
-    out = []
-    for sc in scenarios:
-        obs, info = env.reset(seed=sc.seed, options={"scenario": sc})
-        expert = Expert(privileged_contact=privileged)
-        expert.reset(env)
-        while True:
-            obs, _, terminated, truncated, info = env.step(expert.act(obs, info))
-            if terminated or truncated:
-                break
-        out.append(bool(info.get("success")))
-    return out
-
-
-@pytest.mark.slow
-def test_expert_succeeds_on_95_percent_and_vision_estimate_clearly_less(env):
-    scenarios = wipe.test_scenarios()
-    touch = np.mean(run_expert(env, scenarios, True))
-    vision = np.mean(run_expert(env, scenarios, False))
-    assert touch >= 0.95
-    assert vision <= touch - 0.25
-
-
 def test_test_set_is_15_lines_in_three_regions_and_5_shapes():
     scs = wipe.test_scenarios()
     assert len(scs) == 20

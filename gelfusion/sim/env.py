@@ -414,7 +414,8 @@ class GelSightGripperEnv(gym.Env):
         return obs
 
     def _info(self) -> dict[str, Any]:
-        """Privileged state: per-pad normal force (N), penetration maps (m), target pose, task info."""
+        """Privileged state: per-pad normal force (N), penetration maps (m), target pose, task info,
+        and the judge's outcome: `phase` and `done` always, `success` and `failure_mode` once done."""
         info: dict[str, Any] = {
             "step": self._step_count,
             "gel_left_force": self.pad_normal_force("left"),
