@@ -17,7 +17,7 @@ import torch
 from tqdm import tqdm
 
 from gelfusion.config import DEFAULT_SIZE
-from gelfusion.envs import make_env
+from gelfusion.sim import make_env
 from gelfusion.eval.agents import AGENT_KINDS, AgentSpec, exported_config
 from gelfusion.eval.report import (
     aggregate,

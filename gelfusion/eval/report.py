@@ -10,7 +10,7 @@ from dataclasses import asdict
 import numpy as np
 from matplotlib.figure import Figure
 
-from gelfusion.envs import CONTROL_HZ
+from gelfusion.sim import CONTROL_HZ
 from gelfusion.eval.rollout import TrialResult
 from gelfusion.io import atomic_path
 
