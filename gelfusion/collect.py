@@ -24,9 +24,9 @@ from tqdm import tqdm
 from gelfusion import schema
 from gelfusion.config import DEFAULT_SIZE
 from gelfusion.data.episodes import EpisodeStore
-from gelfusion.sim import make_env
 from gelfusion.errors import ConfigError, DatasetError, SimError
 from gelfusion.geometry import matrix_to_axis_angle, pose10_to_matrix
+from gelfusion.sim import make_env
 from gelfusion.sim.tasks import task_module
 
 MAX_ATTEMPTS = 10  # per slot: a task whose expert fails this often is broken, not unlucky

@@ -441,9 +441,9 @@ def test_overwrite_never_deletes_folders_of_a_directory_that_holds_no_run(
 def test_a_rig_safety_limit_that_is_not_finite_and_positive_is_one_line(
     tmp_path, capsys, field, value
 ):
-    from gelfusion.hardware.rig import RIGS_DIR
-
     import yaml
+
+    from gelfusion.hardware.rig import RIGS_DIR
 
     data = yaml.safe_load((RIGS_DIR / "sim.yaml").read_text())
     data.setdefault("safety", {})[field] = yaml.safe_load(value)  # '.nan' -> nan, '.inf' -> inf

@@ -17,7 +17,6 @@ import torch
 from tqdm import tqdm
 
 from gelfusion.config import DEFAULT_SIZE
-from gelfusion.sim import make_env
 from gelfusion.eval.agents import AGENT_KINDS, AgentSpec, exported_config
 from gelfusion.eval.report import (
     aggregate,
@@ -28,6 +27,7 @@ from gelfusion.eval.report import (
 )
 from gelfusion.eval.rollout import TrialResult, run_trial, select_scenarios
 from gelfusion.io import write_json_atomic
+from gelfusion.sim import make_env
 from gelfusion.sim.tasks import task_module
 
 __all__ = [

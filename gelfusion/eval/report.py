@@ -10,9 +10,9 @@ from dataclasses import asdict
 import numpy as np
 from matplotlib.figure import Figure
 
-from gelfusion.sim import CONTROL_HZ
 from gelfusion.eval.rollout import TrialResult
 from gelfusion.io import atomic_path
+from gelfusion.sim import CONTROL_HZ
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
