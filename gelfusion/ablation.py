@@ -129,6 +129,10 @@ def summarise(task: str, variant: str, per_seed: list[dict], timings: list[dict]
     for r in per_seed:
         for m, c in r["failure_modes"].items():
             modes[m] = modes.get(m, 0) + c
+    phases: dict[str, int] = {}
+    for r in per_seed:
+        for p, c in r.get("phases_reached", {}).items():
+            phases[p] = phases.get(p, 0) + c
     lo, hi = wilson_interval(succ, trials)
     return {
         "variant": variant,
@@ -140,6 +144,7 @@ def summarise(task: str, variant: str, per_seed: list[dict], timings: list[dict]
         "success_rate_ci95": [lo, hi],
         "success_rate_per_seed": [r["success_rate"] for r in per_seed],
         "failure_modes": modes,
+        "phases_reached": phases,
         "train_s": sum(t.get("train_s", 0.0) for t in timings),
         "eval_s": sum(t.get("eval_s", 0.0) for t in timings),
     }
@@ -150,6 +155,7 @@ def write_report(out: Path, rows: list[dict], header: dict) -> None:
     out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out / "ablation.json", rows)
     modes = sorted({m for r in rows for m in r["failure_modes"]})
+    phases = list(dict.fromkeys(p for r in rows for p in r.get("phases_reached", {})))
     lines = [f"# Ablation: {header['task']} ({header['size']} size)", ""]
     lines += [f"- {k}: {v}" for k, v in header.items() if k not in ("task", "size")]
     lines += [
@@ -165,6 +171,21 @@ def write_report(out: Path, rows: list[dict], header: dict) -> None:
             + " | ".join(str(r["failure_modes"].get(m, 0)) for m in modes)
             + f" | {r['train_s'] / 60:.1f} |"
         )
+    if phases:  # the funnel: how far each variant gets before it fails
+        lines += [
+            "",
+            "Trials that reached each task phase (furthest phase the judge saw):",
+            "",
+            "| variant | " + " | ".join(phases) + " |",
+            "|---|" + "---|" * len(phases),
+        ]
+        for r in rows:
+            n = r["trials"]
+            lines.append(
+                f"| {r['variant']} | "
+                + " | ".join(f"{r['phases_reached'].get(p, 0)}/{n}" for p in phases)
+                + " |"
+            )
     write_text_atomic(out / "ablation.md", "\n".join(lines) + "\n")
     plot_ablation(rows, modes, out / "ablation.png", f"{header['task']} ({header['size']})")
 

@@ -48,6 +48,11 @@ def test_expert_as_agent_succeeds_and_results_json_has_schema(tmp_path):
     for key in ("seed", "scenario", "success", "failure_mode", "steps", "forces", "attention"):
         assert key in trial
     assert any(v["max"] > 0 for v in trial["forces"].values()), "grasping must show pad force"
+    # the expert goes through every phase of the task; the funnel counts both trials each time
+    from gelfusion.sim import get_task
+
+    assert trial["phase"] == get_task("insertion").phases[-1]
+    assert data["phases_reached"] == dict.fromkeys(get_task("insertion").phases, 2)
     # the logged TCP path: one point after reset and one per step, and it reaches the peg
     path = np.asarray(trial["tcp_path"])
     assert path.shape == (trial["steps"] + 1, 4)
@@ -69,6 +74,26 @@ def test_aggregate_counts_every_failure_mode_even_when_zero():
     agg = aggregate("chip_pick", [t, s], ("broken", "too_gentle"))
     assert agg["failure_modes"] == {"broken": 1, "too_gentle": 0}
     assert agg["success_rate"] == 0.5 and np.isclose(sum(agg["success_rate_ci95"]), 1.0)
+
+
+def test_phases_reached_is_a_funnel_in_the_tasks_order():
+    from gelfusion.eval.report import phases_reached
+
+    phases = ("reach", "grasp", "transport", "insert")
+    assert phases_reached(phases, ["grasp", "", "insert", "reach"]) == {
+        "reach": 3,
+        "grasp": 2,
+        "transport": 1,
+        "insert": 1,
+    }
+    with pytest.raises(ValueError, match="lift"):
+        phases_reached(phases, ["lift"])
+
+
+def test_policy_that_never_moves_never_gets_past_the_approach_of_the_wipe_task(tmp_path):
+    res = evaluate("wipe", AgentSpec("hold"), tmp_path, trials=1, plot=False, progress=False)
+    assert res["per_trial"][0]["phase"] == "approach"
+    assert res["phases_reached"] == {"approach": 1, "contact": 0, "wipe": 0, "wiped": 0}
 
 
 def test_the_plot_shows_the_first_success_that_touched_else_the_first_contact():

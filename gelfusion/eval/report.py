@@ -26,10 +26,26 @@ def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float,
     return (max(0.0, centre - half), min(1.0, centre + half))
 
 
+def phases_reached(phases: tuple[str, ...], reached: list[str]) -> dict[str, int]:
+    """How many trials got at least as far as each phase, in the task's order (a funnel: the
+    counts never rise). A phase name the task does not list is an error, not a silent zero."""
+    order = {name: i for i, name in enumerate(phases)}
+    unknown = sorted({r for r in reached if r and r not in order})
+    if unknown:
+        raise ValueError(f"phases {unknown} are not among the task's phases {list(phases)}")
+    furthest = [order[r] if r else -1 for r in reached]
+    return {name: sum(f >= i for f in furthest) for i, name in enumerate(phases)}
+
+
 def aggregate(
-    task: str, trials: list[TrialResult], failure_modes: tuple[str, ...], meta: dict | None = None
+    task: str,
+    trials: list[TrialResult],
+    failure_modes: tuple[str, ...],
+    meta: dict | None = None,
+    phases: tuple[str, ...] = (),
 ) -> dict:
-    """The results.json object: per-trial records and the aggregate with a Wilson interval."""
+    """The results.json object: per-trial records, the aggregate with a Wilson interval and how
+    many trials reached each task phase (where the vision-only policy stops, for instance)."""
     n = len(trials)
     k = sum(t.success for t in trials)
     counts = {m: 0 for m in failure_modes}
@@ -44,6 +60,7 @@ def aggregate(
         "success_rate": k / n if n else 0.0,
         "success_rate_ci95": [lo, hi],
         "failure_modes": counts,
+        "phases_reached": phases_reached(phases, [t.phase for t in trials]),
         **(meta or {}),
         "per_trial": [{k2: v for k2, v in asdict(t).items() if k2 != "trace"} for t in trials],
     }
@@ -51,17 +68,27 @@ def aggregate(
 
 def format_table(results: dict) -> str:
     """A plain-text table of one evaluation (printed by `gelfusion eval`)."""
-    lines = [f"{'trial':>5}  {'seed':>6}  {'category':<14} {'result':<22} {'steps':>5}"]
+    lines = [
+        f"{'trial':>5}  {'seed':>6}  {'category':<14} {'result':<22} {'steps':>5}  furthest phase"
+    ]
     for i, t in enumerate(results["per_trial"]):
         cat = str(t["scenario"].get("category", ""))[:14]
         res = "success" if t["success"] else f"FAIL {t['failure_mode']}"
-        lines.append(f"{i:>5}  {t['seed']:>6}  {cat:<14} {res:<22} {t['steps']:>5}")
+        lines.append(
+            f"{i:>5}  {t['seed']:>6}  {cat:<14} {res:<22} {t['steps']:>5}  {t.get('phase', '')}"
+        )
     lo, hi = results["success_rate_ci95"]
     lines.append(
         f"{results['task']}: success {results['successes']}/{results['trials']} = "
         f"{results['success_rate']:.0%} (95% CI {lo:.0%}-{hi:.0%}); failures: "
         + ", ".join(f"{m} {c}" for m, c in results["failure_modes"].items())
     )
+    if results.get("phases_reached"):
+        n = results["trials"]
+        lines.append(
+            "phases reached: "
+            + ", ".join(f"{p} {c}/{n}" for p, c in results["phases_reached"].items())
+        )
     return "\n".join(lines)
 
 

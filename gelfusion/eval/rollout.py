@@ -27,6 +27,7 @@ class TrialResult:
     forces: dict[str, dict[str, float]]  # info key -> {"max", "mean"}
     attention: list[float] | None  # mean [W_V, W_T^l, W_T^r] over the episode
     video: str | None = None
+    phase: str = ""  # the furthest task phase the judge saw reached (gelfusion.sim.Outcome.phase)
     # TCP position (mm) and gripper width (mm) after reset and after every control step: where
     # the gripper went, e.g. whether a failed grasp ever reached the object.
     tcp_path: list[list[float]] = field(default_factory=list, repr=False)
@@ -142,6 +143,7 @@ def run_trial(
         success=success,
         failure_mode=None if success else str(mode),
         steps=steps,
+        phase=str(info.get("phase", "")),
         forces={k: {"max": float(np.max(v)), "mean": float(np.mean(v))} for k, v in forces.items()},
         attention=np.mean(attn, axis=0).tolist() if attn else None,
         video=str(video_path) if video_path else None,
