@@ -18,6 +18,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("demo", "collect, train and evaluate a small wiping policy end to end (minutes, CPU)"),
     "model-summary": ("model_summary", "parameter counts per module, condition dim, shapes"),
     "inspect": ("inspect", "describe and validate an episode store"),
+    "export": ("export", "write an episode store as a LeRobot dataset (lerobot extra)"),
+    "import": ("import_", "read a LeRobot dataset into an episode store (lerobot extra)"),
     "sim-sensor": ("sim_sensor", "press an object into the simulated GelSight and plot Fig. 2"),
     "collect": ("collect", "record scripted-expert demonstrations of a simulated task"),
     "render": ("render", "render an expert episode of a simulated task to mp4"),
