@@ -186,6 +186,7 @@ def test_lerobot_to_store_to_lerobot_keeps_every_frame_and_episode(tmp_path, cap
 
 def test_import_names_what_the_preset_lacks(tmp_path, capsys):
     src = _foreign_dataset(tmp_path / "foreign", episodes=(3,))
+    capsys.readouterr()  # LeRobot's writer above prints progress bars
     rc = main(
         [
             "import",

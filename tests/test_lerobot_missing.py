@@ -5,12 +5,16 @@ from __future__ import annotations
 
 import sys
 
+import gelfusion.data
 from gelfusion.cli import main
 
 
 def test_export_without_lerobot_names_the_extra_and_python(monkeypatch, tmp_path, capsys):
-    monkeypatch.setitem(sys.modules, "lerobot", None)  # import lerobot -> ImportError
+    for name in [m for m in sys.modules if m == "lerobot" or m.startswith("lerobot.")]:
+        monkeypatch.setitem(sys.modules, name, None)  # import lerobot(.x) -> ImportError
+    monkeypatch.setitem(sys.modules, "lerobot", None)
     monkeypatch.delitem(sys.modules, "gelfusion.data.lerobot", raising=False)
+    monkeypatch.delattr(gelfusion.data, "lerobot", raising=False)
     for argv in (
         ["export", str(tmp_path / "s.zarr"), "--to", "lerobot", "--out", str(tmp_path / "o")],
         ["import", str(tmp_path / "d"), "--from", "lerobot", "--out", str(tmp_path / "s.zarr")],

@@ -24,7 +24,9 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import datasets
 import numpy as np
+import pyarrow as pa
 from lerobot.datasets import LeRobotDataset
 from lerobot.datasets.video_utils import decode_video_frames
 from lerobot.utils.import_utils import get_safe_default_video_backend
@@ -99,6 +101,19 @@ class ExportReport:
     video: bool
     features: list[str]
     derived_action: bool
+
+
+def video_backend() -> str:
+    """LeRobot's decoder choice (torchcodec where its FFmpeg loads, else PyAV), made quietly:
+    LeRobot logs a multi-line warning when it falls back, which would break one-line errors."""
+    datasets.disable_progress_bars()  # per-episode "Map" bars on stderr, for the same reason
+    quiet = logging.getLogger("lerobot.utils.import_utils")
+    level = quiet.level
+    quiet.setLevel(logging.ERROR)
+    try:
+        return get_safe_default_video_backend()
+    finally:
+        quiet.setLevel(level)
 
 
 def store_fps(store: EpisodeStore, fps: float | None = None) -> int:
@@ -220,6 +235,7 @@ def export_store(
                 root=tmp,
                 robot_type=robot_type,
                 use_videos=video,
+                video_backend=video_backend(),
             )
             for i in range(store.n_episodes):
                 start, stop = store.episode_bounds(i)
@@ -390,6 +406,14 @@ def _check_shapes(name: str, keymap: dict[str, str], features: dict) -> None:
             )
 
 
+def _column(table, key: str) -> np.ndarray:
+    """One column of a pyarrow table as numpy in its stored dtype; vectors become (N, d)."""
+    col = table.column(key).combine_chunks()
+    if pa.types.is_list(col.type) or pa.types.is_fixed_size_list(col.type):
+        return np.asarray(col.flatten()).reshape(len(col), -1)
+    return col.to_numpy(zero_copy_only=False)
+
+
 def _hwc_uint8(images) -> np.ndarray:
     """PIL images, or (N, 3, H, W) uint8 tensors from the video decoder -> (N, H, W, 3) uint8."""
     if hasattr(images, "permute"):
@@ -436,16 +460,18 @@ def import_lerobot(
     if out.exists():
         raise DatasetError(f"{out}: already exists")
     repo_id = repo_id or f"local/{root.name}"
+    backend = video_backend()
     try:
-        ds = LeRobotDataset(repo_id, root=root)
+        ds = LeRobotDataset(repo_id, root=root, video_backend=backend)
         hf = ds.hf_dataset.with_format(None)
     except Exception as e:  # LeRobot's own checks (timestamps, schema, parquet): one line
         raise DatasetError(f"{root}: LeRobot cannot read it ({_first_line(e)})") from None
     try:
-        episode_index = np.asarray(hf.with_format("numpy")["episode_index"]).reshape(-1)
-        frame_index = np.asarray(hf.with_format("numpy")["frame_index"]).reshape(-1)
-        task_index = np.asarray(hf.with_format("numpy")["task_index"]).reshape(-1)
-        lerobot_ts = np.asarray(hf.with_format("numpy")["timestamp"], dtype=np.float64).reshape(-1)
+        arrow = hf.with_format("arrow")[:]  # exact dtypes (the numpy format casts to float32)
+        episode_index = _column(arrow, "episode_index")
+        frame_index = _column(arrow, "frame_index")
+        task_index = _column(arrow, "task_index")
+        lerobot_ts = _column(arrow, "timestamp").astype(np.float64)
     except (KeyError, ValueError) as e:
         raise DatasetError(
             f"{root}: data parquet lacks LeRobot's index columns ({_first_line(e)})"
@@ -464,7 +490,7 @@ def import_lerobot(
     numeric = sorted(
         {key for key, _ in columns.values() if features[key]["dtype"] not in ("image", "video")}
     )
-    table = hf.with_format("numpy", columns=numeric) if numeric else None
+    table = arrow.select(numeric) if numeric else None
     with atomic_path(out, keep_suffix=False) as tmp:
         store = EpisodeStore.create(tmp)
         try:
@@ -473,7 +499,7 @@ def import_lerobot(
                 rows = rows[np.argsort(frame_index[rows], kind="stable")]
                 if len(rows) != int(frame_index[rows].max()) + 1:
                     raise DatasetError(f"{root}: episode {e} has gaps in its frame_index")
-                values = table.select(rows.tolist())[:] if table is not None else {}
+                values = table.take(rows) if table is not None else None
                 episode = {}
                 for spec, (key, sl) in columns.items():
                     store_key = keymap[spec]
@@ -482,10 +508,10 @@ def import_lerobot(
                         episode[store_key] = _hwc_uint8(hf.select(rows.tolist())[key])
                     elif dtype == "video":
                         episode[store_key] = _decode_episode_video(
-                            ds, root, e, key, lerobot_ts[rows]
+                            ds, root, e, key, lerobot_ts[rows], backend
                         )
                     else:
-                        v = np.asarray(values[key])
+                        v = _column(values, key)
                         v = v.reshape(len(rows), -1) if v.ndim == 1 else v
                         episode[store_key] = v[:, sl] if sl is not None else v
                         if store_key in SCHEMA and SCHEMA[store_key].shape == ():
@@ -519,7 +545,7 @@ def import_lerobot(
 
 
 def _decode_episode_video(
-    ds, root: Path, episode: int, key: str, timestamps: np.ndarray
+    ds, root: Path, episode: int, key: str, timestamps: np.ndarray, backend: str
 ) -> np.ndarray:
     """All frames of one episode's video in one pass (LeRobot's decoder), (N, H, W, 3) uint8."""
     ep = ds.meta.episodes[int(episode)]
@@ -530,7 +556,7 @@ def _decode_episode_video(
             path,
             [start + float(t) for t in timestamps],
             ds.tolerance_s,
-            get_safe_default_video_backend(),
+            backend,
             return_uint8=True,
         )
     except Exception as e:
