@@ -78,35 +78,38 @@ def measure(store_path: Path, work: Path) -> dict:
     """F_dyn before vs after the AV1 round trip, over every consecutive pair of both gel streams."""
     out = work / (store_path.stem + "_av1")
     bridge.export_store(store_path, out, video=True)
+    png = work / (store_path.stem + "_png")
+    bridge.export_store(store_path, png, video=False)
     back = bridge.import_lerobot(out, work / (store_path.stem + "_back.zarr"), preset=None)
-    rows = {"err_mean": [], "true_mean": [], "flip": [], "still_fp": [], "psnr": []}
+    before, after, flips, sq, n = [], [], [], 0.0, 0
     with EpisodeStore(store_path) as a, EpisodeStore(back.out) as b:
         for key in (GEL_LEFT, GEL_RIGHT):
             for e in range(a.n_episodes):
                 s, t = a.episode_bounds(e)
                 x, y = a.read(key, s, t), b.read(key, s, t)
-                fx, fy = dynamic_features(x), dynamic_features(y)  # (N-1, 2)
-                rows["err_mean"].append(np.abs(fx[:, 0] - fy[:, 0]))
-                rows["true_mean"].append(fx[:, 0])
+                before.append(dynamic_features(x)[:, 0])  # mean channel of F_dyn, per pair
+                after.append(dynamic_features(y)[:, 0])
                 bx = binarized_difference(x[:-1], x[1:], DEFAULT_DIFF_THRESHOLD)
                 by = binarized_difference(y[:-1], y[1:], DEFAULT_DIFF_THRESHOLD)
-                rows["flip"].append((bx != by).reshape(len(bx), -1).mean(1))
-                still = np.all(x[:-1] == x[1:], axis=(1, 2, 3))  # identical frames: F_dyn 0
-                rows["still_fp"].append(fy[still, 0])
-                mse = np.mean((x.astype(np.float64) - y) ** 2)
-                rows["psnr"].append(np.array([10 * np.log10(255**2 / max(mse, 1e-12))]))
-    cat = {k: np.concatenate(v) for k, v in rows.items()}
-    size = sum(f.stat().st_size for f in (out / "videos").rglob("*.mp4"))
+                flips.append((bx != by).reshape(len(bx), -1).mean(1))
+                sq += float(np.sum((x.astype(np.float64) - y) ** 2))
+                n += x.size
+    fb, fa = np.concatenate(before), np.concatenate(after)
+    moving = fb > 0
+    mse = sq / n
     return {
-        "pairs": len(cat["err_mean"]),
-        "true_mean": float(np.mean(cat["true_mean"])),
-        "err_mean": float(np.mean(cat["err_mean"])),
-        "err_max": float(np.max(cat["err_mean"])),
-        "rel_err": float(np.sum(cat["err_mean"]) / max(np.sum(cat["true_mean"]), 1e-12)),
-        "flip": float(np.mean(cat["flip"])),
-        "still_fp": float(np.max(cat["still_fp"])) if len(cat["still_fp"]) else float("nan"),
-        "psnr": float(np.mean(cat["psnr"])),
-        "mp4_bytes": int(size),
+        "pairs": len(fb),
+        "moving": int(moving.sum()),
+        "moving_after": int((fa > 0).sum()),
+        "spurious": int(((fa > 0) & ~moving).sum()),
+        "mean_before": float(fb[moving].mean()) if moving.any() else 0.0,
+        "mean_after": float(fa[moving].mean()) if moving.any() else 0.0,
+        "err_mean": float(np.mean(np.abs(fa - fb))),
+        "err_max": float(np.max(np.abs(fa - fb))),
+        "flip": float(np.mean(np.concatenate(flips))),
+        "psnr": 10 * np.log10(255**2 / max(mse, 1e-12)),
+        "mp4_bytes": sum(f.stat().st_size for f in (out / "videos").rglob("*.mp4")),
+        "png_bytes": sum(f.stat().st_size for f in (png / "data").rglob("*.parquet")),
     }
 
 
@@ -127,17 +130,19 @@ def main() -> None:
         }
         print(f"machine: {describe()}\n")
         print(
-            "| source | frame pairs | mean F_dyn (mean channel), original | mean abs error after AV1 "
-            "| max abs error | error / signal | pixels whose binarized difference flips "
-            "| max F_dyn on identical frames | PSNR (dB) | MP4 bytes |"
+            "| source | frame pairs | pairs with F_dyn > 0: before / after AV1 (spurious) "
+            "| mean F_dyn of those pairs: before / after | mean / max abs error of F_dyn "
+            "| binarized-difference pixels flipped | PSNR | MP4 / PNG-parquet bytes |"
         )
-        print("|---|---|---|---|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|---|")
         for name, path in sources.items():
             r = measure(path, work)
             print(
-                f"| {name} | {r['pairs']} | {r['true_mean']:.4f} | {r['err_mean']:.4f} | "
-                f"{r['err_max']:.4f} | {100 * r['rel_err']:.1f}% | {100 * r['flip']:.2f}% | "
-                f"{r['still_fp']:.4f} | {r['psnr']:.1f} | {r['mp4_bytes']} |"
+                f"| {name} | {r['pairs']} | {r['moving']} / {r['moving_after']} ({r['spurious']}) | "
+                f"{r['mean_before']:.4f} / {r['mean_after']:.4f} | "
+                f"{r['err_mean']:.5f} / {r['err_max']:.4f} | {100 * r['flip']:.2f}% | "
+                f"{r['psnr']:.1f} dB | {r['mp4_bytes']} / {r['png_bytes']} |",
+                flush=True,
             )
 
 

@@ -17,6 +17,7 @@ from lerobot.datasets import LeRobotDataset  # noqa: E402
 
 from gelfusion.cli import main  # noqa: E402
 from gelfusion.data import lerobot as bridge  # noqa: E402
+from gelfusion.data.dataset import SequenceDataset  # noqa: E402
 from gelfusion.data.episodes import EpisodeStore  # noqa: E402
 from gelfusion.errors import ConfigError, DatasetError  # noqa: E402
 from gelfusion.schema import ACTION, CAMERA, EEF_POS, GEL_LEFT, TIMESTAMP  # noqa: E402
@@ -178,6 +179,11 @@ def test_lerobot_to_store_to_lerobot_keeps_every_frame_and_episode(tmp_path, cap
         assert np.array_equal(y["observation.state"][:6], x["observation.state"][:6])
         assert np.array_equal(y["observation.state"][6], x["observation.state"][8])
         assert np.array_equal(y["action"], x["action"])
+    # What `gelfusion train` reads: the training dataset opens the imported store.
+    sample = SequenceDataset(
+        store, {CAMERA: (32, 32), GEL_LEFT: (32, 32), "gel_right_rgb": (32, 32)}
+    )[3]
+    assert sample["action"].shape == (16, 10) and sample["obs"][CAMERA].shape == (2, 3, 32, 32)
     with EpisodeStore(store) as st:
         assert st.episode_meta(1)["task"] == "pick the chip 1"
         assert st.episode_meta(0)["source"] == "lerobot:local/foreign"
@@ -226,6 +232,8 @@ def test_import_names_what_the_preset_lacks(tmp_path, capsys):
             "LeRobot cannot read it",
         ),
         (lambda r: _edit_info(r, total_frames=99), "info.json says 3 episodes / 99 frames"),
+        # LeRobot finds episodes lacking and would download them: offline, it fails at once.
+        (lambda r: _edit_info(r, total_episodes=5), "LeRobot cannot read it"),
     ],
 )
 def test_malformed_datasets_fail_in_one_line(exported, tmp_path, capsys, damage, message):

@@ -17,6 +17,7 @@ key map go to `meta/gelfusion.json` beside LeRobot's metadata, so an import rest
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -27,6 +28,7 @@ from pathlib import Path
 import datasets
 import numpy as np
 import pyarrow as pa
+from huggingface_hub import constants as hub_constants
 from lerobot.datasets import LeRobotDataset
 from lerobot.datasets.video_utils import decode_video_frames
 from lerobot.utils.import_utils import get_safe_default_video_backend
@@ -101,6 +103,18 @@ class ExportReport:
     video: bool
     features: list[str]
     derived_action: bool
+
+
+@contextlib.contextmanager
+def offline():
+    """No hub request while LeRobot opens a local dataset: where it finds files lacking and would
+    download them, it raises at once instead (HF_HUB_OFFLINE for this block only)."""
+    previous = hub_constants.HF_HUB_OFFLINE
+    hub_constants.HF_HUB_OFFLINE = True
+    try:
+        yield
+    finally:
+        hub_constants.HF_HUB_OFFLINE = previous
 
 
 def video_backend() -> str:
@@ -462,8 +476,9 @@ def import_lerobot(
     repo_id = repo_id or f"local/{root.name}"
     backend = video_backend()
     try:
-        ds = LeRobotDataset(repo_id, root=root, video_backend=backend)
-        hf = ds.hf_dataset.with_format(None)
+        with offline():
+            ds = LeRobotDataset(repo_id, root=root, video_backend=backend)
+            hf = ds.hf_dataset.with_format(None)
     except Exception as e:  # LeRobot's own checks (timestamps, schema, parquet): one line
         raise DatasetError(f"{root}: LeRobot cannot read it ({_first_line(e)})") from None
     try:
