@@ -155,7 +155,7 @@ def _extra_names(key: str, dims: int) -> list[str]:
 
 
 def store_features(store: EpisodeStore, video: bool) -> tuple[dict, dict]:
-    """(LeRobot features, key map lerobot key -> store key or [store key, start, stop])."""
+    """(LeRobot features, key map: LeRobot key, or KEY[a:b] for a slice of a vector -> store key)."""
     missing = [k for k, _ in STATE_LAYOUT if k not in store]
     if missing:
         raise DatasetError(
