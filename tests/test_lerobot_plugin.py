@@ -82,6 +82,13 @@ def test_lerobot_train_runs_and_the_checkpoint_loads_back(tmp_path):
     assert via_lerobot.shape == (1, 16, 10)
     torch.testing.assert_close(via_lerobot, via_gelfusion)
 
+    # LeRobot's control loop: one frame in, one action out, a new chunk every n_action_steps.
+    lerobot_policy.reset()
+    frame = {k: v[:, -1] for k, v in batch.items()}
+    actions = [lerobot_policy.select_action(frame) for _ in range(9)]
+    assert all(a.shape == (1, 10) for a in actions)
+    assert len(lerobot_policy._action_queue) == 8 - 1  # the 9th action opened a second chunk
+
     # And the gelfusion-format copy is what `gelfusion eval --policy` opens.
     saved = plugin.save_as_gelfusion(pretrained, tmp_path / "gelfusion_policy")
     again = GelFusionModel.from_pretrained(saved)

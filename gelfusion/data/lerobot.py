@@ -240,6 +240,8 @@ def export_store(
             sim = all(m.get("source") == "sim-expert" for m in metas)
             robot_type = "gelfusion_sim_gripper" if sim else None
         repo_id = repo_id or f"local/{Path(store.path).stem}"
+        if video:  # SVT-AV1 prints its whole configuration per video unless told errors only
+            os.environ.setdefault("SVT_LOG", "1")
         columns = {spec: _slice(spec) for spec in keymap}
         with atomic_path(out, keep_suffix=False) as tmp:
             ds = LeRobotDataset.create(
@@ -272,7 +274,8 @@ def export_store(
                             )
                         frame[name] = value
                     ds.add_frame(frame)
-                ds.save_episode()
+                # In-process encoding: LeRobot's per-camera process pool forks a threaded process.
+                ds.save_episode(parallel_encoding=False)
             ds.finalize()
             write_json_atomic(
                 tmp / SIDECAR,
