@@ -8,7 +8,7 @@ deformation is within 20 % of the demonstrations' mean, the chip is intact and l
 plate (`judge`).
 
 Parts: `scene` (chip, holder, plate), `scenarios` (the chip population, the test set), `judge`,
-`expert` (force-targeted closing; `python -m gelfusion.sim.tasks.chip_pick.expert --calibrate`),
+`expert` (force-targeted closing), `calibrate` (measures the demonstrations' force proxy),
 `env` (`ChipPickEnv`).
 """
 

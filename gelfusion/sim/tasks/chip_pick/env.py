@@ -61,7 +61,7 @@ class ChipPickEnv(GelSightGripperEnv):
             raise SimError(
                 f"ChipPickEnv: no demonstration force proxy for {gel_width} px GelSight images "
                 f"(known: {sorted(DEMO_FORCE_PROXY)}); measure it with `python -m "
-                "gelfusion.sim.tasks.chip_pick.expert --calibrate` and pass demo_force_proxy="
+                "gelfusion.sim.tasks.chip_pick.calibrate --calibrate` and pass demo_force_proxy="
             )
         self._demo_proxy = (
             demo_force_proxy

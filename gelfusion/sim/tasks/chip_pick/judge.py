@@ -29,7 +29,7 @@ BAND = 0.20  # success: force proxy within +-20 % of the demonstrations' mean (t
 # Mean force proxy (binarized residual mean, averaged over the two pads) at maximal deformation
 # over the privileged expert's demonstrations on train_scenarios(50, seed=0), per GelSight image
 # width (the fraction of pixels over the threshold depends on the resolution); measured with
-# `python -m gelfusion.sim.tasks.chip_pick.expert --calibrate --size small|paper` on the sensor
+# `python -m gelfusion.sim.tasks.chip_pick.calibrate --calibrate --size small|paper` on the sensor
 # model of 2026-12-13 (tactile threshold 20/255): 50/50 delivered, std 0.0005 / 0.0004 (cv < 1 %).
 DEMO_FORCE_PROXY = {64: 0.0608, 224: 0.0474}
 REST_Z = STAND_TOP + 0.0008  # m, the chip's height on its holder
