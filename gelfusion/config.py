@@ -19,7 +19,6 @@ from pathlib import Path
 from typing import Any
 
 import yaml
-from omegaconf import OmegaConf
 
 from gelfusion.errors import ConfigError
 from gelfusion.io import write_text_atomic
@@ -330,8 +329,8 @@ class ExperimentConfig:
 
 
 def to_dict(config: Any) -> dict[str, Any]:
-    """Plain nested dict (lists for tuples) ready for YAML/JSON."""
-    return OmegaConf.to_container(OmegaConf.structured(config))
+    """Plain nested dict (lists for tuples, as a saved config reads back) ready for YAML/JSON."""
+    return json.loads(json.dumps(dataclasses.asdict(config)))
 
 
 def from_dict(values: dict[str, Any]) -> ExperimentConfig:

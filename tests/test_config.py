@@ -155,3 +155,10 @@ def test_a_top_level_that_is_not_a_mapping_is_one_line(tmp_path):
     path.write_text("- 1\n- 2\n")
     with pytest.raises(ConfigError, match="must be a mapping of fields"):
         load_config(path)
+
+
+def test_to_dict_of_a_config_equals_to_dict_of_it_saved_and_read_back(tmp_path):
+    config = load_preset("gelfusion", "small")
+    save_config(config, tmp_path / "config.yaml")
+    assert to_dict(load_config(tmp_path / "config.yaml")) == to_dict(config)
+    assert to_dict(config)["policy"]["camera_shape"] == [96, 96]  # lists, as YAML/JSON give
