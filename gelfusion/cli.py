@@ -12,6 +12,7 @@ import importlib
 import sys
 
 from gelfusion.errors import GelfusionError
+from gelfusion.threads import configure_cpu
 
 # name -> (module under gelfusion.commands, one-line help). Keep sorted by pipeline stage.
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -55,6 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    configure_cpu()  # before any command imports torch: OpenMP reads its environment once
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -2,8 +2,14 @@
 
 from __future__ import annotations
 
-import pytest
-import torch
+import os
+
+# Before torch loads, and inherited by every subprocess a test starts (the `gelfusion` command keeps
+# a thread count that the environment fixes).
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import pytest  # noqa: E402
+import torch  # noqa: E402
 
 from gelfusion import geometry
 from gelfusion.schema import ACTION, CAMERA, EEF_POS, EEF_ROT, GEL_LEFT, GEL_RIGHT, GRIPPER

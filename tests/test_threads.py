@@ -1,0 +1,102 @@
+"""CPU thread policy: OpenMP waits passively, the user's settings win, the governor yields cores."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from gelfusion import threads
+from gelfusion.threads import ThreadGovernor, configure_cpu
+
+
+def test_defaults_are_passive_and_one_thread_per_core(monkeypatch):
+    monkeypatch.setattr(threads, "usable_cores", lambda: 2)
+    env: dict[str, str] = {}
+    policy = configure_cpu(env)
+    assert env["OMP_WAIT_POLICY"] == "PASSIVE"
+    assert env["OMP_NUM_THREADS"] == "2"
+    assert policy.threads == 2 and policy.adaptive
+
+
+def test_user_settings_win():
+    env = {"OMP_NUM_THREADS": "3", "OMP_WAIT_POLICY": "ACTIVE"}
+    policy = configure_cpu(env)
+    assert env == {"OMP_NUM_THREADS": "3", "OMP_WAIT_POLICY": "ACTIVE"}
+    assert policy.threads == 3 and not policy.adaptive
+
+
+def test_torch_honours_the_policy_in_a_fresh_process():
+    """configure_cpu before `import torch` fixes torch's thread count (what the CLI relies on)."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("OMP_", "GELFUSION_"))}
+    code = (
+        "import os\nfrom gelfusion.threads import configure_cpu, usable_cores\n"
+        "p = configure_cpu()\nimport torch\n"
+        "print(torch.get_num_threads(), usable_cores(), os.environ['OMP_WAIT_POLICY'])"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+    ).stdout.split()
+    assert out[0] == out[1] and out[2] == "PASSIVE"
+
+
+class FakeProc:
+    """/proc/stat and /proc/self/stat readings: others' busy time grows at `others` cores."""
+
+    def __init__(self, monkeypatch):
+        self.t, self.system, self.own, self.others = 0.0, 0, 0, 0.0
+        hz = os.sysconf("SC_CLK_TCK")
+        self.hz = hz
+        monkeypatch.setattr(threads, "usable_cores", lambda: 2)
+        monkeypatch.setattr(threads, "_system_busy_ticks", lambda: self.system)
+        monkeypatch.setattr(threads, "_own_ticks", lambda: self.own)
+        monkeypatch.setattr(threads.time, "monotonic", lambda: self.t)
+
+    def advance(self, seconds: float, own_cores: float) -> None:
+        self.t += seconds
+        self.own += int(own_cores * seconds * self.hz)
+        self.system += int((own_cores + self.others) * seconds * self.hz)
+
+
+@pytest.fixture
+def restore_threads():
+    import torch
+
+    before = torch.get_num_threads()
+    yield
+    torch.set_num_threads(before)
+
+
+def test_governor_gives_a_core_to_a_busy_neighbour_and_takes_it_back(monkeypatch, restore_threads):
+    import torch
+
+    proc = FakeProc(monkeypatch)
+    torch.set_num_threads(2)
+    gov = ThreadGovernor(max_threads=2, interval_s=3.0, enabled=True)
+    proc.advance(4.0, own_cores=2.0)  # alone: keeps both cores
+    assert gov.step() == 2
+    proc.others = 0.7  # a neighbour starts; it gets ~2/3 of a core beside 2 spinning threads
+    proc.advance(4.0, own_cores=1.3)
+    assert gov.step() == 1 and torch.get_num_threads() == 1
+    proc.others = 1.0
+    proc.advance(1.0, own_cores=1.0)  # within the interval: no new decision
+    assert gov.step() == 1
+    proc.advance(4.0, own_cores=1.0)
+    assert gov.step() == 1
+    proc.others = 0.1  # the neighbour has gone
+    proc.advance(4.0, own_cores=1.0)
+    assert gov.step() == 2 and torch.get_num_threads() == 2
+    assert gov.changes == 2
+
+
+def test_governor_disabled_never_changes_threads(monkeypatch, restore_threads):
+    import torch
+
+    proc = FakeProc(monkeypatch)
+    torch.set_num_threads(2)
+    gov = ThreadGovernor(max_threads=2, interval_s=1.0, enabled=False)
+    proc.others = 2.0
+    proc.advance(5.0, own_cores=0.5)
+    assert gov.step() == 2 and torch.get_num_threads() == 2
