@@ -93,7 +93,9 @@ def main() -> int:
             comp = subprocess.Popen([sys.executable, "-c", COMPETITORS[args.competitor]])
             try:
                 time.sleep(1.0)  # let it reach full speed
-                r = run_child(CONFIGS[name], args.steps, args.warmup, args.batch_size, args.precision)
+                r = run_child(
+                    CONFIGS[name], args.steps, args.warmup, args.batch_size, args.precision
+                )
                 busy.append(r["median_s"])
             finally:
                 comp.kill()
@@ -115,8 +117,10 @@ def main() -> int:
         f"median of {args.steps} steps x {args.repeats} runs; competitor: {args.competitor}"
     )
     print()
-    print("| threads, wait policy | idle s/step | beside 1 competitor s/step | slowdown "
-          "| busy vs fastest idle |")
+    print(
+        "| threads, wait policy | idle s/step | beside 1 competitor s/step | slowdown "
+        "| busy vs fastest idle |"
+    )
     print("|---|---|---|---|---|")
     for r in rows:
         print(

@@ -29,6 +29,7 @@ from torch.utils.data import DataLoader
 
 from gelfusion.config import ExperimentConfig, to_dict
 from gelfusion.errors import CheckpointError
+from gelfusion.threads import ThreadGovernor
 from gelfusion.training import checkpoint as ckpt
 from gelfusion.training.ema import EMA
 from gelfusion.training.logs import Meter, append_metrics, truncate_metrics
@@ -106,7 +107,10 @@ class Trainer:
         self.policy = GelFusionPolicy(cfg.policy)
         self._fit_normalizer()
         groups = self.policy.parameter_groups(t.lr, t.vision_lr, t.weight_decay)
-        self.optimizer = torch.optim.AdamW(groups, lr=t.lr, betas=t.betas, eps=t.eps)
+        # fused: one kernel over all parameters (on a CPU the default loops over ~350 tensors)
+        self.optimizer = torch.optim.AdamW(
+            groups, lr=t.lr, betas=t.betas, eps=t.eps, fused=acc.device.type in ("cpu", "cuda")
+        )
         self.steps_per_epoch = len(self._train_batches())
         self.total_steps = t.max_steps or t.epochs * self.steps_per_epoch
         self.epochs = math.ceil(self.total_steps / self.steps_per_epoch)
@@ -126,6 +130,7 @@ class Trainer:
         self.ema = EMA(self.policy, t.ema_power, t.ema_max_decay) if t.ema else None
         self.model, self.optimizer = acc.prepare(_LossModule(self.policy), self.optimizer)
         self.loader = self._train_loader()
+        self.threads = ThreadGovernor()
         self.step, self.epoch, self.batch_in_epoch = 0, 0, 0
         self.best_val_loss: float | None = None
         set_seed(t.seed, device_specific=True)  # a different diffusion-noise stream per process
@@ -140,6 +145,7 @@ class Trainer:
         while self.step < self.total_steps:
             self.loader.batch_sampler.set_epoch(self.epoch, start_batch=self.batch_in_epoch)
             for batch in self.loader:
+                self.threads.step()  # yields cores to busy neighbours (when enabled)
                 loss, info = self.train_step(self._to_device(batch))
                 self.step, self.batch_in_epoch = self.step + 1, self.batch_in_epoch + 1
                 meter.add(loss, info)
