@@ -16,6 +16,7 @@ import sys
 import traceback
 
 from gelfusion.errors import GelfusionError
+from gelfusion.threads import configure_cpu
 
 # name -> (module under gelfusion.commands, one-line help). Keep sorted by pipeline stage.
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -109,6 +110,7 @@ def environment_error(e: BaseException) -> str | None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    configure_cpu()  # before any command imports torch: OpenMP reads its environment once
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
