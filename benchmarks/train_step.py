@@ -71,6 +71,7 @@ def child(size: str, precision: str, mode: str, batch: int, steps: int, warmup: 
         params = sum(p.numel() for p in trainer.policy.parameters())
 
         def step():
+            trainer.threads.step()  # as Trainer.fit does: the thread governor, when enabled
             trainer.train_step(batch_data)
     else:
         from gelfusion.models.policy import GelFusionPolicy
@@ -156,6 +157,10 @@ def main() -> int:
     parser.add_argument("--child", nargs=6, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
+        if os.environ.get("GELFUSION_CONFIGURE_CPU") == "1":  # the `gelfusion` command's policy
+            from gelfusion.threads import configure_cpu
+
+            configure_cpu()
         size, precision, mode, batch, steps, warmup = args.child
         print(
             "RESULT "
