@@ -167,8 +167,8 @@ def test_a_garbage_config_yaml_on_resume_is_one_line_and_the_run_is_untouched(
     run.mkdir()
     (run / "config.yaml").write_bytes(np.random.default_rng(0).bytes(300))
     before = tree_digest(run)
-    # The config loader names the file; the CLI's fallback for undecodable text is one line.
-    one_line(capsys, ["train", "--out", run, "--resume", "--data", clean_store], 2)
+    # One line naming the file (the config loader reads it as text and reports what it is not).
+    one_line(capsys, ["train", "--out", run, "--resume", "--data", clean_store], 2, "", "config.yaml")
     assert tree_digest(run) == before
 
 
