@@ -1,4 +1,5 @@
 """Atomic writes, the one place for them: a reader (or a resumed run) never sees a half-written file.
+Also the one directory lock (a run directory, an episode store: one writer each).
 
 Every helper writes into a hidden temporary sibling of the target (same directory, so the final
 `os.replace` is a rename on one file system), flushes it to disk and renames it over the target.
@@ -8,6 +9,7 @@ A failure at any point removes the temporary and leaves the previous target unto
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import json
 import os
 import shutil
@@ -71,3 +73,16 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> None:
 def write_json_atomic(path: str | os.PathLike, obj: Any, *, indent: int | None = 2) -> None:
     """Write `obj` as JSON to `path` atomically."""
     write_text_atomic(path, json.dumps(obj, indent=indent) + "\n")
+
+
+def lock_directory(path: str | os.PathLike) -> int | None:
+    """An exclusive flock on a directory itself (no lock file for a reader to trip over), held
+    while the returned descriptor stays open and dropped by the kernel when the process dies, so a
+    killed writer never blocks the next one. None when another process holds it."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        return None
+    return fd

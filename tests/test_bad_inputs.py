@@ -168,7 +168,9 @@ def test_a_garbage_config_yaml_on_resume_is_one_line_and_the_run_is_untouched(
     (run / "config.yaml").write_bytes(np.random.default_rng(0).bytes(300))
     before = tree_digest(run)
     # One line naming the file (the config loader reads it as text and reports what it is not).
-    one_line(capsys, ["train", "--out", run, "--resume", "--data", clean_store], 2, "", "config.yaml")
+    one_line(
+        capsys, ["train", "--out", run, "--resume", "--data", clean_store], 2, "", "config.yaml"
+    )
     assert tree_digest(run) == before
 
 

@@ -19,7 +19,7 @@ from gelfusion.geometry import axis_angle_to_matrix, axis_angle_to_rot6d
 from gelfusion.hardware.camera import FrameBuffer
 from gelfusion.hardware.robot import PoseCommand, RobotState
 from gelfusion.hardware.runner import Runner, RunnerConfig
-from gelfusion.hardware.safety import SafeRobot, SafetyLimits
+from gelfusion.hardware.safety import POSITIVE_LIMITS, SafeRobot, SafetyLimits
 from gelfusion.hardware.sync import PoseBuffer, SyncConfig, Synchronizer
 
 LIMITS = SafetyLimits(
@@ -114,18 +114,7 @@ def test_any_command_stream_reaches_the_robot_only_within_every_limit(stream):
 
 @settings(max_examples=60, deadline=None)
 @given(
-    st.sampled_from(
-        [
-            "max_linear_speed",
-            "max_angular_speed",
-            "gripper_max",
-            "max_gripper_force",
-            "sensor_timeout_s",
-            "robot_timeout_s",
-            "policy_timeout_s",
-            "max_command_dt_s",
-        ]
-    ),
+    st.sampled_from(POSITIVE_LIMITS),
     st.one_of(st.just(float("nan")), st.just(float("inf")), st.floats(max_value=0.0)),
 )
 def test_a_limit_that_is_not_finite_and_positive_is_refused(name, value):

@@ -36,7 +36,7 @@ import numpy as np
 
 from gelfusion.data.validation import check_store, describe_store
 from gelfusion.errors import DatasetError
-from gelfusion.io import atomic_path
+from gelfusion.io import atomic_path, lock_directory
 from gelfusion.schema import IMAGE_KEYS, SCHEMA
 
 log = logging.getLogger(__name__)
@@ -157,19 +157,14 @@ class EpisodeStore:
         """One writer at a time: a second one's recovery would cut the first one's open episode.
         An flock on the store directory itself (no extra file for zarr to trip over); the kernel
         drops it when the process dies, so a killed writer never blocks the next one."""
-        import fcntl
-
         if self.path.suffix == ".zip":
             return
-        fd = os.open(self.path, os.O_RDONLY)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(fd)
+        fd = lock_directory(self.path)
+        if fd is None:
             raise DatasetError(
                 f"{self.name}: another writer has this store open (append from one process, "
                 "one EpisodeStore at a time; close() the other)"
-            ) from None
+            )
         self._lock_fd = fd
 
     # ---- creation -------------------------------------------------------------------------

@@ -14,7 +14,7 @@ import torch
 from gelfusion.config import ExperimentConfig, load_config, save_config, to_dict
 from gelfusion.data.validation import chunk_file_problems
 from gelfusion.errors import ConfigError, DatasetError, GelfusionError, TrainingError
-from gelfusion.io import atomic_path
+from gelfusion.io import atomic_path, lock_directory
 
 log = logging.getLogger(__name__)
 
@@ -127,19 +127,14 @@ def _holds_a_run(run_dir: Path) -> bool:
 
 
 def lock_run_dir(run_dir: Path) -> int:
-    """One process per run directory (as the episode store has one writer): an flock on the
-    directory, dropped by the kernel when the process dies. Returns the descriptor to keep."""
-    import fcntl
-
-    fd = os.open(run_dir, os.O_RDONLY)
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        os.close(fd)
+    """One process per run directory (as the episode store has one writer). Returns the lock's
+    descriptor, to keep open while training."""
+    fd = lock_directory(run_dir)
+    if fd is None:
         raise TrainingError(
             f"--out {run_dir}: another training process is using this run directory; wait for "
             "it to finish or use another --out"
-        ) from None
+        )
     return fd
 
 
