@@ -8,7 +8,8 @@ Each configuration (torch threads x OpenMP wait policy) times the small preset's
 and while one competitor process runs flat out. The competitor is either a pure-Python busy loop
 ("python", one core, no OpenMP) or a single-thread torch matrix-multiply loop ("torch"), the two
 kinds of neighbour a training run meets (a simulator rollout, another training job). The
-"policy" row is what `gelfusion` picks by itself (`gelfusion.threads.configure_cpu`).
+"gelfusion policy" row is what the command picks by itself (`gelfusion.threads.configure_cpu`:
+passive waits, one thread per core); "+ governor" adds the opt-in thread governor.
 Idle and busy runs alternate, so slow drifts of the machine's load hit both alike.
 """
 
@@ -40,6 +41,10 @@ CONFIGS = {
     "2 threads, PASSIVE": {"OMP_NUM_THREADS": "2", "OMP_WAIT_POLICY": "PASSIVE"},
     "1 thread": {"OMP_NUM_THREADS": "1", "OMP_WAIT_POLICY": None},
     "gelfusion policy": {"GELFUSION_CONFIGURE_CPU": "1"},
+    "gelfusion policy + governor": {
+        "GELFUSION_CONFIGURE_CPU": "1",
+        "GELFUSION_ADAPTIVE_THREADS": "1",
+    },
 }
 
 

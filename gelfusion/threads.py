@@ -5,12 +5,13 @@ a spinning thread holds a core that another thread needs, and every region waits
 a 2-thread training step beside one busy process ran up to 14x slower than alone. Two rules fix it:
 
 - `configure_cpu` (called by the `gelfusion` command before torch loads) makes idle OpenMP threads
-  sleep (`OMP_WAIT_POLICY=PASSIVE`) and starts with one thread per usable core;
-- `ThreadGovernor` (called once per training step) watches how much CPU *other* processes take
-  (from /proc/stat minus this process's own time) and lowers torch's thread count to the cores
-  left free, raising it again when they free up.
-
-A user's explicit `OMP_NUM_THREADS` / `OMP_WAIT_POLICY` always wins: nothing is changed then.
+  sleep (`OMP_WAIT_POLICY=PASSIVE`) and runs one thread per usable core; a user's explicit
+  `OMP_NUM_THREADS` / `OMP_WAIT_POLICY` always wins. The thread count stays fixed, so a run repeats
+  bit for bit (a different count changes the floating-point summation order).
+- `ThreadGovernor` (called once per training step, opt-in with `GELFUSION_ADAPTIVE_THREADS=1`)
+  watches how much CPU *other* processes take (from /proc/stat minus this process's own time) and
+  lowers torch's thread count to the cores left free, raising it again when they free up: faster
+  on a shared machine, at the price of that exact repeatability.
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ def usable_cores() -> int:
 class CpuPolicy:
     threads: int
     wait_policy: str
-    adaptive: bool  # True when the thread count is ours to change (the user fixed none)
+    chosen: bool  # True when the thread count is ours (the user fixed none)
 
 
 def configure_cpu(environ: dict | None = None) -> CpuPolicy:
@@ -52,11 +53,10 @@ def configure_cpu(environ: dict | None = None) -> CpuPolicy:
             threads = max(1, int(user_threads))
         except ValueError:
             threads = usable_cores()
-        return CpuPolicy(threads, env["OMP_WAIT_POLICY"], adaptive=False)
+        return CpuPolicy(threads, env["OMP_WAIT_POLICY"], chosen=False)
     threads = usable_cores()
-    env["OMP_NUM_THREADS"] = str(threads)
-    env["GELFUSION_ADAPTIVE_THREADS"] = "1"  # children (workers, torchrun ranks) inherit it
-    return CpuPolicy(threads, env["OMP_WAIT_POLICY"], adaptive=True)
+    env["OMP_NUM_THREADS"] = str(threads)  # children (workers, torchrun ranks) inherit it
+    return CpuPolicy(threads, env["OMP_WAIT_POLICY"], chosen=True)
 
 
 def _system_busy_ticks() -> int | None:

@@ -18,14 +18,15 @@ def test_defaults_are_passive_and_one_thread_per_core(monkeypatch):
     policy = configure_cpu(env)
     assert env["OMP_WAIT_POLICY"] == "PASSIVE"
     assert env["OMP_NUM_THREADS"] == "2"
-    assert policy.threads == 2 and policy.adaptive
+    assert policy.threads == 2 and policy.chosen
+    assert "GELFUSION_ADAPTIVE_THREADS" not in env  # fixed threads: runs repeat exactly
 
 
 def test_user_settings_win():
     env = {"OMP_NUM_THREADS": "3", "OMP_WAIT_POLICY": "ACTIVE"}
     policy = configure_cpu(env)
     assert env == {"OMP_NUM_THREADS": "3", "OMP_WAIT_POLICY": "ACTIVE"}
-    assert policy.threads == 3 and not policy.adaptive
+    assert policy.threads == 3 and not policy.chosen
 
 
 def test_torch_honours_the_policy_in_a_fresh_process():
