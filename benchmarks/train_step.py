@@ -17,6 +17,7 @@ import argparse
 import json
 import os
 import resource
+import shutil
 import statistics
 import subprocess
 import sys
@@ -119,6 +120,9 @@ def child(size: str, precision: str, mode: str, batch: int, steps: int, warmup: 
         if cuda
         else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     )  # KiB on Linux
+    if mode == "trainer":
+        trainer.close()  # releases the run directory's lock before it is removed
+    shutil.rmtree(tmp, ignore_errors=True)
     return {
         "size": size,
         "precision": precision,
