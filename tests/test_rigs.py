@@ -52,7 +52,10 @@ def test_a_rig_path_still_works_and_a_set_field_beats_the_derived_one(tmp_path):
             "robot: {type: sim}\nsafety: {max_linear_speed: fast}\n",
             "safety.max_linear_speed='fast' must be a number",
         ),
-        ("robot: {type: sim}\nrunner: {control_hz: -1}\n", "runner: control_hz=-1.0 must be > 0"),
+        (
+            "robot: {type: sim}\nrunner: {control_hz: -1}\n",
+            "runner: control_hz=-1.0 must be a finite number > 0",
+        ),
         (
             "robot: {type: sim}\nsync: {tolerence_s: 1}\n",
             "unknown field 'sync.tolerence_s'; valid fields: tolerance_s",
