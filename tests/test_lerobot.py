@@ -106,24 +106,15 @@ def test_lerobot_reader_gives_two_obs_steps_and_a_16_step_chunk(exported):
     np.testing.assert_array_equal(wrist.transpose(0, 2, 3, 1), cam[[i - 1, i]])
 
 
+IMAGE_32 = {"dtype": "image", "shape": (32, 32, 3), "names": ["height", "width", "channels"]}
+
+
 def _foreign_dataset(root, episodes=(5, 8), state_dim=9):
     """A LeRobot dataset of the usual kind: another camera name, a longer state vector."""
     features = {
-        "observation.images.top": {
-            "dtype": "image",
-            "shape": (32, 32, 3),
-            "names": ["height", "width", "channels"],
-        },
-        "observation.images.tactile_l": {
-            "dtype": "image",
-            "shape": (32, 32, 3),
-            "names": ["height", "width", "channels"],
-        },
-        "observation.images.tactile_r": {
-            "dtype": "image",
-            "shape": (32, 32, 3),
-            "names": ["height", "width", "channels"],
-        },
+        "observation.images.top": dict(IMAGE_32),
+        "observation.images.tactile_l": dict(IMAGE_32),
+        "observation.images.tactile_r": dict(IMAGE_32),
         "observation.state": {
             "dtype": "float32",
             "shape": (state_dim,),
