@@ -28,7 +28,7 @@ from gelfusion.eval.report import (
 from gelfusion.eval.rollout import TrialResult, run_trial, select_scenarios
 from gelfusion.io import write_json_atomic
 from gelfusion.sim import make_env
-from gelfusion.sim.tasks import get_task, task_module
+from gelfusion.sim.tasks import get_task
 
 __all__ = [
     "AGENT_KINDS",
@@ -107,8 +107,8 @@ def evaluate(
         "size": size,
         "scenarios": scenarios,
     }
-    modes = tuple(task_module(task).FAILURE_MODES)
-    summary = aggregate(task, results, modes, meta, phases=get_task(task).phases)
+    spec = get_task(task)  # the registration: one source for failure modes and phases
+    summary = aggregate(task, results, spec.failure_modes, meta, phases=spec.phases)
     write_json_atomic(out_dir / "results.json", summary)
     if plot and results:
         plot_trial(trial_to_plot(results), out_dir / "attention.png")
