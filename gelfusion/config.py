@@ -193,8 +193,15 @@ class PolicyConfig:
     dynamic_threshold: float = DEFAULT_DIFF_THRESHOLD  # binarization threshold in [0, 1] grey units
     unet: UnetConfig = field(default_factory=UnetConfig)  # diffusion head
     diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)  # noise scheduler
+    encoders: str = ""  # `gelfusion pretrain` file loaded into the wrist and GelSight encoders
+    freeze_encoders: bool = False  # train only fusion + UNet, on per-frame features cached once
 
     def __post_init__(self):
+        _check(
+            not self.freeze_encoders or bool(self.encoders),
+            "freeze_encoders=true needs policy.encoders=<a `gelfusion pretrain` file> "
+            "(frozen random encoders learn nothing)",
+        )
         self.camera_shape = tuple(self.camera_shape)
         self.tactile_shape = tuple(self.tactile_shape)
         for name in ("camera_shape", "tactile_shape"):
