@@ -22,6 +22,7 @@ import logging
 import math
 import os
 import shutil
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,6 +35,7 @@ from gelfusion.errors import CheckpointError, GelfusionError, TrainingError
 from gelfusion.threads import ThreadGovernor
 from gelfusion.training import checkpoint as ckpt
 from gelfusion.training.ema import EMA
+from gelfusion.training.features import frame_feature_tables
 from gelfusion.training.logs import Meter, append_metrics, truncate_metrics
 from gelfusion.training.order import EpochBatches, SeededSamples
 from gelfusion.training.setup import (
@@ -129,6 +131,8 @@ class Trainer:
                 num_training_steps=self.total_steps,
             )
             self.policy.to(acc.device)
+            if cfg.policy.freeze_encoders:
+                self._cache_features()
             self.ema = EMA(self.policy, t.ema_power, t.ema_max_decay) if t.ema else None
             self.model, self.optimizer = acc.prepare(_LossModule(self.policy), self.optimizer)
             self.loader = self._train_loader()
@@ -306,6 +310,21 @@ class Trainer:
             batch_size=self.cfg.train.batch_size // acc.num_processes,
             num_workers=self.cfg.data.num_workers,
             generator=torch.Generator().manual_seed(0),
+        )
+
+    def _cache_features(self) -> None:
+        """Frozen encoders: encode every stored frame once; samples then carry features."""
+        start = time.perf_counter()
+        tables = frame_feature_tables(self.policy, self.train_ds, self.acc.device)
+        for dataset in (self.train_ds, self.val_ds):
+            if dataset is not None:
+                dataset.attach_features(tables)
+        frames = len(next(iter(tables.values())))
+        log.info(
+            "cached %s for %d frames in %.1f s",
+            ", ".join(tables),
+            frames,
+            time.perf_counter() - start,
         )
 
     def _to_device(self, batch: dict) -> dict:

@@ -142,6 +142,8 @@ class SequenceDataset(Dataset):
         self._set_windows(episodes)
         self.images, self._frame_source = self._load_images(st, cache_bytes)
         self._reader: tuple[int, EpisodeStore] | None = None
+        self.features: dict[str, torch.Tensor] = {}  # key -> (n_frames, d), see attach_features
+        self.image_keys = list(self.image_sizes)  # the keys whose frames a sample carries
         if not isinstance(store, EpisodeStore):
             st.close()
 
@@ -225,9 +227,29 @@ class SequenceDataset(Dataset):
         return resize_frames(frames, self.image_sizes[key])
 
     # ---- samples --------------------------------------------------------------------------
+    def previous_frames(self) -> np.ndarray:
+        """(n_frames,) for each stored frame, the frame one `obs_stride` earlier in its episode
+        (itself at the episode's start): consecutive entries of every observation window."""
+        starts = np.repeat(
+            np.concatenate([[0], self.episode_ends[:-1]]), np.diff([0, *self.episode_ends])
+        )
+        return np.maximum(np.arange(len(starts)) - self.obs_stride, starts)
+
+    def attach_features(self, tables: Mapping[str, torch.Tensor]) -> None:
+        """Serve windows of per-frame tables (`key:features`, `key:dynamic`, from frozen encoders)
+        instead of frames: a window of `key:dynamic` is its T-1 consecutive pairs. The image keys
+        that have a table are no longer loaded per sample."""
+        self.features = dict(tables)
+        covered = {name.rsplit(":", 1)[0] for name in tables}
+        self.image_keys = [k for k in self.image_sizes if k not in covered]
+
     def __getitem__(self, i: int) -> dict:
         obs = {}
-        for key in self.image_sizes:
+        for name, table in self.features.items():
+            key, kind = name.rsplit(":", 1)
+            idx = self._obs_index(i, key)
+            obs[name] = table[idx[1:] if kind == "dynamic" else idx]  # (T, d) or (T - 1, 2)
+        for key in self.image_keys:
             frames = self._frames(key, self._obs_index(i, key))  # (T, h, w, 3) uint8
             obs[key] = self.transforms[key](frames, train=self.augment)  # (T, 3, h, w)
         for key in self.lowdim_keys:

@@ -37,6 +37,8 @@ from gelfusion.schema import (
 from gelfusion.tactile import dynamic_features
 
 WEIGHTS_FILE = "model.safetensors"
+FEATURES = ":features"  # obs[key + FEATURES]: (B, T, frame_dim) precomputed by frozen encoders
+DYNAMIC = ":dynamic"  # obs[key + DYNAMIC]: (B, T_t - 1, 2) precomputed F_dyn of a GelSight
 CONFIG_FILE = "config.json"
 ROT6D = slice(3, 9)  # the 6D rotation inside a 10D pose: normalised as identity
 
@@ -95,6 +97,14 @@ class GelFusionPolicy(nn.Module):
         self.normalizer = Normalizer({"proprio": ACTION_DIM, ACTION: ACTION_DIM})
         self.scheduler = make_scheduler(c)
         self.last_attention_weights: torch.Tensor | None = None
+        self.encoder_report: dict | None = None  # the pretraining report of `config.encoders`
+        if c.encoders and load_pretrained:  # a checkpoint restore brings its own weights
+            from gelfusion.models.encoder_file import load_encoders
+
+            self.encoder_report = load_encoders(self, c.encoders)
+        if c.freeze_encoders:
+            for module in self.frozen_modules():
+                module.requires_grad_(False)
         # Set by `optimize_for_inference` (gelfusion.models.fast): frame cache, compiled UNet.
         self.frame_cache = None
         self.film_cache = None
@@ -156,12 +166,34 @@ class GelFusionPolicy(nn.Module):
             T = geometry.absolute_transform(T, reference[:, None])
         return geometry.matrix_to_pose10(T, gripper)
 
-    def encode_frames(self, key: str, images: torch.Tensor) -> torch.Tensor:
-        """(B, T, 3, H, W) -> (B, T, frame_dim) per-frame features of one image stream."""
+    def frame_encoder(self, key: str):
+        """The module with `encode_frames` for one image stream (wrist or a GelSight)."""
         if key == CAMERA:
-            encoder = self.vision
-        else:
-            encoder = self.tactile_left if key == GEL_LEFT else self.tactile_right
+            return self.vision
+        return self.tactile_left if key == GEL_LEFT else self.tactile_right
+
+    def frozen_modules(self) -> list[nn.Module]:
+        """The per-frame encoders `freeze_encoders` freezes (the tactile projections still train)."""
+        modules = [self.vision]
+        if self.fusion is not None:
+            modules += [self.tactile_left.frames, self.tactile_right.frames]
+        return modules
+
+    def train(self, mode: bool = True):
+        super().train(mode)
+        if self.config.freeze_encoders:  # frozen encoders compute what their cached features hold
+            for module in self.frozen_modules():
+                module.eval()
+        return self
+
+    def encode_frames(
+        self, key: str, images: torch.Tensor, obs: dict | None = None
+    ) -> torch.Tensor:
+        """(B, T, 3, H, W) -> (B, T, frame_dim) per-frame features of one image stream; taken from
+        `obs[key + FEATURES]` where the training loop cached them (frozen encoders)."""
+        if obs is not None and key + FEATURES in obs:
+            return obs[key + FEATURES]
+        encoder = self.frame_encoder(key)
         images = images.to(next(encoder.parameters()).dtype)  # bf16 after optimize_for_inference
         if self.frame_cache is not None and not self.training:
             return self.frame_cache.encode(key, images, encoder.encode_frames)
@@ -171,13 +203,19 @@ class GelFusionPolicy(nn.Module):
 
     def encode_observation(self, obs) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """-> (global condition (B, cond_dim), reference pose (B, 4, 4), weights (B, 3) or None)."""
-        visual = rearrange(self.encode_frames(CAMERA, obs[CAMERA]), "b t d -> b (t d)")  # F_v
+        visual = rearrange(
+            self.encode_frames(CAMERA, obs.get(CAMERA), obs), "b t d -> b (t d)"
+        )  # F_v
         weights = None
         parts = [visual]
         if self.fusion is not None:
             tactile = [
-                self.tactile_left.project_frames(self.encode_frames(GEL_LEFT, obs[GEL_LEFT])),
-                self.tactile_right.project_frames(self.encode_frames(GEL_RIGHT, obs[GEL_RIGHT])),
+                self.tactile_left.project_frames(
+                    self.encode_frames(GEL_LEFT, obs.get(GEL_LEFT), obs)
+                ),
+                self.tactile_right.project_frames(
+                    self.encode_frames(GEL_RIGHT, obs.get(GEL_RIGHT), obs)
+                ),
             ]
             # After optimize_for_inference the encoders and the fusion may differ in precision.
             params = list(self.fusion.parameters())
@@ -190,7 +228,10 @@ class GelFusionPolicy(nn.Module):
             if self.config.use_dynamic:
                 threshold = self.config.dynamic_threshold
                 for key in (GEL_LEFT, GEL_RIGHT):
-                    parts.append(dynamic_features(obs[key].float(), threshold).flatten(1))
+                    if key + DYNAMIC in obs:  # cached by the training loop
+                        parts.append(obs[key + DYNAMIC].float().flatten(1))
+                    else:
+                        parts.append(dynamic_features(obs[key].float(), threshold).flatten(1))
             proprio, reference = self._poses(obs)
             parts.append(self.normalizer.normalize("proprio", proprio).flatten(1))
         return torch.cat([p.float() for p in parts], dim=-1), reference, weights

@@ -1,0 +1,154 @@
+"""Pretrained encoder files and the frozen-encoder recipe: what loads where, what a mismatch says,
+and that training on cached per-frame features computes exactly what training on images does."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from conftest import synthetic_batch
+from test_train import TINY, make_store
+
+from gelfusion.config import load_preset
+from gelfusion.errors import CheckpointError, ConfigError
+from gelfusion.models.encoder_file import read_encoders, save_encoders
+from gelfusion.models.policy import DYNAMIC, FEATURES, GelFusionPolicy
+from gelfusion.schema import CAMERA, GEL_LEFT, GEL_RIGHT
+
+
+def tiny_config(preset: str = "gelfusion", extra=()):
+    return load_preset(preset, "small", [*TINY, "policy.vision.pretrained=false", *extra])
+
+
+def encoder_file(tmp_path, seed: int = 3):
+    """An encoder file from a seeded random policy, and that policy (the weights to expect)."""
+    torch.manual_seed(seed)
+    source = GelFusionPolicy(tiny_config().policy)
+    path = tmp_path / "encoders.safetensors"
+    save_encoders(path, source.vision, source.tactile_left.frames, source.config, {"r2": 0.5})
+    return path, source
+
+
+def same_weights(a: torch.nn.Module, b: torch.nn.Module) -> bool:
+    sa, sb = a.state_dict(), b.state_dict()
+    return sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa)
+
+
+def test_file_loads_into_both_tactile_trunks_and_the_wrist(tmp_path):
+    path, source = encoder_file(tmp_path)
+    cfg = tiny_config(extra=[f"policy.encoders={path}"])
+    policy = GelFusionPolicy(cfg.policy)
+    assert same_weights(policy.vision, source.vision)
+    assert same_weights(policy.tactile_left.frames, source.tactile_left.frames)
+    assert same_weights(policy.tactile_right.frames, source.tactile_left.frames)
+    assert policy.encoder_report == {"r2": 0.5}
+    # the UNet is not in the file: it keeps its own initialisation
+    assert not same_weights(policy.unet, source.unet)
+
+
+def test_vision_only_takes_the_wrist_part(tmp_path):
+    path, source = encoder_file(tmp_path)
+    policy = GelFusionPolicy(tiny_config("vision_only", [f"policy.encoders={path}"]).policy)
+    assert same_weights(policy.vision, source.vision)
+
+
+def test_a_file_for_other_shapes_is_one_line(tmp_path):
+    path, _ = encoder_file(tmp_path)
+    cfg = tiny_config(extra=[f"policy.encoders={path}", "policy.vision.embed_dim=32"])
+    with pytest.raises(
+        CheckpointError, match=r"trained for vision.embed_dim=16, the policy has 32"
+    ):
+        GelFusionPolicy(cfg.policy)
+    other = tiny_config(extra=[f"policy.encoders={path}", "policy.camera_shape=[48,48]"])
+    with pytest.raises(CheckpointError, match=r"camera_shape"):
+        GelFusionPolicy(other.policy)
+
+
+def test_damaged_or_foreign_files_are_one_line(tmp_path):
+    junk = tmp_path / "junk.safetensors"
+    junk.write_bytes(b"\x00" * 64)
+    with pytest.raises(CheckpointError, match="not a safetensors file"):
+        read_encoders(junk)
+    from safetensors.torch import save_file
+
+    foreign = tmp_path / "foreign.safetensors"
+    save_file({"w": torch.zeros(2)}, str(foreign))
+    with pytest.raises(CheckpointError, match="gelfusion pretrain"):
+        read_encoders(foreign)
+    with pytest.raises(CheckpointError, match="not found"):
+        read_encoders(tmp_path / "missing.safetensors")
+
+
+def test_freezing_needs_a_file():
+    with pytest.raises(ConfigError, match="freeze_encoders=true needs policy.encoders"):
+        tiny_config(extra=["policy.freeze_encoders=true"])
+
+
+@pytest.fixture
+def frozen_trainer(tmp_path):
+    from gelfusion.train import Trainer
+
+    path, _ = encoder_file(tmp_path)
+    store = make_store(tmp_path / "store.zarr", n_episodes=4, length=12)
+    cfg = tiny_config(
+        extra=[
+            f"policy.encoders={path}",
+            "policy.freeze_encoders=true",
+            "train.batch_size=4",
+            "train.max_steps=3",
+            "data.augment=false",
+        ]
+    )
+    trainer = Trainer(cfg, store, tmp_path / "run", progress=False)
+    yield trainer
+    trainer.close()
+
+
+def test_cached_features_give_the_loss_of_the_images(frozen_trainer):
+    """The same windows through the cache and through the encoders: the same condition and loss."""
+    ds = frozen_trainer.train_ds
+    cached = torch.utils.data.default_collate([ds[i] for i in (0, 5, 9)])
+    assert CAMERA not in cached["obs"] and GEL_LEFT not in cached["obs"]  # no images per sample
+    assert {CAMERA + FEATURES, GEL_LEFT + DYNAMIC, GEL_RIGHT + FEATURES} <= set(cached["obs"])
+    ds.image_keys, features = list(ds.image_sizes), ds.features
+    ds.features = {}
+    images = torch.utils.data.default_collate([ds[i] for i in (0, 5, 9)])
+    ds.features = features
+    policy = frozen_trainer.policy.eval()
+    cond_cached, _, _ = policy.encode_observation(cached["obs"])
+    cond_images, _, _ = policy.encode_observation(images["obs"])
+    torch.testing.assert_close(cond_cached, cond_images, rtol=1e-5, atol=1e-5)
+    losses = []
+    for batch in (cached, images):
+        torch.manual_seed(0)
+        losses.append(policy.compute_loss(batch)[0])
+    torch.testing.assert_close(losses[0], losses[1], rtol=1e-5, atol=1e-6)
+    # the window at an episode's first frame: both F_dyn pairs compare a frame with itself
+    first = ds[0]["obs"]
+    assert torch.count_nonzero(first[GEL_LEFT + DYNAMIC]) == 0
+
+
+def test_frozen_encoders_stay_fixed_while_the_head_trains(frozen_trainer):
+    policy = frozen_trainer.policy
+    before = {k: v.clone() for k, v in policy.state_dict().items()}
+    frozen_trainer.fit()
+    after = policy.state_dict()
+    frozen = [
+        n for n, _ in policy.named_parameters() if n.startswith(("vision.", "tactile_left.frames"))
+    ]
+    assert frozen and all(torch.equal(before[n], after[n]) for n in frozen)
+    trained = [n for n, p in policy.named_parameters() if p.requires_grad]
+    assert any(n.startswith("unet.") for n in trained)
+    assert any(not torch.equal(before[n], after[n]) for n in trained)
+    assert any(n.startswith("tactile_left.project") for n in trained)  # the projection learns
+
+
+def test_exported_policy_acts_from_images(frozen_trainer):
+    """The exported policy holds the frozen encoders: it runs on raw observations, no file needed."""
+    result = frozen_trainer.fit()
+    exported = GelFusionPolicy.from_pretrained(result.policy_dir)
+    assert same_weights(exported.vision, frozen_trainer.policy.vision)
+    obs = synthetic_batch(exported.config, 2)["obs"]
+    action = exported.predict_action(obs, seed=0)
+    assert action.shape == (2, exported.config.action_horizon, 10)
+    assert torch.isfinite(action).all()
+    torch.testing.assert_close(action, exported.predict_action(obs, seed=0))
