@@ -171,6 +171,23 @@ def write_report(out: Path, rows: list[dict], header: dict) -> None:
             + " | ".join(str(r["failure_modes"].get(m, 0)) for m in modes)
             + f" | {r['train_s'] / 60:.1f} |"
         )
+    n_seeds = max(len(r["success_rate_per_seed"]) for r in rows)
+    if n_seeds > 1:  # one row per training seed, and the spread the chart's error bars show
+        lines += [
+            "",
+            "Success rate per training seed (mean and standard deviation over seeds):",
+            "",
+            "| variant | " + " | ".join(f"seed {k}" for k in range(n_seeds)) + " | mean | std |",
+            "|---|" + "---|" * (n_seeds + 2),
+        ]
+        for r in rows:
+            rates = r["success_rate_per_seed"]
+            cells = [f"{x:.0%}" for x in rates] + ["-"] * (n_seeds - len(rates))
+            lines.append(
+                f"| {r['variant']} | "
+                + " | ".join(cells)
+                + f" | {np.mean(rates):.0%} | {np.std(rates):.0%} |"
+            )
     if phases:  # the funnel: how far each variant gets before it fails
         lines += [
             "",
@@ -202,9 +219,13 @@ def plot_ablation(rows: list[dict], modes: list[str], path: Path, title: str) ->
         frac = np.array([r["failure_modes"].get(m, 0) / max(1, r["trials"]) for r in rows])
         ax.bar(x, frac, bottom=bottom, color=c, label=m)
         bottom = bottom + frac
+    spread = np.array([np.std(r["success_rate_per_seed"]) for r in rows])
+    if any(len(r["success_rate_per_seed"]) > 1 for r in rows):  # seeds: mean +- std over seeds
+        means = np.array([np.mean(r["success_rate_per_seed"]) for r in rows])
+        ax.errorbar(x, means, yerr=spread, fmt="none", ecolor="black", capsize=4, lw=1)
     for i, r in enumerate(rows):
         ax.text(
-            i,
+            i + 0.12,
             r["success_rate"] + 0.01,
             f"{r['success_rate']:.0%}",
             ha="center",
@@ -216,6 +237,44 @@ def plot_ablation(rows: list[dict], modes: list[str], path: Path, title: str) ->
     ax.set_ylabel("fraction of trials")
     ax.set_title(f"Ablation: {title}")
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=120)
+
+
+def read_curve(run_dir: Path, batch_size: int) -> list[tuple[int, float]]:
+    """(training samples seen, open-loop position error mm) at each validation of one run."""
+    path = run_dir / "metrics.jsonl"
+    if not path.is_file():
+        return []
+    points = []
+    for line in path.read_text().splitlines():
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            continue  # a line cut short by a kill
+        if "val/action_mm" in row:
+            points.append((int(row["step"]) * batch_size, float(row["val/action_mm"])))
+    return points
+
+
+def plot_learning_curves(curves: dict[str, list[list[tuple[int, float]]]], path: Path, title: str):
+    """Open-loop validation error against training samples, one line per variant and seed."""
+    fig = Figure(figsize=(7, 4))
+    ax = fig.subplots()
+    colours = colormaps["tab10"](np.linspace(0, 1, 10))
+    for i, (variant, runs) in enumerate(curves.items()):
+        for k, points in enumerate(runs):
+            if points:
+                x, y = zip(*points)
+                label = variant if k == 0 else None
+                ax.plot(x, y, color=colours[i % 10], marker=".", lw=1, alpha=0.8, label=label)
+    ax.set_xlabel("training samples")
+    ax.set_ylabel("open-loop TCP error, first 6 actions (mm)")
+    ax.set_yscale("log")
+    ax.set_title(f"Learning curves: {title} (validation episodes)")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7)
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=120)
@@ -250,9 +309,10 @@ def ablate(
     t_start = time.time()
     revision = git_revision()  # of the code that runs, not of the tree when the report is written
     collect(task, store, demos, seed=collect_seed, size=size, workers=workers, progress=progress)
-    rows = []
+    rows, curves = [], {}
     for variant in variants:
         per_seed, timings = [], []
+        batch = load_preset(variant, size, [*(overrides or [])]).train.batch_size
         for k in range(seeds):
             run_dir = work / variant / f"seed{k}"
             res = run_variant(
@@ -268,6 +328,7 @@ def ablate(
             )
             per_seed.append(res)
             timings.append(json.loads((run_dir / "timing.json").read_text()))
+            curves.setdefault(variant, []).append(read_curve(run_dir, batch))
         rows.append(summarise(task, variant, per_seed, timings))
         header = {
             "task": task,
@@ -279,9 +340,8 @@ def ablate(
             "seeds per variant": seeds,
             "wall time of this invocation (min)": f"{(time.time() - t_start) / 60:.1f}",
         }
-        write_report(
-            out, rows, header
-        )  # after every variant, so an interrupted study still reports
+        write_report(out, rows, header)  # after every variant: an interrupted study reports
+        plot_learning_curves(curves, out / "learning_curves.png", f"{task} ({size})")
     return rows
 
 

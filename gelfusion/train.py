@@ -32,6 +32,7 @@ from torch.utils.data import DataLoader
 
 from gelfusion.config import ExperimentConfig, to_dict
 from gelfusion.errors import CheckpointError, GelfusionError, TrainingError
+from gelfusion.schema import ACTION
 from gelfusion.threads import ThreadGovernor
 from gelfusion.training import checkpoint as ckpt
 from gelfusion.training.ema import EMA
@@ -48,6 +49,10 @@ from gelfusion.training.setup import (
 )
 
 log = logging.getLogger(__name__)
+
+
+ACTION_ERROR_WINDOWS = 256  # validation windows whose chunks are denoised each validation
+EXECUTED_ACTIONS = 6  # the evaluation agent's default n_action_steps
 
 
 @dataclass
@@ -271,12 +276,48 @@ class Trainer:
                 n = float(batch["action"].shape[0])
                 total += torch.stack([loss.float() * n, torch.tensor(n, device=acc.device)])
                 meter.add(loss, info)
+            errors = self._action_errors(policy)
         policy.train(was_training)
         total = acc.reduce(total, "sum")
         val_loss = (total[0] / total[1]).item()
         attention = {k: v for k, v in meter.flush(acc, "val").items() if "attention" in k}
-        self._log({"val/loss": val_loss, "epoch": self.epoch, **attention})
+        self._log({"val/loss": val_loss, "epoch": self.epoch, **errors, **attention})
         return val_loss
+
+    def _action_errors(self, policy) -> dict[str, float]:
+        """Open-loop error of the denoised chunks on up to ACTION_ERROR_WINDOWS validation windows:
+        mean TCP position and gripper-width error (mm) over the first EXECUTED_ACTIONS actions,
+        the part a rollout executes. Comparable across recipes, unlike the diffusion loss."""
+        sums = torch.zeros(3, device=self.acc.device)  # [position mm, gripper mm, windows]
+        generator = torch.Generator(device=self.acc.device).manual_seed(0)
+        for batch in self._val_loader():
+            if sums[2] >= ACTION_ERROR_WINDOWS:
+                break
+            batch = self._to_device(batch)
+            with self.acc.autocast():
+                cond, reference, _ = policy.encode_observation(batch["obs"])
+                sample = policy.denoise(cond, generator)
+            with torch.autocast(self.acc.device.type, enabled=False):
+                action = policy._actions_from_model(
+                    policy.normalizer.unnormalize(ACTION, sample.float()), reference
+                )[:, :EXECUTED_ACTIONS]
+                truth = batch[ACTION][:, :EXECUTED_ACTIONS].float()
+                pos = (action[..., :3] - truth[..., :3]).norm(dim=-1).mean(-1)
+                grip = (action[..., 9] - truth[..., 9]).abs().mean(-1)
+            sums += torch.stack(
+                [
+                    1000 * pos.sum(),
+                    1000 * grip.sum(),
+                    torch.tensor(float(pos.shape[0]), device=sums.device),
+                ]
+            )
+        sums = self.acc.reduce(sums, "sum")
+        if sums[2] == 0:
+            return {}
+        return {
+            "val/action_mm": (sums[0] / sums[2]).item(),
+            "val/gripper_mm": (sums[1] / sums[2]).item(),
+        }
 
     # ------------------------------------------------------------------------------ data
     def _train_batches(self) -> EpochBatches:

@@ -140,6 +140,12 @@ def test_frozen_encoders_stay_fixed_while_the_head_trains(frozen_trainer):
     assert any(n.startswith("unet.") for n in trained)
     assert any(not torch.equal(before[n], after[n]) for n in trained)
     assert any(n.startswith("tactile_left.project") for n in trained)  # the projection learns
+    # validation reports the open-loop error of the denoised chunks, in mm
+    import json
+
+    lines = (frozen_trainer.run_dir / "metrics.jsonl").read_text().splitlines()
+    val = [json.loads(line) for line in lines if "val/action_mm" in line]
+    assert val and all(0 < v["val/action_mm"] < 1e4 and v["val/gripper_mm"] >= 0 for v in val)
 
 
 def test_exported_policy_acts_from_images(frozen_trainer):
