@@ -24,6 +24,8 @@ from gelfusion.errors import ConfigError
 from gelfusion.eval import AgentSpec, evaluate, wilson_interval
 from gelfusion.io import atomic_path, write_json_atomic, write_text_atomic
 from gelfusion.machine import describe
+from gelfusion.models.encoder_file import encoder_signature
+from gelfusion.pretrain import PretrainConfig, pretrain
 from gelfusion.sim.tasks import get_task
 from gelfusion.train import train
 
@@ -242,6 +244,47 @@ def plot_ablation(rows: list[dict], modes: list[str], path: Path, title: str) ->
         fig.savefig(tmp, dpi=120)
 
 
+ENCODER_RECIPES = ("pretrained", "preset")  # in-domain frozen encoders | the preset as it is
+
+
+def pretrained_encoders(
+    task: str,
+    size: str,
+    variants: tuple[str, ...],
+    work: Path,
+    overrides: list[str],
+    episodes: int,
+    epochs: int,
+    workers: int,
+    progress: bool,
+) -> dict[str, Path]:
+    """variant -> its `gelfusion pretrain` file: one pretraining per distinct encoder architecture
+    (the six paper variants share one; each tactile backbone gets its own), reused by every
+    seed and skipped when the file exists (written atomically, so it is whole)."""
+    files: dict[str, Path] = {}
+    by_architecture: dict[str, Path] = {}
+    for variant in variants:
+        policy = load_preset(variant, size, overrides).policy
+        key = json.dumps(encoder_signature(policy), sort_keys=True)
+        if key not in by_architecture:
+            path = work / "encoders" / f"{variant}.safetensors"
+            if not path.is_file():
+                cfg = PretrainConfig(
+                    task=task,
+                    preset=variant,
+                    size=size,
+                    overrides=list(overrides),
+                    episodes=episodes,
+                    epochs=epochs,
+                    workers=workers,
+                )
+                path.parent.mkdir(parents=True, exist_ok=True)
+                pretrain(cfg, path, progress=progress)
+            by_architecture[key] = path
+        files[variant] = by_architecture[key]
+    return files
+
+
 def read_curve(run_dir: Path, batch_size: int) -> list[tuple[int, float]]:
     """(training samples seen, open-loop position error mm) at each validation of one run."""
     path = run_dir / "metrics.jsonl"
@@ -294,8 +337,13 @@ def ablate(
     collect_seed: int = 0,
     progress: bool = True,
     command: str = "",
+    encoders: str = "pretrained",
+    pretrain_episodes: int = 60,
+    pretrain_epochs: int = 3,
 ) -> list[dict]:
-    """Collect (or reuse) the store, train + evaluate each variant x seed, write the report."""
+    """Collect (or reuse) the store, pretrain the encoders once (`encoders="pretrained"`: every
+    variant and seed trains its head on the same frozen in-domain encoders; "preset": as the
+    preset says), train + evaluate each variant x seed, write the report."""
     get_task(task)
     variants = tuple(variants or default_variants(task))
     unknown = [v for v in variants if v not in available_presets()]
@@ -308,11 +356,34 @@ def ablate(
     store = work / f"{task}_{demos}demos.zarr"
     t_start = time.time()
     revision = git_revision()  # of the code that runs, not of the tree when the report is written
+    if encoders not in ENCODER_RECIPES:
+        raise ConfigError(f"encoders={encoders!r} must be one of {', '.join(ENCODER_RECIPES)}")
     collect(task, store, demos, seed=collect_seed, size=size, workers=workers, progress=progress)
+    files = {}
+    if encoders == "pretrained":
+        t0 = time.time()
+        files = pretrained_encoders(
+            task,
+            size,
+            variants,
+            work,
+            list(overrides or []),
+            pretrain_episodes,
+            pretrain_epochs,
+            workers,
+            progress,
+        )
+        pretrain_minutes = (time.time() - t0) / 60
     rows, curves = [], {}
     for variant in variants:
         per_seed, timings = [], []
-        batch = load_preset(variant, size, [*(overrides or [])]).train.batch_size
+        frozen = (
+            [f"policy.encoders={files[variant].resolve()}", "policy.freeze_encoders=true"]
+            if variant in files
+            else []
+        )
+        variant_overrides = [*frozen, *(overrides or [])]
+        batch = load_preset(variant, size, variant_overrides).train.batch_size
         for k in range(seeds):
             run_dir = work / variant / f"seed{k}"
             res = run_variant(
@@ -321,7 +392,7 @@ def ablate(
                 size,
                 store,
                 run_dir,
-                [*(overrides or []), f"train.seed={k}"],
+                [*variant_overrides, f"train.seed={k}"],
                 trials,
                 workers,
                 progress,
@@ -338,6 +409,12 @@ def ablate(
             "machine": describe(),
             "demonstrations": demos,
             "seeds per variant": seeds,
+            "encoders": (
+                f"pretrained in-domain and frozen ({pretrain_episodes} pretraining episodes, "
+                f"{pretrain_epochs} epochs; {pretrain_minutes:.1f} min in this invocation)"
+                if files
+                else "as the preset says"
+            ),
             "wall time of this invocation (min)": f"{(time.time() - t_start) / 60:.1f}",
         }
         write_report(out, rows, header)  # after every variant: an interrupted study reports

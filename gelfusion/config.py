@@ -71,8 +71,10 @@ MAX_LR = 1.0  # AdamW learning rates above this are a typo, not a schedule (the 
 
 @dataclass
 class VitConfig:
-    """A timm ViT used as a per-frame encoder whose CLS token is the frame's feature."""
+    """A per-frame image encoder: a timm ViT whose CLS token is the frame's feature (the paper's
+    CLIP), or Diffusion Policy's from-scratch ResNet-18 with GroupNorm and spatial softmax."""
 
+    backbone: str = "vit"  # 'vit' (CLS token) | 'resnet18_spatial' (DP / robomimic keypoints)
     model_name: str = "vit_base_patch16_clip_224.openai"  # timm name (architecture + weights tag)
     pretrained: bool = True  # load pretrained weights (from `weights`, else by timm name: internet)
     weights: str = ""  # local .safetensors/.pth state dict; empty = download by timm name
@@ -80,8 +82,15 @@ class VitConfig:
     embed_dim: int | None = None  # None = the timm model's own (768)
     depth: int | None = None  # None = the timm model's own (12 blocks)
     num_heads: int | None = None  # None = the timm model's own (12)
+    resnet_width: int = 64  # resnet18_spatial: channels of the first stage (64 = ResNet-18)
+    keypoints: int = 32  # resnet18_spatial: spatial-softmax keypoints (x, y each), as DP
+    output_stride: int = 32  # resnet18_spatial: 16 dilates the last stage (a 6x6 map at 96 px)
 
     def __post_init__(self):
+        _one_of("backbone", self.backbone, ("vit", "resnet18_spatial"))
+        _one_of("output_stride", self.output_stride, (8, 16, 32))
+        _positive("resnet_width", self.resnet_width)
+        _positive("keypoints", self.keypoints)
         for name in ("patch_size", "embed_dim", "depth", "num_heads"):
             value = getattr(self, name)
             _check(value is None or value > 0, f"{name}={value!r} must be > 0 or null")

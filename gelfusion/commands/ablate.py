@@ -44,6 +44,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--workers", type=positive_int, default=1, help="processes for collection and rollouts"
     )
+    p.add_argument(
+        "--encoders",
+        default="pretrained",
+        choices=["pretrained", "preset"],
+        help="pretrained: pretrain the wrist and GelSight encoders once on privileged simulation "
+        "labels (`gelfusion pretrain`) and train every variant's head on them, frozen "
+        "(default); preset: each variant as its preset says (from scratch at the small size)",
+    )
+    p.add_argument(
+        "--pretrain-episodes", type=positive_int, default=60, help="episodes for the pretraining"
+    )
+    p.add_argument(
+        "--pretrain-epochs", type=positive_int, default=3, help="epochs of the pretraining"
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument(
         "overrides", nargs="*", metavar="field=value", help="config overrides for every variant"
@@ -70,6 +84,9 @@ def run(args) -> int:
         trials=args.trials,
         workers=args.workers,
         progress=not args.no_progress,
+        encoders=args.encoders,
+        pretrain_episodes=args.pretrain_episodes,
+        pretrain_epochs=args.pretrain_epochs,
         command="gelfusion " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
     )
     width = max(len(r["variant"]) for r in rows)

@@ -13,14 +13,9 @@ from einops import rearrange
 from torch import nn
 
 from gelfusion.config import TactileEncoderConfig
-from gelfusion.models.vision_encoder import VisionEncoder
+from gelfusion.models.vision_encoder import VisionEncoder, group_norm
 
 _RESNET_LAYERS = {"resnet18": (2, 2, 2, 2), "resnet34": (3, 4, 6, 3)}
-
-
-def group_norm(channels: int, **factory) -> nn.GroupNorm:
-    """GroupNorm with 16 channels per group, as Diffusion Policy replaces BatchNorm."""
-    return nn.GroupNorm(num_groups=max(1, channels // 16), num_channels=channels, **factory)
 
 
 class ResNetAttentionPool(nn.Module):

@@ -65,12 +65,71 @@ def create_vit(config: VitConfig, img_size: tuple[int, int], load_pretrained: bo
     return model
 
 
+def group_norm(channels: int, **factory) -> nn.GroupNorm:
+    """GroupNorm with 16 channels per group, as Diffusion Policy replaces BatchNorm."""
+    return nn.GroupNorm(num_groups=max(1, channels // 16), num_channels=channels, **factory)
+
+
+class SpatialSoftmax(nn.Module):
+    """(N, C, h, w) feature map -> (N, 2K): the expected (x, y) in [-1, 1] of K learned keypoint
+    maps (a 1x1 convolution, then a softmax over the map), as robomimic's SpatialSoftmax: a
+    position read-out that a from-scratch network learns from few demonstrations."""
+
+    def __init__(self, channels: int, keypoints: int):
+        super().__init__()
+        self.keypoint_maps = nn.Conv2d(channels, keypoints, kernel_size=1)
+        self.keypoints = keypoints
+
+    def forward(self, fmap: torch.Tensor) -> torch.Tensor:
+        n, _, h, w = fmap.shape
+        logits = self.keypoint_maps(fmap).flatten(2)  # (N, K, h * w)
+        attention = logits.softmax(dim=-1)
+        ys = torch.linspace(-1.0, 1.0, h, device=fmap.device, dtype=attention.dtype)
+        xs = torch.linspace(-1.0, 1.0, w, device=fmap.device, dtype=attention.dtype)
+        grid_y, grid_x = torch.meshgrid(ys, xs, indexing="ij")
+        x = (attention * grid_x.reshape(1, 1, -1)).sum(-1)  # (N, K)
+        y = (attention * grid_y.reshape(1, 1, -1)).sum(-1)
+        return torch.stack([x, y], dim=-1).reshape(n, 2 * self.keypoints)
+
+
+class ResNetSpatialSoftmax(nn.Module):
+    """Diffusion Policy's from-scratch wrist encoder: a ResNet-18 trunk with GroupNorm, spatial
+    softmax keypoints and a Linear to `embed_dim` (default 2 * keypoints): (N, 3, H, W) -> (N, d)."""
+
+    def __init__(self, config: VitConfig):
+        super().__init__()
+        from timm.models.resnet import BasicBlock, ResNet
+
+        w = config.resnet_width
+        self.trunk = ResNet(
+            block=BasicBlock,
+            layers=(2, 2, 2, 2),
+            channels=(w, 2 * w, 4 * w, 8 * w),
+            stem_width=w,
+            norm_layer=group_norm,
+            output_stride=config.output_stride,
+            num_classes=0,
+            global_pool="",
+        )
+        self.pool = SpatialSoftmax(8 * w, config.keypoints)
+        self.num_features = config.embed_dim or 2 * config.keypoints
+        self.project = nn.Linear(2 * config.keypoints, self.num_features)
+
+    def forward(self, frames: torch.Tensor) -> torch.Tensor:
+        x = frames.contiguous(memory_format=torch.channels_last)  # oneDNN's fast layout on CPU
+        return self.project(self.pool(self.trunk.forward_features(x)))
+
+
 class VisionEncoder(nn.Module):
-    """(B, T, 3, H, W) images in [0, 1] -> F_v (B, T * embed_dim): CLS tokens concatenated."""
+    """(B, T, 3, H, W) images in [0, 1] -> F_v (B, T * frame_dim): per-frame features concatenated
+    (the ViT's CLS token, or the ResNet's projected keypoints)."""
 
     def __init__(self, config: VitConfig, img_size: tuple[int, int], load_pretrained: bool = True):
         super().__init__()
-        self.backbone = create_vit(config, img_size, load_pretrained)
+        if config.backbone == "resnet18_spatial":
+            self.backbone = ResNetSpatialSoftmax(config)
+        else:
+            self.backbone = create_vit(config, img_size, load_pretrained)
         self.frame_dim = self.backbone.num_features
         # CLIP's normalisation (timm's pretrained_cfg carries it for the openai tags).
         cfg = getattr(self.backbone, "pretrained_cfg", {}) or {}
