@@ -3,8 +3,9 @@
 - `CONTROL_HZ`: the one policy/action rate of the simulation and of evaluation.
 - `Outcome`: what a task's judge decides after each control step (done, success, failure mode,
   the furthest task phase reached); the base env terminates on it and puts it in `info`.
-- `TaskSpec`: a task's registration: gym id, env class, expert, scenarios, failure modes and
-  phases, named by import path so that registering imports nothing heavy and nothing in a cycle.
+- `TaskSpec`: a task's registration: gym id, env class, expert, scenarios, failure modes,
+  phases and pretraining labels, named by import path so that registering imports nothing heavy
+  and nothing in a cycle.
 """
 
 from __future__ import annotations
@@ -71,6 +72,11 @@ class TaskSpec:
     def train_scenarios(self, n: int = 50, seed: int = 0) -> list:
         """The demonstration mix of the paper's tables."""
         return _resolve(f"{self.module}.scenarios:train_scenarios")(n, seed=seed)
+
+    def labels(self) -> tuple[Any, Any]:
+        """(labels(env, info) -> Labels, LabelSpec): the task's privileged pretraining labels
+        (`<module>.labels`, see `gelfusion.sim.labels`)."""
+        return _resolve(f"{self.module}.labels:labels"), _resolve(f"{self.module}.labels:SPEC")
 
 
 def _task(name: str, env_id: str, env_class: str, failures, phases, trials: int) -> TaskSpec:

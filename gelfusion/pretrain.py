@@ -1,0 +1,455 @@
+"""In-domain encoder pretraining on privileged simulation labels (`gelfusion pretrain`).
+
+A CPU-sized policy trained from random init does not learn to localise. Instead of a web-scale
+CLIP, the policy's own wrist encoder and GelSight trunk are pretrained once per task on simulated
+frames whose labels come from the simulator (`<task>/labels.py`: object positions in the TCP
+frame, contact forces, penetration statistics), then every variant and seed loads the file
+(`policy.encoders=`, `gelfusion.models.encoder_file`).
+
+Data: the task's scripted expert on `train_scenarios(n, PRETRAIN_SEED + seed)` (never the test
+scenarios, never the default demonstrations' seed), with DART-style Gaussian noise on the executed
+TCP position and gripper width (the expert keeps its own plan), so frames cover the neighbourhood
+of the demonstrations a learned policy visits; failed episodes are kept (their labels are valid).
+Training: the vision encoder + an MLP head regresses the standardised vision labels from one wrist
+frame; one tactile trunk + head regresses each pad's labels from that pad's frame (both pads,
+each with its own labels). Images go through the dataset's `ImageTransform` (train=True while
+training, train=False for validation: what the policy sees). The split is by episode; the report
+has per-label validation R^2 and RMSE for the encoders and for predicting the training mean.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing as mp
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm import tqdm
+
+from gelfusion import schema
+from gelfusion.config import DEFAULT_SIZE, ExperimentConfig, PolicyConfig, load_preset
+from gelfusion.data.transforms import Augmentation, ImageTransform, resize_frames
+from gelfusion.errors import ConfigError
+from gelfusion.models.encoder_file import save_encoders
+from gelfusion.models.tactile_encoder import ResNetAttentionPool
+from gelfusion.models.vision_encoder import VisionEncoder
+from gelfusion.sim import get_task, make_env
+from gelfusion.sim.labels import SIDES
+
+PRETRAIN_SEED = 1000  # scenario seeds are PRETRAIN_SEED + --seed: never `gelfusion collect`'s 0
+IMAGE_KEYS = (schema.CAMERA, schema.GEL_LEFT, schema.GEL_RIGHT)
+
+
+@dataclass
+class PretrainConfig:
+    """One pretraining run: data (episodes, DART noise) and optimisation (epochs, batch, lr)."""
+
+    task: str
+    preset: str = "gelfusion"
+    size: str = DEFAULT_SIZE
+    overrides: list[str] = field(default_factory=list)  # preset overrides (e.g. tiny networks)
+    episodes: int = 60
+    epochs: int = 3
+    seed: int = 0
+    workers: int = 1
+    noise: float = 0.003  # m: std of a noise burst's offset of the executed TCP position
+    width_noise: float = 0.001  # m: the same for the gripper width command
+    noise_rate: float = 0.15  # per clean step: the chance a noise burst starts (`Perturbation`)
+    batch_size: int = 64
+    lr: float = 5e-4
+    weight_decay: float = 0.01
+    warmup_fraction: float = 0.05
+    val_ratio: float = 0.15  # fraction of episodes held out (at least one)
+    max_steps: int | None = None  # episode length limit; None = the task's
+    hidden: int = 256  # width of the regression heads
+
+    def __post_init__(self):
+        get_task(self.task)  # a one-line SimError for an unknown task
+        checks = [
+            (self.episodes >= 2, f"episodes={self.episodes} must be >= 2 (train and validation)"),
+            (self.epochs >= 1, f"epochs={self.epochs} must be >= 1"),
+            (self.workers >= 1, f"workers={self.workers} must be >= 1"),
+            (self.batch_size >= 2, f"batch_size={self.batch_size} must be >= 2"),
+            (self.seed >= 0, f"seed={self.seed} must be >= 0"),
+            (
+                all(math.isfinite(v) and 0 <= v <= 0.05 for v in (self.noise, self.width_noise)),
+                f"noise={self.noise} and width_noise={self.width_noise} must be in [0, 0.05] m",
+            ),
+            (0 <= self.noise_rate <= 1, f"noise_rate={self.noise_rate} must be in [0, 1]"),
+            (0 < self.lr <= 1.0 and math.isfinite(self.lr), f"lr={self.lr} must be in (0, 1]"),
+            (0 < self.val_ratio < 1, f"val_ratio={self.val_ratio} must be in (0, 1)"),
+            (self.max_steps is None or self.max_steps >= 1, f"max_steps={self.max_steps} < 1"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise ConfigError(f"pretrain: {message}")
+
+    @property
+    def scenario_seed(self) -> int:
+        return PRETRAIN_SEED + self.seed
+
+
+# ----------------------------------------------------------------------------- data
+
+
+class Perturbation:
+    """DART-style noise on the executed actions, in bursts: from a clean step, with probability
+    `rate` a burst of 2-6 steps starts that shifts the commanded TCP position and width by one
+    Gaussian offset (std `noise`, `width_noise` m). The expert never sees the offset, so the arm
+    leaves the demonstration's path and the expert's closed loop brings it back; between bursts
+    the expert's own settling checks pass (i.i.d. noise on every step of a few mm stalls the
+    scripted experts in their wait-until-settled phases)."""
+
+    def __init__(self, rng: np.random.Generator, noise: float, width_noise: float, rate: float):
+        self.rng, self.noise, self.width_noise, self.rate = rng, noise, width_noise, rate
+        self.left, self.offset = 0, np.zeros(4)
+
+    def __call__(self, action: np.ndarray) -> np.ndarray:
+        a = np.array(action, dtype=np.float32, copy=True)
+        noisy = self.noise > 0 or self.width_noise > 0
+        if self.left == 0 and noisy and self.rng.random() < self.rate:
+            self.left = int(self.rng.integers(2, 7))
+            scale = [self.noise] * 3 + [self.width_noise]
+            self.offset = self.rng.normal(0.0, 1.0, 4) * scale
+        if self.left > 0:
+            self.left -= 1
+            a[:3] += self.offset[:3]
+            a[9] = max(0.0, a[9] + self.offset[3])
+        return a
+
+
+def record_episode(env, expert, scenario, labeller, perturb: Perturbation) -> dict:
+    """Play one noisy expert episode; per step (reset included) its frames and labels."""
+    obs, info = env.reset(seed=scenario.seed, options={"scenario": scenario})
+    raw = env.unwrapped
+    expert.reset(raw)
+    rows: dict[str, list] = {
+        k: [] for k in (*IMAGE_KEYS, "vision", "tactile_left", "tactile_right")
+    }
+
+    def keep(obs, info):
+        lab = labeller(raw, info)
+        for k in IMAGE_KEYS:
+            rows[k].append(obs[k])
+        rows["vision"].append(lab.vision)
+        for s in SIDES:
+            rows[f"tactile_{s}"].append(lab.tactile[s])
+
+    keep(obs, info)
+    while True:
+        action = perturb(expert.act(obs, info))
+        obs, _, terminated, truncated, info = env.step(action)
+        keep(obs, info)
+        if terminated or truncated:
+            break
+    out = {k: np.stack(v) for k, v in rows.items()}
+    out["success"] = bool(info.get("success", False))
+    out["phase"] = str(info.get("phase", ""))
+    return out
+
+
+def _plan(cfg: PretrainConfig) -> list:
+    return get_task(cfg.task).train_scenarios(cfg.episodes, seed=cfg.scenario_seed)
+
+
+def _episode(env, cfg: PretrainConfig, planned: list, i: int) -> dict:
+    spec = get_task(cfg.task)
+    labeller, _ = spec.labels()
+    expert = spec.expert_factory()(privileged_contact=True, seed=cfg.scenario_seed * 1_000_003 + i)
+    rng = np.random.default_rng([cfg.scenario_seed, i])
+    perturb = Perturbation(rng, cfg.noise, cfg.width_noise, cfg.noise_rate)
+    return record_episode(env, expert, planned[i], labeller, perturb)
+
+
+def _make_env(cfg: PretrainConfig):
+    kwargs = {} if cfg.max_steps is None else {"max_episode_steps": cfg.max_steps}
+    return make_env(cfg.task, size=cfg.size, **kwargs)
+
+
+_WORKER: dict = {}
+
+
+def _worker_init(cfg: PretrainConfig) -> None:
+    _WORKER.update(cfg=cfg, env=_make_env(cfg), planned=_plan(cfg))
+
+
+def _worker_episode(i: int) -> dict:
+    return _episode(_WORKER["env"], _WORKER["cfg"], _WORKER["planned"], i)
+
+
+def collect_frames(cfg: PretrainConfig, progress: bool = True) -> list[dict]:
+    """The noisy expert episodes of `cfg` (in plan order, however many workers)."""
+    planned = _plan(cfg)
+    bar = tqdm(
+        total=cfg.episodes, desc=f"pretrain data {cfg.task}", unit="ep", disable=not progress
+    )
+    episodes = []
+    try:
+        if cfg.workers == 1:
+            env = _make_env(cfg)
+            try:
+                for i in range(cfg.episodes):
+                    episodes.append(_episode(env, cfg, planned, i))
+                    bar.update(1)
+            finally:
+                env.close()
+        else:
+            ctx = mp.get_context("spawn")  # GL contexts and MuJoCo do not survive fork
+            with ctx.Pool(min(cfg.workers, cfg.episodes), _worker_init, (cfg,)) as pool:
+                for ep in pool.imap(_worker_episode, range(cfg.episodes)):
+                    episodes.append(ep)
+                    bar.update(1)
+    finally:
+        bar.close()
+    return episodes
+
+
+@dataclass
+class Frames:
+    """Frames and labels of a set of episodes, images at the policy's shapes (uint8 NHWC)."""
+
+    camera: np.ndarray
+    gel: dict[str, np.ndarray]
+    vision: np.ndarray
+    tactile: dict[str, np.ndarray]
+
+    def __len__(self) -> int:
+        return len(self.vision)
+
+    @classmethod
+    def of(cls, episodes: list[dict], policy: PolicyConfig) -> Frames:
+        cat = lambda k: np.concatenate([e[k] for e in episodes])  # noqa: E731
+        return cls(
+            camera=resize_frames(cat(schema.CAMERA), policy.camera_shape),
+            gel={s: resize_frames(cat(f"gel_{s}_rgb"), policy.tactile_shape) for s in SIDES},
+            vision=cat("vision"),
+            tactile={s: cat(f"tactile_{s}") for s in SIDES},
+        )
+
+
+def split_episodes(n: int, val_ratio: float, seed: int) -> tuple[list[int], list[int]]:
+    """Episode indices (train, val): a seeded shuffle, at least one episode on each side."""
+    order = np.random.default_rng(seed).permutation(n)
+    n_val = min(n - 1, max(1, round(n * val_ratio)))
+    return sorted(order[n_val:].tolist()), sorted(order[:n_val].tolist())
+
+
+# ----------------------------------------------------------------------------- models
+
+
+def tactile_trunk(policy: PolicyConfig) -> nn.Module:
+    """The per-frame GelSight trunk exactly as `TactileEncoder.frames` builds it."""
+    if policy.tactile.backbone == "vit":
+        return VisionEncoder(policy.tactile.vit, policy.tactile_shape, False)
+    return ResNetAttentionPool(policy.tactile, policy.tactile_shape)
+
+
+def encode(trunk: nn.Module, frames: torch.Tensor) -> torch.Tensor:
+    """(N, 3, H, W) in [0, 1] -> (N, frame_dim) for either kind of trunk."""
+    if isinstance(trunk, VisionEncoder):
+        return trunk.encode_frames(frames)
+    return trunk(frames)
+
+
+def head(in_dim: int, hidden: int, out_dim: int) -> nn.Sequential:
+    return nn.Sequential(
+        nn.LayerNorm(in_dim), nn.Linear(in_dim, hidden), nn.GELU(), nn.Linear(hidden, out_dim)
+    )
+
+
+class Standardizer:
+    """Per-label mean and std of the training labels (std 1 for a constant label)."""
+
+    def __init__(self, y: np.ndarray):
+        self.mean = y.mean(axis=0).astype(np.float32)
+        std = y.std(axis=0)
+        self.std = np.where(std > 1e-8, std, 1.0).astype(np.float32)
+
+    def __call__(self, y: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy((y - self.mean) / self.std)
+
+    def inverse(self, z: torch.Tensor) -> np.ndarray:
+        return z.numpy() * self.std + self.mean
+
+
+def _augmentation(cfg: ExperimentConfig) -> Augmentation:
+    """What the policy's training set applies (`gelfusion.training.setup`)."""
+    d = cfg.data
+    jitter = {} if d.color_jitter else dict(brightness=0.0, contrast=0.0, saturation=0.0, hue=0.0)
+    return Augmentation(crop_ratio=d.crop_ratio, **jitter)
+
+
+def _images(transform: ImageTransform, frames: np.ndarray, train: bool) -> torch.Tensor:
+    """(N, H, W, 3) uint8 -> (N, 3, H, W) float; in training each frame gets its own crop/jitter."""
+    if not train:
+        return transform(frames, train=False)
+    return torch.cat([transform(frames[i : i + 1], train=True) for i in range(len(frames))])
+
+
+# ----------------------------------------------------------------------------- metrics
+
+
+def regression_metrics(y: np.ndarray, pred: np.ndarray, baseline: np.ndarray) -> list[dict]:
+    """Per column: R^2 and RMSE of `pred` and of the constant `baseline` (None where y is constant)."""
+    out = []
+    for j in range(y.shape[1]):
+        sst = float(((y[:, j] - y[:, j].mean()) ** 2).sum())
+        row = {}
+        for name, p in (("", pred[:, j]), ("baseline_", np.full(len(y), baseline[j]))):
+            sse = float(((y[:, j] - p) ** 2).sum())
+            row[f"{name}r2"] = None if sst <= 1e-12 else 1.0 - sse / sst
+            row[f"{name}rmse"] = math.sqrt(sse / len(y))
+        out.append(row)
+    return out
+
+
+def format_report(report: dict) -> str:
+    """The per-label validation table (R^2 and RMSE, encoder vs labels mean)."""
+    lines = [
+        f"{'part':<8} {'label':<16} {'unit':<12} {'R2':>7} {'RMSE':>10} {'mean R2':>8} {'mean RMSE':>10}"
+    ]
+    fmt_r2 = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
+    for part in ("vision", "tactile"):
+        for name, m in report[part].items():
+            scale, unit = (1000.0, "mm") if m["unit"] == "m" else (1.0, m["unit"])
+            lines.append(
+                f"{part:<8} {name:<16} {unit:<12} {fmt_r2(m['r2']):>7} {m['rmse'] * scale:>10.4g} "
+                f"{fmt_r2(m['baseline_r2']):>8} {m['baseline_rmse'] * scale:>10.4g}"
+            )
+    return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------- training
+
+
+@dataclass
+class Pretrained:
+    """The trained encoders, the resolved experiment config and the run's report."""
+
+    vision: VisionEncoder
+    tactile: nn.Module
+    config: ExperimentConfig
+    report: dict[str, Any]
+
+
+def train_encoders(
+    cfg: PretrainConfig,
+    episodes: list[dict],
+    progress: bool = True,
+) -> Pretrained:
+    """Train vision encoder + tactile trunk on `episodes` (from `collect_frames`); deterministic."""
+    exp = load_preset(cfg.preset, cfg.size, cfg.overrides)
+    p = exp.policy
+    _, label_spec = get_task(cfg.task).labels()
+    train_ids, val_ids = split_episodes(len(episodes), cfg.val_ratio, cfg.seed)
+    train = Frames.of([episodes[i] for i in train_ids], p)
+    val = Frames.of([episodes[i] for i in val_ids], p)
+    torch.manual_seed(cfg.seed)
+    vision = VisionEncoder(p.vision, p.camera_shape, load_pretrained=False)
+    tactile = tactile_trunk(p)
+    vhead = head(vision.frame_dim, cfg.hidden, len(label_spec.vision))
+    thead = head(tactile.frame_dim, cfg.hidden, len(label_spec.tactile))
+    modules = nn.ModuleList([vision, tactile, vhead, thead])
+    vstd = Standardizer(train.vision)
+    tstd = Standardizer(np.concatenate([train.tactile[s] for s in SIDES]))
+    aug = _augmentation(exp)
+    cam_tf, gel_tf = ImageTransform(schema.CAMERA, aug), ImageTransform(schema.GEL_LEFT, aug)
+
+    from diffusers.optimization import get_cosine_schedule_with_warmup
+
+    batch = min(cfg.batch_size, len(train))
+    per_epoch = len(train) // batch
+    total = per_epoch * cfg.epochs
+    opt = torch.optim.AdamW(modules.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    sched = get_cosine_schedule_with_warmup(opt, int(cfg.warmup_fraction * total), total)
+    rng = np.random.default_rng(cfg.seed)
+    losses: list[tuple[float, float]] = []
+    t0 = time.perf_counter()
+    modules.train()
+    bar = tqdm(total=total, desc=f"pretrain {cfg.task}", unit="step", disable=not progress)
+    for _ in range(cfg.epochs):
+        order = rng.permutation(len(train))
+        for b in range(per_epoch):
+            idx = np.sort(order[b * batch : (b + 1) * batch])
+            cam = _images(cam_tf, train.camera[idx], True)
+            gels = torch.cat([_images(gel_tf, train.gel[s][idx], True) for s in SIDES])
+            v_target = vstd(train.vision[idx])
+            t_target = tstd(np.concatenate([train.tactile[s][idx] for s in SIDES]))
+            v_loss = nn.functional.mse_loss(vhead(vision.encode_frames(cam)), v_target)
+            t_loss = nn.functional.mse_loss(thead(encode(tactile, gels)), t_target)
+            opt.zero_grad(set_to_none=True)
+            (v_loss + t_loss).backward()
+            nn.utils.clip_grad_norm_(modules.parameters(), 1.0)
+            opt.step()
+            sched.step()
+            losses.append((v_loss.item(), t_loss.item()))
+            bar.update(1)
+            bar.set_postfix(vision=f"{v_loss:.3f}", tactile=f"{t_loss:.3f}")
+    bar.close()
+    train_seconds = time.perf_counter() - t0
+    modules.eval()
+    v_pred, t_pred = _predict(vision, tactile, vhead, thead, val, cam_tf, gel_tf)
+    v_true = val.vision
+    t_true = np.concatenate([val.tactile[s] for s in SIDES])
+    vm = regression_metrics(v_true, vstd.inverse(v_pred), vstd.mean)
+    tm = regression_metrics(t_true, tstd.inverse(t_pred), tstd.mean)
+    k = max(1, min(10, len(losses) // 5))
+    first, last = np.mean(losses[:k], axis=0), np.mean(losses[-k:], axis=0)
+    report = {
+        "task": cfg.task,
+        "preset": cfg.preset,
+        "size": cfg.size,
+        "config": {k: v for k, v in asdict(cfg).items() if k != "task"},
+        "scenario_seed": cfg.scenario_seed,
+        "episodes": {
+            "train": len(train_ids),
+            "val": len(val_ids),
+            "expert_success": float(np.mean([e["success"] for e in episodes])),
+        },
+        "frames": {"train": len(train), "val": len(val)},
+        "steps": total,
+        "train_seconds": train_seconds,
+        "loss": {
+            "vision_first": float(first[0]),
+            "vision_last": float(last[0]),
+            "tactile_first": float(first[1]),
+            "tactile_last": float(last[1]),
+        },
+        "vision": {n: {"unit": u, **m} for (n, u), m in zip(label_spec.vision, vm)},
+        "tactile": {n: {"unit": u, **m} for (n, u), m in zip(label_spec.tactile, tm)},
+    }
+    return Pretrained(vision, tactile, exp, report)
+
+
+@torch.no_grad()
+def _predict(vision, tactile, vhead, thead, frames: Frames, cam_tf, gel_tf, batch: int = 256):
+    """Standardised predictions on every frame (evaluation transform): (vision, tactile L then R)."""
+    n = len(frames)
+    v = [
+        vhead(vision.encode_frames(_images(cam_tf, frames.camera[i : i + batch], False)))
+        for i in range(0, n, batch)
+    ]
+    t = [
+        thead(encode(tactile, _images(gel_tf, frames.gel[s][i : i + batch], False)))
+        for s in SIDES
+        for i in range(0, n, batch)
+    ]
+    return torch.cat(v), torch.cat(t)
+
+
+def pretrain(cfg: PretrainConfig, out: str | Path, progress: bool = True) -> Pretrained:
+    """Collect, train and write `out` (a `gelfusion-encoders/1` file); returns what was saved."""
+    load_preset(cfg.preset, cfg.size, cfg.overrides)  # a bad preset fails before the simulation
+    t0 = time.perf_counter()
+    episodes = collect_frames(cfg, progress)
+    collect_seconds = time.perf_counter() - t0
+    result = train_encoders(cfg, episodes, progress)
+    result.report["collect_seconds"] = collect_seconds
+    result.report["seconds"] = time.perf_counter() - t0
+    save_encoders(out, result.vision, result.tactile, result.config.policy, result.report)
+    return result

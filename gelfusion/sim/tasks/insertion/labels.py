@@ -1,0 +1,47 @@
+"""Privileged pretraining labels of the insertion task (see `gelfusion.sim.labels`).
+
+Vision: where the peg's tip and the round target hole (its centre on the box's top surface) are
+relative to the TCP, and whether the peg is held: what a policy must localise to reach the peg
+and carry it over the hole. Tactile, per pad: the shared pad statistics, the peg's share of the
+pad's force and the peg-box force (the contact that signals a rim landing).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gelfusion.sim.labels import (
+    PAD_LABELS,
+    SIDES,
+    Labels,
+    LabelSpec,
+    in_tcp,
+    make_labels,
+    pad_labels,
+)
+from gelfusion.sim.tasks.insertion.scene import BOX_TOP
+
+SPEC = LabelSpec(
+    vision=(
+        ("peg_tip_x", "m"),
+        ("peg_tip_y", "m"),
+        ("peg_tip_z", "m"),
+        ("hole_x", "m"),
+        ("hole_y", "m"),
+        ("hole_z", "m"),
+        ("held", "flag"),
+    ),
+    tactile=(*PAD_LABELS, ("peg_force", "log1p N"), ("peg_box_force", "log1p N")),
+)
+
+
+def labels(env, info: dict) -> Labels:
+    """One step's labels from the env (unwrapped) and the info of that step or reset."""
+    hole = np.array([*info["target_hole"], BOX_TOP])
+    vision = [*in_tcp(env, info["peg_tip"]), *in_tcp(env, hole), float(info["held"])]
+    box = float(np.log1p(info["peg_box_force"]))
+    tactile = {
+        s: [*pad_labels(env, info, s), float(np.log1p(env.pad_normal_force(s, ("peg",)))), box]
+        for s in SIDES
+    }
+    return make_labels(vision, tactile, SPEC)
