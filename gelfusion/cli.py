@@ -27,6 +27,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "import": ("import_", "read a LeRobot dataset into an episode store (lerobot extra)"),
     "sim-sensor": ("sim_sensor", "press an object into the simulated GelSight and plot Fig. 2"),
     "collect": ("collect", "record scripted-expert demonstrations of a simulated task"),
+    "pretrain": (
+        "pretrain",
+        "pretrain a task's wrist and GelSight encoders on privileged simulation labels",
+    ),
     "render": ("render", "render an expert episode of a simulated task to mp4"),
     "train": ("train", "train a policy preset on an episode store"),
     "eval": ("eval", "roll a trained policy out on a task's test scenarios"),

@@ -1,0 +1,129 @@
+"""`gelfusion pretrain`: a task's wrist encoder and GelSight trunk, pretrained on privileged labels.
+
+Runs the task's scripted expert with DART-style noise on training scenarios of its own seed,
+regresses the simulator's labels (object positions in the TCP frame, contact forces) from single
+frames, prints the validation R^2 / RMSE table and writes an encoder file that every variant of
+the preset's encoder architecture loads (`policy.encoders=FILE`): see `gelfusion.pretrain`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import tempfile
+from pathlib import Path
+
+from gelfusion.commands._args import non_negative_int, output_path, positive_int
+
+EPILOG = """\
+examples:
+  gelfusion pretrain --task insertion --out encoders_insertion.safetensors
+  gelfusion train --preset gelfusion --data insertion.zarr --out runs/ins \\
+      policy.encoders=encoders_insertion.safetensors
+  gelfusion pretrain --task wipe --preset tactile_vit --out enc_wipe_vit.safetensors
+
+One file fits every preset with the same encoders as --preset (gelfusion, concat_fusion,
+self_attention, no_dynamic, long_horizon_*, vision_only); tactile_resnet34 and tactile_vit need
+their own. Small size with the defaults takes about 10 minutes on one CPU core.
+"""
+
+
+def noise_metres(text: str) -> float:
+    """A noise std in metres, 0 (off) to 0.05."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(value) or not 0.0 <= value <= 0.05:
+        raise argparse.ArgumentTypeError(f"{value} must be in [0, 0.05] m")
+    return value
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.formatter_class = argparse.RawDescriptionHelpFormatter
+    p.epilog = EPILOG
+    p.add_argument(
+        "--task", required=True, choices=["wipe", "insertion", "chip_pick"], help="simulated task"
+    )
+    p.add_argument(
+        "--out", required=True, type=output_path, help="encoder file to write (.safetensors)"
+    )
+    p.add_argument(
+        "--preset", default="gelfusion", help="variant whose encoders to train (default gelfusion)"
+    )
+    p.add_argument("--size", choices=["small", "paper"], default="small", help="network size")
+    p.add_argument(
+        "--episodes", type=positive_int, default=60, help="noisy expert episodes (default 60)"
+    )
+    p.add_argument(
+        "--epochs", type=positive_int, default=3, help="passes over the frames (default 3)"
+    )
+    p.add_argument(
+        "--batch-size", type=positive_int, default=64, help="frames per step (default 64)"
+    )
+    p.add_argument(
+        "--seed",
+        type=non_negative_int,
+        default=0,
+        help="seed of the scenarios (1000 + seed), noise, split and training (default 0)",
+    )
+    p.add_argument(
+        "--workers", type=positive_int, default=1, help="parallel simulation processes (default 1)"
+    )
+    p.add_argument(
+        "--noise",
+        type=noise_metres,
+        default=0.003,
+        help="std (m) of the DART noise bursts on the executed TCP position (default 0.003; 0: off)",
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument(
+        "overrides",
+        nargs="*",
+        metavar="field=value",
+        help="preset overrides, e.g. policy.vision.depth=2 (they become part of the file's shapes)",
+    )
+
+
+def check_writable(out: Path) -> None:
+    """Refuse an output the command could not write at the end, before minutes of work."""
+    from gelfusion.errors import ConfigError
+
+    if out.is_dir():
+        raise ConfigError(f"--out {out}: is a directory; give a file name (.safetensors)")
+    try:
+        with tempfile.NamedTemporaryFile(dir=out.parent, prefix=".probe-"):
+            pass
+    except OSError as e:
+        raise ConfigError(f"--out {out}: cannot write in {out.parent} ({e.strerror})") from None
+
+
+def run(args) -> int:
+    from gelfusion.pretrain import PretrainConfig, format_report, pretrain
+
+    check_writable(Path(args.out))
+
+    cfg = PretrainConfig(
+        task=args.task,
+        preset=args.preset,
+        size=args.size,
+        overrides=list(args.overrides),
+        episodes=args.episodes,
+        epochs=args.epochs,
+        seed=args.seed,
+        workers=args.workers,
+        noise=args.noise,
+        width_noise=args.noise / 3,
+        batch_size=args.batch_size,
+    )
+    result = pretrain(cfg, args.out, progress=not args.no_progress)
+    r = result.report
+    print(format_report(r))
+    ep = r["episodes"]
+    print(
+        f"{args.out}: {ep['train']}+{ep['val']} episodes (train+val, expert success under noise "
+        f"{ep['expert_success']:.0%}), {r['frames']['train']}+{r['frames']['val']} frames, "
+        f"{r['steps']} steps; {r['collect_seconds']:.0f} s simulation + {r['train_seconds']:.0f} s "
+        f"training = {r['seconds']:.0f} s"
+    )
+    return 0
