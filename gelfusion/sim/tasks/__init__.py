@@ -8,6 +8,8 @@ Each task is a package `gelfusion.sim.tasks.<name>` with the same parts:
 - `judge.py`: a pure function from the episode's progress and a state snapshot to the next
   progress and its `Outcome` (success, failure mode, furthest phase);
 - `expert.py`: `Expert` (privileged scripted demonstrator: `reset(env)`, `act(obs, info) -> (10,)`);
+- `labels.py`: `labels(env, info) -> Labels` and its `SPEC`: the privileged targets `gelfusion
+  pretrain` regresses (positions in the TCP frame, per-pad forces; `gelfusion.sim.labels`);
 - `env.py`: the env class on `gelfusion.sim.env.GelSightGripperEnv`, which owns seeding,
   `reset(seed=s, options={"scenario": sc})`, termination and the step/info loop.
 The registry (`gelfusion.sim.contract.TASKS`) names those parts by import path; importing this

@@ -1,0 +1,256 @@
+"""`gelfusion pretrain`: privileged labels, noisy expert data, encoder training and its file.
+
+The labels must follow the scene (the peg's label moves with the peg, a pad's force label is 0
+in the air and > 0 in a grasp); a tiny run must write a file every policy of its encoders loads
+with exactly the trained weights, learn a real signal (beat the labels-mean baseline), be
+deterministic under a seed; the CLI refuses bad input in one line before any simulation.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from conftest import TINY
+
+from gelfusion.cli import main
+from gelfusion.config import load_preset
+from gelfusion.errors import CheckpointError
+from gelfusion.models.encoder_file import load_encoders, read_encoders
+from gelfusion.models.policy import GelFusionPolicy
+from gelfusion.pretrain import (
+    PRETRAIN_SEED,
+    Perturbation,
+    PretrainConfig,
+    collect_frames,
+    format_report,
+    pretrain,
+    regression_metrics,
+    split_episodes,
+    train_encoders,
+)
+from gelfusion.sim import get_task, make_env
+from gelfusion.sim.labels import SIDES
+
+
+def _labels(task: str):
+    fn, spec = get_task(task).labels()
+    return fn, spec
+
+
+def _reset(env, sc):
+    return env.reset(seed=sc.seed, options={"scenario": sc})
+
+
+def test_insertion_labels_follow_the_peg_and_the_grasp():
+    fn, spec = _labels("insertion")
+    env = make_env("insertion", size="small")
+    try:
+        a, b = get_task("insertion").train_scenarios(2, seed=PRETRAIN_SEED)
+        _, info_a = _reset(env, a)
+        la = fn(env.unwrapped, info_a)
+        _, info_b = _reset(env, b)
+        lb = fn(env.unwrapped, info_b)
+        V, T = spec.vision_names, spec.tactile_names
+        peg = [V.index(f"peg_tip_{c}") for c in "xy"]
+        # same start pose, other scenario: the peg's label moves by the peg's displacement
+        moved = np.linalg.norm(np.subtract(a.peg_xy, b.peg_xy))
+        assert np.linalg.norm(la.vision[peg] - lb.vision[peg]) == pytest.approx(moved, abs=2e-3)
+        for lab in (la, lb):
+            assert lab.vision.dtype == np.float32 and np.all(np.isfinite(lab.vision))
+            assert lab.vision[V.index("held")] == 0.0
+            for s in SIDES:
+                assert lab.tactile[s][T.index("pad_force")] == 0.0  # in the air
+                assert lab.tactile[s][T.index("max_depth")] == 0.0
+        # the expert grasps the peg: force, depth and contact appear on both pads
+        expert = get_task("insertion").expert_factory()(privileged_contact=True, seed=0)
+        obs, info = _reset(env, b)
+        expert.reset(env.unwrapped)
+        for _ in range(60):
+            obs, _, _, _, info = env.step(expert.act(obs, info))
+            if info["held"]:
+                break
+        held = fn(env.unwrapped, info)
+        assert held.vision[V.index("held")] == 1.0
+        # the peg's tip hangs below the TCP (+z of the TCP frame points to the fingertips)
+        assert held.vision[V.index("peg_tip_z")] > 0.03
+        for s in SIDES:
+            assert held.tactile[s][T.index("pad_force")] > np.log1p(0.2)
+            assert held.tactile[s][T.index("peg_force")] > 0
+            assert held.tactile[s][T.index("max_depth")] > 0.1  # mm
+            assert held.tactile[s][T.index("contact_area")] > 0
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("task", ["wipe", "chip_pick"])
+def test_wipe_and_chip_labels_are_finite_and_read_the_scene(task):
+    fn, spec = _labels(task)
+    env = make_env(task, size="small")
+    try:
+        sc = get_task(task).train_scenarios(1, seed=PRETRAIN_SEED)[0]
+        _, info = _reset(env, sc)
+        lab = fn(env.unwrapped, info)
+        assert lab.vision.shape == (len(spec.vision),)
+        assert all(lab.tactile[s].shape == (len(spec.tactile),) for s in SIDES)
+        V, T = spec.vision_names, spec.tactile_names
+        if task == "wipe":  # the eraser is held at reset, above the board
+            assert lab.vision[V.index("board_gap")] > 0.005
+            assert lab.vision[V.index("board_normal_z")] < -0.99  # the board faces the TCP
+            assert lab.vision[V.index("erased")] == 0.0
+            for s in SIDES:
+                assert lab.tactile[s][T.index("pad_force")] > 0
+                assert lab.tactile[s][T.index("board_force")] == 0.0
+        else:  # the chip waits below the open gripper
+            assert lab.vision[V.index("chip_length")] == pytest.approx(sc.length)
+            assert lab.vision[V.index("chip_z")] > 0.05  # below the TCP
+            for s in SIDES:
+                assert lab.tactile[s][T.index("chip_force")] == 0.0
+                assert lab.tactile[s][T.index("pad_force")] == 0.0
+    finally:
+        env.close()
+
+
+def test_pretraining_scenarios_are_neither_the_test_set_nor_the_demonstrations():
+    for name in ("wipe", "insertion", "chip_pick"):
+        spec = get_task(name)
+        cfg = PretrainConfig(task=name)
+        ours = {s.seed for s in spec.train_scenarios(cfg.episodes, seed=cfg.scenario_seed)}
+        assert not ours & {s.seed for s in spec.test_scenarios()}
+        assert not ours & {s.seed for s in spec.train_scenarios(cfg.episodes, seed=0)}
+
+
+def test_perturbation_moves_position_and_width_in_bursts():
+    action = np.array([0.1, 0.2, 0.3, 1, 0, 0, 0, 1, 0, 0.001], np.float32)
+    clean = Perturbation(np.random.default_rng(0), 0.0, 0.0, 1.0)
+    assert np.array_equal(clean(action), action)
+    noisy = Perturbation(np.random.default_rng(0), 0.003, 0.003, 0.2)
+    out = np.stack([noisy(action) for _ in range(400)])
+    shifted = np.any(out[:, :3] != action[:3], axis=1)
+    assert 0.2 < shifted.mean() < 0.9  # bursts, with clean steps between them
+    assert np.all(out[:, 3:9] == action[3:9])  # the rotation is the expert's
+    assert np.all(out[:, 9] >= 0)
+    assert 0.001 < np.std(out[shifted, 0]) < 0.006
+
+
+def test_regression_metrics_against_the_mean():
+    y = np.array([[0.0, 1.0], [1.0, 1.0], [2.0, 1.0]])
+    m = regression_metrics(y, y.copy(), baseline=np.array([1.0, 1.0]))
+    assert m[0]["r2"] == pytest.approx(1.0) and m[0]["rmse"] == 0.0
+    assert m[0]["baseline_r2"] == pytest.approx(0.0)
+    assert m[0]["baseline_rmse"] == pytest.approx(np.sqrt(2 / 3))
+    assert m[1]["r2"] is None  # a constant label has no R^2
+
+
+def test_episode_split_is_seeded_and_disjoint():
+    train, val = split_episodes(10, 0.2, seed=3)
+    assert len(val) == 2 and not set(train) & set(val) and len(train) + len(val) == 10
+    assert split_episodes(10, 0.2, seed=3) == (train, val)
+    assert split_episodes(2, 0.01, seed=0)[1]  # at least one validation episode
+
+
+TINY_CFG = dict(
+    task="insertion", overrides=TINY, episodes=4, max_steps=40, epochs=12, batch_size=16, lr=2e-3
+)
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("pretrain") / "enc.safetensors"
+    cfg = PretrainConfig(**TINY_CFG)
+    return cfg, out, pretrain(cfg, out, progress=False)
+
+
+def _policy(preset: str, overrides=()):
+    return GelFusionPolicy(load_preset(preset, "small", [*TINY, *overrides]).policy, False)
+
+
+def _same(a: torch.nn.Module, b: torch.nn.Module) -> bool:
+    sa, sb = a.state_dict(), b.state_dict()
+    return sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa)
+
+
+def test_the_file_loads_into_every_policy_with_the_trained_weights(tiny_run):
+    cfg, out, result = tiny_run
+    for preset in ("gelfusion", "concat_fusion", "long_horizon_3", "vision_only"):
+        policy = _policy(preset)
+        assert not _same(policy.vision, result.vision)  # random init before loading
+        report = load_encoders(policy, out)
+        assert report["task"] == "insertion" and report["frames"]["train"] > 0
+        assert _same(policy.vision, result.vision)
+        if preset != "vision_only":
+            assert _same(policy.tactile_left.frames, result.tactile)
+            assert _same(policy.tactile_right.frames, result.tactile)
+    _, _, report = read_encoders(out)
+    assert set(report["vision"]) == set(get_task("insertion").labels()[1].vision_names)
+
+
+def test_the_trained_encoders_learn_a_real_signal(tiny_run):
+    _, _, result = tiny_run
+    r = result.report
+    assert r["loss"]["vision_last"] < 0.5 * r["loss"]["vision_first"]
+    assert r["loss"]["tactile_last"] < 0.5 * r["loss"]["tactile_first"]
+    # validation (another scenario): the descent towards the peg is read from the image
+    z = r["vision"]["peg_tip_z"]
+    assert z["r2"] > 0.3 and z["rmse"] < z["baseline_rmse"]
+    table = format_report(r)
+    assert "peg_tip_z" in table and "peg_box_force" in table
+
+
+def test_a_file_for_other_shapes_is_refused_in_one_line(tiny_run):
+    _, out, _ = tiny_run
+    for overrides, name in (
+        (["policy.camera_shape=[48,48]"], "camera_shape"),
+        (["policy.vision.depth=2"], "vision.depth"),
+        (["policy.tactile.resnet_width=16", "policy.tactile.pool_head_dim=16"], "tactile"),
+    ):
+        with pytest.raises(CheckpointError, match=name) as err:
+            load_encoders(_policy("gelfusion", overrides), out)
+        assert "\n" not in str(err.value)
+
+
+def test_training_is_deterministic_under_a_seed(tiny_run):
+    cfg, _, result = tiny_run
+    episodes = collect_frames(PretrainConfig(**{**TINY_CFG, "episodes": 2}), progress=False)
+    short = PretrainConfig(**{**TINY_CFG, "episodes": 2, "epochs": 2})
+    a, b = train_encoders(short, episodes, False), train_encoders(short, episodes, False)
+    assert _same(a.vision, b.vision) and _same(a.tactile, b.tactile)
+    c = train_encoders(
+        PretrainConfig(**{**TINY_CFG, "episodes": 2, "epochs": 2, "seed": 1}), episodes, False
+    )
+    assert not _same(a.vision, c.vision)
+
+
+@pytest.mark.slow
+def test_worker_processes_give_the_same_episodes():
+    cfg = PretrainConfig(task="chip_pick", episodes=3, max_steps=15)
+    one = collect_frames(cfg, progress=False)
+    two = collect_frames(PretrainConfig(**{**cfg.__dict__, "workers": 2}), progress=False)
+    for a, b in zip(one, two):
+        assert np.array_equal(a["vision"], b["vision"])
+        assert np.array_equal(a["camera0_rgb"], b["camera0_rgb"])
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--task", "peg"], "invalid choice"),
+        (["--task", "wipe", "--out", "/proc/no/enc.safetensors"], "cannot write"),
+        (["--task", "wipe", "--out", "{tmp}"], "is a directory"),
+        (["--task", "wipe", "--out", "{tmp}/e.safetensors", "--noise", "-1"], "--noise"),
+        (["--task", "wipe", "--out", "{tmp}/e.safetensors", "--noise", "nan"], "--noise"),
+        (["--task", "wipe", "--out", "{tmp}/e.safetensors", "--episodes", "0"], "--episodes"),
+        (["--task", "wipe", "--out", "{tmp}/e.safetensors", "--episodes", "1"], "episodes=1"),
+        (["--task", "wipe", "--out", "{tmp}/e.safetensors", "--epochs", "x"], "--epochs"),
+        (["--task", "wipe", "--out", "{tmp}/e.safetensors", "--preset", "nope"], "unknown preset"),
+        (["--task", "wipe", "--out", "{tmp}/e.safetensors", "policy.vision.depth=-1"], "depth"),
+    ],
+)
+def test_cli_bad_input_is_one_line(argv, message, tmp_path, capsys):
+    argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
+    if "--out" not in argv:
+        argv += ["--out", str(tmp_path / "e.safetensors")]
+    assert main(["pretrain", *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and "\n" not in err
+    assert not (tmp_path / "e.safetensors").exists()
