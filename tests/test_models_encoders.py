@@ -78,3 +78,37 @@ def test_tactile_feature_is_a_projection_of_all_frames():
     changed = frames.clone()
     changed[:, 0] = torch.rand(2, 3, 32, 32)  # the oldest frame matters too
     assert base.shape == (2, 24) and not torch.allclose(base, enc(changed))
+
+
+def test_spatial_softmax_reads_out_where_the_feature_fires():
+    """One hot cell in a 6x6 map: the keypoint is that cell's (x, y) in [-1, 1]."""
+    from gelfusion.models.vision_encoder import SpatialSoftmax
+
+    pool = SpatialSoftmax(channels=1, keypoints=1)
+    with torch.no_grad():
+        pool.keypoint_maps.weight.fill_(10.0)
+        pool.keypoint_maps.bias.zero_()
+    fmap = torch.zeros(1, 1, 6, 6)
+    fmap[0, 0, 1, 4] = 5.0  # row 1, column 4
+    grid = torch.linspace(-1, 1, 6)
+    torch.testing.assert_close(pool(fmap), torch.tensor([[grid[4], grid[1]]]), atol=1e-4, rtol=0)
+    fmap = torch.zeros(1, 1, 6, 6)  # a flat map: the centre
+    torch.testing.assert_close(pool(fmap), torch.zeros(1, 2), atol=1e-6, rtol=0)
+
+
+def test_resnet_spatial_wrist_encoder_tracks_a_moving_blob():
+    """DP's wrist backbone: per-frame features of the right size, and they move with the scene."""
+    cfg = VitConfig(
+        backbone="resnet18_spatial", resnet_width=8, keypoints=4, embed_dim=None, output_stride=16
+    )
+    torch.manual_seed(0)
+    enc = VisionEncoder(cfg, (64, 64)).eval()
+    assert enc.frame_dim == 8  # 2 * keypoints without an embed_dim
+    a, b = torch.zeros(1, 3, 64, 64), torch.zeros(1, 3, 64, 64)
+    a[..., 8:14, 8:14] = 1.0
+    b[..., 40:46, 44:50] = 1.0
+    fa, fb = enc.encode_frames(a), enc.encode_frames(b)
+    assert fa.shape == (1, 8)
+    assert not torch.allclose(fa, fb, atol=1e-3)
+    with pytest.raises(Exception, match="backbone"):
+        VitConfig(backbone="resnet50")
