@@ -33,6 +33,10 @@ def _ablate_cmd(work, out, variants):
         "--out",
         str(out),
         "--no-progress",
+        "--pretrain-episodes",
+        "2",
+        "--pretrain-epochs",
+        "1",
         "--variants",
         *variants,
         *TINY_TRAIN,
@@ -58,11 +62,20 @@ def test_ablate_killed_and_rerun_skips_finished_variants(tmp_path):
     finally:
         proc.wait()
     stamp = first.stat().st_mtime_ns
+    encoders = work / "encoders" / "gelfusion.safetensors"  # one file for both variants
+    assert encoders.is_file()
+    encoders_stamp = encoders.stat().st_mtime_ns
     done = subprocess.run(
         _ablate_cmd(work, out, variants), capture_output=True, text=True, timeout=600
     )
     assert done.returncode == 0, done.stderr[-2000:]
     assert first.stat().st_mtime_ns == stamp, "a finished variant was evaluated again"
+    assert encoders.stat().st_mtime_ns == encoders_stamp, "the encoders were pretrained again"
+    assert sorted(p.name for p in (work / "encoders").iterdir()) == ["gelfusion.safetensors"]
+    for variant in variants:  # every variant trained its head on the shared, frozen encoders
+        saved = json.loads((work / variant / "seed0" / "policy" / "config.json").read_text())
+        assert saved["policy"]["freeze_encoders"] is True
+        assert saved["policy"]["encoders"] == str(encoders.resolve())
     rows = json.loads((out / "ablation.json").read_text())
     assert [r["variant"] for r in rows] == variants
     for r in rows:
@@ -89,6 +102,10 @@ def test_demo_runs_end_to_end_at_tiny_size(tmp_path, capsys):
             "3",
             "--trials",
             "1",
+            "--pretrain-episodes",
+            "2",
+            "--pretrain-epochs",
+            "1",
             "--out",
             str(tmp_path),
         ]
@@ -100,7 +117,8 @@ def test_demo_runs_end_to_end_at_tiny_size(tmp_path, capsys):
     assert res["task"] == "wipe" and res["trials"] == 1
     assert (tmp_path / "eval" / "attention.png").is_file()
     assert list((tmp_path / "videos").glob("*.mp4"))
-    assert (tmp_path / "run" / "policy" / "config.json").is_file()
+    saved = json.loads((tmp_path / "run" / "policy" / "config.json").read_text())
+    assert saved["policy"]["freeze_encoders"] and (tmp_path / "encoders.safetensors").is_file()
 
 
 def test_ablate_calls_the_library_in_process_never_the_cli(tmp_path, monkeypatch):
@@ -128,6 +146,7 @@ def test_ablate_calls_the_library_in_process_never_the_cli(tmp_path, monkeypatch
         overrides=[*TINY_TRAIN, "train.max_steps=2"],
         trials=1,
         progress=False,
+        encoders="preset",
     )
     assert collected == [("chip_pick", 2, os.getpid())]
     assert [r["variant"] for r in rows] == ["vision_only"] and rows[0]["trials"] == 1

@@ -1,13 +1,15 @@
 """`gelfusion demo`: the whole pipeline on the built-in default, in minutes on a CPU.
 
-Collects a few expert demonstrations of the simulated wiping task, trains the small GelFusion
-policy briefly, evaluates it on a few test scenarios and says where the report, plot and video
-went. A short demo training is NOT the paper's result: `gelfusion ablate` runs the study.
+Collects a few expert demonstrations of the simulated wiping task, pretrains the small wrist and
+GelSight encoders on privileged simulation labels (`gelfusion pretrain`), trains the GelFusion
+head on them (frozen, cached features), evaluates it on a few test scenarios and says where the
+report, plot and video went. Every stage resumes. `gelfusion ablate` runs the study.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from pathlib import Path
 
@@ -47,6 +49,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=800,
         help="training steps (the small preset's batch of 16)",
     )
+    p.add_argument(
+        "--pretrain-episodes",
+        type=positive_int,
+        default=30,
+        help="noisy expert episodes for the encoder pretraining (default 30)",
+    )
+    p.add_argument(
+        "--pretrain-epochs", type=positive_int, default=3, help="epochs of the pretraining"
+    )
     p.add_argument("--trials", type=positive_int, default=3, help="test scenarios to evaluate")
     p.add_argument(
         "--tiny", action="store_true", help="a tiny network (for tests; seconds, not minutes)"
@@ -58,26 +69,45 @@ def run(args) -> int:
     from gelfusion.collect import collect
     from gelfusion.config import DEFAULT_SIZE, load_preset
     from gelfusion.eval import AgentSpec, evaluate, format_table
+    from gelfusion.pretrain import PretrainConfig, pretrain
     from gelfusion.train import train
 
     out = Path(args.out)
     store, run_dir = out / f"{args.task}_demos.zarr", out / "run"
+    encoders = out / "encoders.safetensors"
+    workers = max(1, min(2, os.cpu_count() or 1))
+    tiny = TINY_OVERRIDES if args.tiny else []
     t0 = time.time()
-    print(f"[1/3] collecting {args.episodes} expert demonstrations of '{args.task}' -> {store}")
-    collect(args.task, store, args.episodes, seed=0, size=DEFAULT_SIZE)
+    print(f"[1/4] collecting {args.episodes} expert demonstrations of '{args.task}' -> {store}")
+    collect(args.task, store, args.episodes, seed=0, size=DEFAULT_SIZE, workers=workers)
+    print(f"[2/4] pretraining the wrist and GelSight encoders -> {encoders}")
+    if not encoders.is_file():  # written atomically: a file that exists is whole
+        pretrain(
+            PretrainConfig(
+                task=args.task,
+                size=DEFAULT_SIZE,
+                overrides=list(tiny),
+                episodes=args.pretrain_episodes,
+                epochs=args.pretrain_epochs,
+                workers=workers,
+            ),
+            encoders,
+        )
     overrides = [
+        f"policy.encoders={encoders.resolve()}",
+        "policy.freeze_encoders=true",
         f"train.max_steps={args.steps}",
         "train.warmup_steps=50",
         "train.checkpoint_every_steps=100",
-        *(TINY_OVERRIDES if args.tiny else []),
+        *tiny,
     ]
     cfg = load_preset("gelfusion", DEFAULT_SIZE, overrides)
     cfg.data.store = str(store.resolve())
     resume = (run_dir / "checkpoints" / "latest").exists()
-    print(f"[2/3] training the small GelFusion policy for {args.steps} steps -> {run_dir}")
+    print(f"[3/4] training the GelFusion head for {args.steps} steps on them -> {run_dir}")
     if not (run_dir / "policy" / "config.json").is_file() or resume:
         train(cfg, store, run_dir, resume=resume, overwrite=not resume and run_dir.exists())
-    print(f"[3/3] evaluating on {args.trials} test scenarios")
+    print(f"[4/4] evaluating on {args.trials} test scenarios")
     video = None if args.no_video else out / "videos"
     res = evaluate(
         args.task,
@@ -97,7 +127,7 @@ def run(args) -> int:
         f"  policy: {run_dir / 'policy'}  (gelfusion eval --policy {run_dir / 'policy'} --task {args.task})"
     )
     print(
-        "note: this is a short demo training on a handful of demonstrations, not the paper's result;\n"
-        f"      run `gelfusion ablate --task {args.task}` for the ablation study (hours on a CPU)."
+        "note: a short demo on a handful of demonstrations, not the paper's result; run\n"
+        f"      `gelfusion ablate --task {args.task}` for the ablation study (hours on a CPU)."
     )
     return 0

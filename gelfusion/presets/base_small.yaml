@@ -7,10 +7,20 @@ policy:
   action_horizon: 16
   action_mode: relative
   vision:
-    model_name: vit_base_patch16_clip_224.openai  # the CLIP ViT block layout, shrunk
-    pretrained: false
-    patch_size: 16   # 6 x 6 tokens + CLS at 96 px
+    # Diffusion Policy's from-scratch wrist encoder (ResNet-18, GroupNorm, 32 spatial-softmax
+    # keypoints, Linear to 128), not the paper's CLIP ViT: at 96 px the insertion peg is ~3 px wide,
+    # and trained on the same 40 noisy insertion episodes to regress the peg tip in the TCP frame
+    # (`gelfusion pretrain`, 4 epochs), the ResNet reached R2 0.30 / 0.79 / 0.79 (x / y / z, RMSE
+    # 13 / 8 / 19 mm) where the 4-block ViT below reached 0.05 / -0.01 / 0.34. The ViT stays a row:
+    # policy.vision.backbone=vit.
+    backbone: resnet18_spatial
+    resnet_width: 16
+    keypoints: 32
+    output_stride: 16  # the last stage dilated: a 6 x 6 keypoint map at 96 px (3 x 3 otherwise)
     embed_dim: 128
+    model_name: vit_base_patch16_clip_224.openai  # backbone vit: the CLIP ViT block layout, shrunk
+    pretrained: false
+    patch_size: 16   # backbone vit: 6 x 6 tokens + CLS at 96 px
     depth: 4
     num_heads: 2     # head size 64 as in CLIP (bf16 attention with 32-wide heads ran 1.5x slower)
   tactile:
