@@ -11,8 +11,8 @@ scenarios, never the default demonstrations' seed), with DART-style Gaussian noi
 TCP position and gripper width (the expert keeps its own plan), so frames cover the neighbourhood
 of the demonstrations a learned policy visits; failed episodes are kept (their labels are valid).
 Training: the vision encoder + an MLP head regresses the standardised vision labels from one wrist
-frame; one tactile trunk + head regresses each pad's labels from that pad's frame (both pads,
-each with its own labels). Images go through the dataset's `ImageTransform` (train=True while
+frame; one tactile trunk + head regresses a pad's labels from that pad's frame (per frame one pad
+drawn at random, left or right, each with its own labels; validation scores both). Images go through the dataset's `ImageTransform` (train=True while
 training, train=False for validation: what the policy sees). The split is by episode; the report
 has per-label validation R^2 and RMSE for the encoders and for predicting the training mean.
 """
@@ -54,14 +54,14 @@ class PretrainConfig:
     size: str = DEFAULT_SIZE
     overrides: list[str] = field(default_factory=list)  # preset overrides (e.g. tiny networks)
     episodes: int = 60
-    epochs: int = 3
+    epochs: int = 4
     seed: int = 0
     workers: int = 1
     noise: float = 0.003  # m: std of a noise burst's offset of the executed TCP position
     width_noise: float = 0.001  # m: the same for the gripper width command
     noise_rate: float = 0.15  # per clean step: the chance a noise burst starts (`Perturbation`)
     batch_size: int = 64
-    lr: float = 5e-4
+    lr: float = 1e-3
     weight_decay: float = 0.01
     warmup_fraction: float = 0.05
     val_ratio: float = 0.15  # fraction of episodes held out (at least one)
@@ -377,9 +377,17 @@ def train_encoders(
         for b in range(per_epoch):
             idx = np.sort(order[b * batch : (b + 1) * batch])
             cam = _images(cam_tf, train.camera[idx], True)
-            gels = torch.cat([_images(gel_tf, train.gel[s][idx], True) for s in SIDES])
+            # one pad per frame, drawn at random: the trunk converges long before the ViT, and
+            # both pads' frames cost 2x the ViT's step on a CPU
+            right = rng.random(len(idx)) < 0.5
+            pads = np.where(
+                right[:, None, None, None], train.gel["right"][idx], train.gel["left"][idx]
+            )
+            gels = _images(gel_tf, pads, True)
             v_target = vstd(train.vision[idx])
-            t_target = tstd(np.concatenate([train.tactile[s][idx] for s in SIDES]))
+            t_target = tstd(
+                np.where(right[:, None], train.tactile["right"][idx], train.tactile["left"][idx])
+            )
             v_loss = nn.functional.mse_loss(vhead(vision.encode_frames(cam)), v_target)
             t_loss = nn.functional.mse_loss(thead(encode(tactile, gels)), t_target)
             opt.zero_grad(set_to_none=True)

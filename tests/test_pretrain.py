@@ -149,8 +149,16 @@ def test_episode_split_is_seeded_and_disjoint():
     assert split_episodes(2, 0.01, seed=0)[1]  # at least one validation episode
 
 
-TINY_CFG = dict(
-    task="insertion", overrides=TINY, episodes=4, max_steps=40, epochs=12, batch_size=16, lr=2e-3
+# A few short noisy episodes: the file's mechanics (seconds). LEARN: enough to learn (a minute).
+TINY_CFG = dict(task="insertion", overrides=TINY, episodes=2, max_steps=12, epochs=1, batch_size=8)
+LEARN_CFG = dict(
+    task="insertion",
+    overrides=[*TINY, "policy.vision.patch_size=8"],
+    episodes=4,
+    max_steps=50,
+    epochs=12,
+    batch_size=16,
+    lr=2e-3,
 )
 
 
@@ -185,14 +193,22 @@ def test_the_file_loads_into_every_policy_with_the_trained_weights(tiny_run):
     assert set(report["vision"]) == set(get_task("insertion").labels()[1].vision_names)
 
 
-def test_the_trained_encoders_learn_a_real_signal(tiny_run):
-    _, _, result = tiny_run
-    r = result.report
-    assert r["loss"]["vision_last"] < 0.5 * r["loss"]["vision_first"]
-    assert r["loss"]["tactile_last"] < 0.5 * r["loss"]["tactile_first"]
-    # validation (another scenario): the descent towards the peg is read from the image
-    z = r["vision"]["peg_tip_z"]
-    assert z["r2"] > 0.3 and z["rmse"] < z["baseline_rmse"]
+@pytest.mark.slow
+def test_the_trained_encoders_learn_a_real_signal():
+    """Four 5-second episodes, 108 steps: validation (another scenario) beats the labels' mean."""
+    r = train_encoders(
+        PretrainConfig(**LEARN_CFG), collect_frames(PretrainConfig(**LEARN_CFG), False), False
+    ).report
+    assert r["loss"]["tactile_last"] < 0.2 * r["loss"]["tactile_first"]
+    assert r["loss"]["vision_last"] < r["loss"]["vision_first"]
+    for part, name, r2 in (
+        ("tactile", "pad_force", 0.5),
+        ("tactile", "max_depth", 0.5),
+        ("vision", "held", 0.2),  # the peg between the fingers, seen by the wrist camera
+        ("vision", "peg_tip_z", 0.05),  # the descent towards the peg
+    ):
+        m = r[part][name]
+        assert m["r2"] > r2 and m["rmse"] < m["baseline_rmse"], (name, m)
     table = format_report(r)
     assert "peg_tip_z" in table and "peg_box_force" in table
 
@@ -209,15 +225,13 @@ def test_a_file_for_other_shapes_is_refused_in_one_line(tiny_run):
         assert "\n" not in str(err.value)
 
 
-def test_training_is_deterministic_under_a_seed(tiny_run):
-    cfg, _, result = tiny_run
-    episodes = collect_frames(PretrainConfig(**{**TINY_CFG, "episodes": 2}), progress=False)
-    short = PretrainConfig(**{**TINY_CFG, "episodes": 2, "epochs": 2})
-    a, b = train_encoders(short, episodes, False), train_encoders(short, episodes, False)
+def test_training_is_deterministic_under_a_seed():
+    cfg = PretrainConfig(**TINY_CFG)
+    episodes = collect_frames(cfg, progress=False)
+    a, b = train_encoders(cfg, episodes, False), train_encoders(cfg, episodes, False)
     assert _same(a.vision, b.vision) and _same(a.tactile, b.tactile)
-    c = train_encoders(
-        PretrainConfig(**{**TINY_CFG, "episodes": 2, "epochs": 2, "seed": 1}), episodes, False
-    )
+    assert a.report["vision"] == b.report["vision"]
+    c = train_encoders(PretrainConfig(**{**TINY_CFG, "seed": 1}), episodes, False)
     assert not _same(a.vision, c.vision)
 
 

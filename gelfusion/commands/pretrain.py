@@ -56,7 +56,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--episodes", type=positive_int, default=60, help="noisy expert episodes (default 60)"
     )
     p.add_argument(
-        "--epochs", type=positive_int, default=3, help="passes over the frames (default 3)"
+        "--epochs", type=positive_int, default=4, help="passes over the frames (default 4)"
     )
     p.add_argument(
         "--batch-size", type=positive_int, default=64, help="frames per step (default 64)"
