@@ -5,7 +5,8 @@
     python benchmarks/train_step.py --sizes small --precisions no --recipes e2e frozen
 
 Recipes: `e2e` trains the encoders with the head (the paper's recipe, random init at the small
-size); `frozen` loads a `gelfusion pretrain` encoder file (`policy.encoders`, here one written from
+size); `vit_e2e` is the same with the small 4-block ViT wrist encoder instead of the ResNet (the
+small preset's wrist before the ResNet); `frozen` loads a `gelfusion pretrain` encoder file (`policy.encoders`, here one written from
 random weights: the speed does not depend on their values) with `policy.freeze_encoders=true`, so
 the Trainer caches per-frame features once and a step trains only the fusion and the UNet.
 
@@ -58,7 +59,7 @@ def child(
         camera_size=camera,
         tactile_size=tactile,
     ).close()
-    recipe_overrides = []
+    recipe_overrides = ["policy.vision.backbone=vit"] if recipe == "vit_e2e" else []
     if recipe == "frozen":
         from gelfusion.models.encoder_file import save_encoders
         from gelfusion.models.policy import GelFusionPolicy
@@ -205,9 +206,9 @@ def main() -> int:
         "--recipes",
         nargs="+",
         default=["e2e"],
-        choices=["e2e", "frozen"],
-        help="e2e: encoders trained with the head; frozen: pretrained frozen encoders, cached "
-        "features (see the module docstring)",
+        choices=["e2e", "vit_e2e", "frozen"],
+        help="e2e: encoders trained with the head; vit_e2e: the same with the 4-block ViT wrist "
+        "encoder; frozen: pretrained frozen encoders, cached features (module docstring)",
     )
     parser.add_argument("--json", type=Path, default=None, help="also write the rows here")
     parser.add_argument("--child", nargs=7, help=argparse.SUPPRESS)
@@ -301,11 +302,11 @@ def main() -> int:
         base = [
             x
             for x in rows
-            if x["recipe"] == "e2e"
+            if x["recipe"] == args.recipes[0]
             and x["mode"] == "trainer"
             and (x["size"], x["precision"]) == (r["size"], r["precision"])
         ]
-        if r["recipe"] != "e2e" and r["mode"] == "trainer" and base and r["load_s"] is not None:
+        if r["recipe"] != args.recipes[0] and r["mode"] == "trainer" and base:
             b = base[0]
             step = r["samples_per_s"] / b["samples_per_s"]
             total = (b["median_s"] + b["load_s"]) / (r["median_s"] + r["load_s"])
@@ -315,7 +316,7 @@ def main() -> int:
                 f"{total:.2f}x with data"
             )
     if speedups:
-        print("samples/s against the e2e Trainer step: " + ", ".join(speedups))
+        print(f"samples/s against the {args.recipes[0]} Trainer step: " + ", ".join(speedups))
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))
     return 0

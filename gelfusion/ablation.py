@@ -338,8 +338,8 @@ def ablate(
     progress: bool = True,
     command: str = "",
     encoders: str = "pretrained",
-    pretrain_episodes: int = 60,
-    pretrain_epochs: int = 3,
+    pretrain_episodes: int = PretrainConfig.episodes,
+    pretrain_epochs: int = PretrainConfig.epochs,
 ) -> list[dict]:
     """Collect (or reuse) the store, pretrain the encoders once (`encoders="pretrained"`: every
     variant and seed trains its head on the same frozen in-domain encoders; "preset": as the

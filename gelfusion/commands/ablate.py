@@ -53,10 +53,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "(default); preset: each variant as its preset says (from scratch at the small size)",
     )
     p.add_argument(
-        "--pretrain-episodes", type=positive_int, default=60, help="episodes for the pretraining"
+        "--pretrain-episodes",
+        type=positive_int,
+        default=None,
+        help="episodes for the pretraining (default: gelfusion pretrain's)",
     )
     p.add_argument(
-        "--pretrain-epochs", type=positive_int, default=3, help="epochs of the pretraining"
+        "--pretrain-epochs",
+        type=positive_int,
+        default=None,
+        help="epochs of the pretraining (default: gelfusion pretrain's)",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument(
@@ -85,8 +91,14 @@ def run(args) -> int:
         workers=args.workers,
         progress=not args.no_progress,
         encoders=args.encoders,
-        pretrain_episodes=args.pretrain_episodes,
-        pretrain_epochs=args.pretrain_epochs,
+        **{
+            k: v
+            for k, v in (
+                ("pretrain_episodes", args.pretrain_episodes),
+                ("pretrain_epochs", args.pretrain_epochs),
+            )
+            if v is not None
+        },
         command="gelfusion " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
     )
     width = max(len(r["variant"]) for r in rows)
