@@ -119,7 +119,11 @@ def run_slot(env, module, planned: list, i: int, seed: int):
 def _open_store(out: Path, task: str, size: str, seed: int, episodes: int):
     record = {"task": task, "size": size, "seed": seed}
     if out.exists():
-        store = EpisodeStore(out, mode="a")
+        # A full store is only read, so several study processes can share one (`ablate`).
+        store = EpisodeStore(out)
+        if store.n_episodes < episodes:
+            store.close()
+            store = EpisodeStore(out, mode="a")
         found = store.root.attrs.get("gelfusion_collect")
         if found is not None and {k: found.get(k) for k in record} != record:
             raise DatasetError(f"{out}: collected with {found}, not {record}; use another --out")
@@ -152,63 +156,68 @@ def collect(
     module = task_module(task)
     planned = module.train_scenarios(episodes, seed=seed)
     store = _open_store(Path(out), task, size, seed, episodes)
-    start = store.n_episodes
-    todo = list(range(start, episodes))
-    stats = {"kept": Counter(), "failed": Counter(), "modes": Counter(), "attempts": 0}
-    t0 = time.perf_counter()
-    bar = tqdm(
-        total=episodes,
-        initial=min(start, episodes),
-        desc=f"collect {task}",
-        unit="ep",
-        disable=not progress,
-    )
+    try:  # the store's writer lock is held only while this call appends
+        start = store.n_episodes
+        todo = list(range(start, episodes))
+        stats = {"kept": Counter(), "failed": Counter(), "modes": Counter(), "attempts": 0}
+        t0 = time.perf_counter()
+        bar = tqdm(
+            total=episodes,
+            initial=min(start, episodes),
+            desc=f"collect {task}",
+            unit="ep",
+            disable=not progress,
+        )
 
-    def consume(result, pending: dict) -> None:
-        pending[result[0]] = result
-        while store.n_episodes in pending:  # append in slot order, so resuming stays exact
-            i, episode, meta, failures, key = pending.pop(store.n_episodes)
-            stats["attempts"] += len(failures) + (episode is not None)
-            for fkey, mode in failures:
-                stats["failed"][fkey] += 1
-                stats["modes"][mode] += 1
-            if episode is None:
-                raise SimError(
-                    f"{task}: the expert failed slot {i} {MAX_ATTEMPTS} times ({failures[-1][1]}); the task or expert is broken"
+        def consume(result, pending: dict) -> None:
+            pending[result[0]] = result
+            while store.n_episodes in pending:  # append in slot order, so resuming stays exact
+                i, episode, meta, failures, key = pending.pop(store.n_episodes)
+                stats["attempts"] += len(failures) + (episode is not None)
+                for fkey, mode in failures:
+                    stats["failed"][fkey] += 1
+                    stats["modes"][mode] += 1
+                if episode is None:
+                    raise SimError(
+                        f"{task}: the expert failed slot {i} {MAX_ATTEMPTS} times ({failures[-1][1]}); the task or expert is broken"
+                    )
+                store.append_episode(episode, meta)
+                stats["kept"][key] += 1
+                bar.update(1)
+                bar.set_postfix(
+                    expert_success=f"{stats['kept'].total() / max(stats['attempts'], 1):.0%}"
                 )
-            store.append_episode(episode, meta)
-            stats["kept"][key] += 1
-            bar.update(1)
-            bar.set_postfix(
-                expert_success=f"{stats['kept'].total() / max(stats['attempts'], 1):.0%}"
-            )
 
-    pending: dict = {}
-    try:
-        if workers == 1 or len(todo) <= 1:
-            env = make_env(task, size=size)
-            try:
-                for i in todo:
-                    consume(run_slot(env, module, planned, i, seed), pending)
-            finally:
-                env.close()
-        else:
-            _run_parallel(task, size, seed, episodes, todo, workers, lambda r: consume(r, pending))
+        pending: dict = {}
+        try:
+            if workers == 1 or len(todo) <= 1:
+                env = make_env(task, size=size)
+                try:
+                    for i in todo:
+                        consume(run_slot(env, module, planned, i, seed), pending)
+                finally:
+                    env.close()
+            else:
+                _run_parallel(
+                    task, size, seed, episodes, todo, workers, lambda r: consume(r, pending)
+                )
+        finally:
+            bar.close()
+        seconds = time.perf_counter() - t0
+        # Replacements share their slot's kind, so the store's mix is the plan's first n_episodes.
+        stored = Counter(scenario_key(s) for s in planned[: store.n_episodes])
+        planned_counts = Counter(scenario_key(s) for s in planned)
+        return {
+            "store": str(out),
+            "episodes": store.n_episodes,
+            "new": len(todo),
+            "seconds": seconds,
+            "planned": planned_counts,
+            "stored": stored,
+            **stats,
+        }
     finally:
-        bar.close()
-    seconds = time.perf_counter() - t0
-    # Replacements share their slot's kind, so the store's mix is the plan's first n_episodes.
-    stored = Counter(scenario_key(s) for s in planned[: store.n_episodes])
-    planned_counts = Counter(scenario_key(s) for s in planned)
-    return {
-        "store": str(out),
-        "episodes": store.n_episodes,
-        "new": len(todo),
-        "seconds": seconds,
-        "planned": planned_counts,
-        "stored": stored,
-        **stats,
-    }
+        store.close()
 
 
 def _run_parallel(task, size, seed, n, todo, workers, consume) -> None:

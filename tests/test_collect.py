@@ -120,3 +120,16 @@ def test_render_writes_an_mp4_of_an_expert_episode(tmp_path):
         frames = [f for f in container.decode(video=0)]
     assert len(frames) > 100
     assert frames[0].width > 3 * 96  # wrist, two gels and the info strip side by side
+
+
+def test_a_finished_collection_releases_the_store(tmp_path):
+    """collect() drops its writer lock on return, and a full store is only read: a second
+    process of a study (or this one) can open it again while the first keeps running."""
+    out = tmp_path / "s.zarr"
+    collect_lib.collect("chip_pick", out, 1, seed=0, progress=False)
+    writer = EpisodeStore(out, mode="a")  # would raise "another writer" if the lock were held
+    try:
+        again = collect_lib.collect("chip_pick", out, 1, seed=0, progress=False)  # full: reads
+        assert again["new"] == 0 and again["episodes"] == 1
+    finally:
+        writer.close()
