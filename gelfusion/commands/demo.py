@@ -41,13 +41,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="output directory (default: ./demo_output)",
     )
     p.add_argument(
-        "--episodes", type=positive_int, default=20, help="expert demonstrations to collect"
+        "--episodes", type=positive_int, default=50, help="expert demonstrations to collect"
     )
     p.add_argument(
         "--steps",
         type=positive_int,
-        default=800,
-        help="training steps (the small preset's batch of 16)",
+        default=1540,
+        help="training steps (the small preset's batch of 16; 1540 = 4 epochs of 50 wipe demos)",
     )
     p.add_argument(
         "--pretrain-episodes",
