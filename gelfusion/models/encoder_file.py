@@ -10,7 +10,6 @@ silent partial load.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from pathlib import Path
 from typing import Any
@@ -18,7 +17,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from gelfusion.config import PolicyConfig, TactileEncoderConfig, VitConfig, to_dict
+from gelfusion.config import PolicyConfig, to_dict
 from gelfusion.errors import CheckpointError
 from gelfusion.io import atomic_path
 
@@ -134,12 +133,3 @@ def load_encoders(policy: nn.Module, path: str | Path) -> dict:
                     f"(missing {list(missing)[:3]}, unexpected {list(unexpected)[:3]})"
                 )
     return report
-
-
-def signature_configs(signature: dict) -> tuple[VitConfig, TactileEncoderConfig]:
-    """The encoder configs recorded in a file (for `gelfusion inspect`-style reports)."""
-    names = {f.name for f in dataclasses.fields(VitConfig)}
-    vit = VitConfig(**{k: v for k, v in signature["vision"].items() if k in names})
-    t = dict(signature.get("tactile", {}))
-    t["vit"] = VitConfig(**{k: v for k, v in t.get("vit", {}).items() if k in names})
-    return vit, TactileEncoderConfig(**t)
