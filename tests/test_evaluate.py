@@ -25,10 +25,10 @@ def test_wilson_interval_matches_known_values():
     assert wilson_interval(20, 20)[1] == 1.0
 
 
-def test_scenarios_default_to_the_papers_trial_counts():
+def test_scenarios_default_to_the_documented_trial_counts():
     assert len(select_scenarios("wipe")) == 20
     assert len(select_scenarios("insertion")) == 20
-    assert len(select_scenarios("chip_pick")) == 10
+    assert len(select_scenarios("chip_pick")) == 20
 
 
 def test_expert_as_agent_succeeds_and_results_json_has_schema(tmp_path):

@@ -95,7 +95,7 @@ def test_wipe_and_chip_labels_are_finite_and_read_the_scene(task):
         assert all(lab.tactile[s].shape == (len(spec.tactile),) for s in SIDES)
         V, T = spec.vision_names, spec.tactile_names
         if task == "wipe":  # the eraser is held at reset, above the board
-            assert lab.vision[V.index("board_gap")] > 0.005
+            assert lab.vision[V.index("board_clearance")] > 0.005
             assert lab.vision[V.index("board_normal_z")] < -0.99  # the board faces the TCP
             assert lab.vision[V.index("erased")] == 0.0
             for s in SIDES:
@@ -107,6 +107,32 @@ def test_wipe_and_chip_labels_are_finite_and_read_the_scene(task):
             for s in SIDES:
                 assert lab.tactile[s][T.index("chip_force")] == 0.0
                 assert lab.tactile[s][T.index("pad_force")] == 0.0
+    finally:
+        env.close()
+
+
+def test_wipe_wrist_labels_carry_no_contact_state():
+    """Pressed into the board, the wrist's clearance label is 0 whatever the force: how hard the
+    felt presses is in the tactile labels only, so a vision-only head cannot learn it from them."""
+    fn, spec = _labels("wipe")
+    env = make_env("wipe", size="small")
+    try:
+        sc = get_task("wipe").train_scenarios(1, seed=PRETRAIN_SEED)[0]
+        obs, info = _reset(env, sc)
+        expert = get_task("wipe").expert_factory()(privileged_contact=True, seed=0)
+        expert.reset(env.unwrapped)
+        pressed = []
+        for _ in range(400):
+            obs, _, done, _, info = env.step(expert.act(obs, info))
+            if info["board_force"] > 2.0:
+                pressed.append(fn(env.unwrapped, info))
+            if done or len(pressed) >= 5:
+                break
+        assert len(pressed) >= 5, "the expert never pressed the board"
+        V, T = spec.vision_names, spec.tactile_names
+        for lab in pressed:
+            assert lab.vision[V.index("board_clearance")] == 0.0
+            assert all(lab.tactile[s][T.index("board_force")] > np.log1p(2.0) for s in SIDES)
     finally:
         env.close()
 

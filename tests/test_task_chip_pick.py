@@ -53,12 +53,15 @@ def scripted(env, sc, width: float, release_xy=scene.PLATE_XY, max_steps=chip_pi
     return info
 
 
-def test_test_set_is_ten_fixed_chips_covering_every_size_decile():
+def test_test_set_is_twenty_fixed_chips_each_half_covering_every_size_decile():
     a, b = scenarios.test_scenarios(), scenarios.test_scenarios()
-    assert len(a) == 10 and a == b
+    assert len(a) == 20 and a == b
+    assert [s.seed for s in a] == list(range(9000, 9020))
     lo, hi = scenarios.LENGTH_RANGE
-    deciles = sorted(int((s.length - lo) / (hi - lo) * 10) for s in a)
-    assert deciles == list(range(10))
+    for half in (a[:10], a[10:]):
+        deciles = sorted(int((s.length - lo) / (hi - lo) * 10) for s in half)
+        assert deciles == list(range(10))
+    assert len({s.length for s in a}) == 20  # the second hypercube is new chips
 
 
 def test_train_scenarios_are_seeded_and_span_the_stiffness_range():

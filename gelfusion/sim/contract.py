@@ -51,7 +51,9 @@ class TaskSpec:
     expert: str  # `module:attr` of the scripted expert's class
     failure_modes: tuple[str, ...]  # every failure mode the judge may report
     phases: tuple[str, ...]  # the task's phases in order; success reaches the last one
-    test_trials: int  # the paper's number of evaluation trials (len of the test scenarios)
+    test_trials: (
+        int  # evaluation trials (len of the test scenarios; chip_pick: the paper's 10 + 10)
+    )
 
     @property
     def entry_point(self) -> str:
@@ -111,7 +113,7 @@ TASKS: dict[str, TaskSpec] = {
             "ChipPickEnv",
             ("broken", "too_gentle", "missed_plate"),
             ("reach", "grasp", "lift", "place"),
-            10,
+            20,
         ),
     )
 }

@@ -25,7 +25,7 @@ def main(argv=None) -> int:
     p.add_argument("--size", default="small", choices=("small", "paper"))
     p.add_argument("--episodes", type=int, default=50)
     p.add_argument("--vision", action="store_true", help="the vision-only expert")
-    p.add_argument("--test", action="store_true", help="run the 10 test scenarios instead")
+    p.add_argument("--test", action="store_true", help="run the 20 test scenarios instead")
     args = p.parse_args(argv)
     # calibrating: no band yet (NaN), so "success" means intact and delivered to the plate
     env = ChipPickEnv(size=args.size, demo_force_proxy=float("nan") if args.calibrate else None)

@@ -64,11 +64,17 @@ def train_scenarios(n: int = 50, seed: int = 0) -> list[Scenario]:
     return [sample_scenario(rng, seed=seed * 100_000 + i) for i in range(n)]
 
 
-def test_scenarios() -> list[Scenario]:
-    """The paper's 10 evaluation trials: a Latin hypercube over size x stiffness (seed 2025), so
-    the ten chips cover every size and stiffness decile once; episode seeds 9000..9009."""
-    rng = np.random.default_rng(2025)
-    n = 10
+def _latin_hypercube(lhs_seed: int, first_seed: int, n: int = 10) -> list[Scenario]:
+    """n chips covering every size and stiffness n-tile once; episode seeds first_seed + i."""
+    rng = np.random.default_rng(lhs_seed)
     size_u = (rng.permutation(n) + rng.uniform(size=n)) / n
     stiff_u = (rng.permutation(n) + rng.uniform(size=n)) / n
-    return [make_scenario(9000 + i, size_u[i], stiff_u[i], rng) for i in range(n)]
+    return [make_scenario(first_seed + i, size_u[i], stiff_u[i], rng) for i in range(n)]
+
+
+def test_scenarios() -> list[Scenario]:
+    """20 evaluation trials: the paper's 10 (a Latin hypercube over size x stiffness, seed 2025,
+    episode seeds 9000..9009), then a second hypercube of 10 (seed 2026, episode seeds
+    9010..9019), so each half covers every size and stiffness decile once. The paper's ten trials
+    leave a 95 % interval 50 points wide; twenty narrow it, and the first ten stay the paper's."""
+    return _latin_hypercube(2025, 9000) + _latin_hypercube(2026, 9010)
