@@ -9,12 +9,18 @@ rollouts spread over `workers` processes of their own).
 
 from __future__ import annotations
 
+import hashlib
 import json
+import multiprocessing
+import os
 import subprocess
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
+import torch
 from matplotlib import colormaps
 from matplotlib.figure import Figure
 
@@ -75,6 +81,20 @@ def git_revision() -> str:
         return "unknown"
 
 
+@contextmanager
+def _single_threaded_children():
+    """Processes started inside get one torch thread (OpenMP reads its environment at start)."""
+    saved = os.environ.get("OMP_NUM_THREADS")
+    os.environ["OMP_NUM_THREADS"] = "1"
+    try:
+        yield
+    finally:
+        if saved is None:
+            os.environ.pop("OMP_NUM_THREADS", None)
+        else:
+            os.environ["OMP_NUM_THREADS"] = saved
+
+
 def run_variant(
     task: str,
     variant: str,
@@ -107,6 +127,7 @@ def run_variant(
         )
         timing["train_s"] = timing.get("train_s", 0.0) + time.time() - t0
         timing["train_done"] = True
+        timing.update(torch_threads=torch.get_num_threads(), pid=os.getpid())
         write_json_atomic(timing_path, timing)
     t0 = time.time()
     res = evaluate(
@@ -260,14 +281,17 @@ def pretrained_encoders(
 ) -> dict[str, Path]:
     """variant -> its `gelfusion pretrain` file: one pretraining per distinct encoder architecture
     (the six paper variants share one; each tactile backbone gets its own), reused by every
-    seed and skipped when the file exists (written atomically, so it is whole)."""
+    seed and skipped when the file exists (written atomically, so it is whole). The file is
+    named after the architecture, so separate invocations on one work directory (one variant
+    each, as parallel processes) share it too."""
     files: dict[str, Path] = {}
     by_architecture: dict[str, Path] = {}
     for variant in variants:
         policy = load_preset(variant, size, overrides).policy
         key = json.dumps(encoder_signature(policy), sort_keys=True)
         if key not in by_architecture:
-            path = work / "encoders" / f"{variant}.safetensors"
+            digest = hashlib.sha256(key.encode()).hexdigest()[:12]
+            path = work / "encoders" / f"{digest}.safetensors"
             if not path.is_file():
                 cfg = PretrainConfig(
                     task=task,
@@ -340,10 +364,15 @@ def ablate(
     encoders: str = "pretrained",
     pretrain_episodes: int = PretrainConfig.episodes,
     pretrain_epochs: int = PretrainConfig.epochs,
+    jobs: int = 1,
 ) -> list[dict]:
     """Collect (or reuse) the store, pretrain the encoders once (`encoders="pretrained"`: every
     variant and seed trains its head on the same frozen in-domain encoders; "preset": as the
-    preset says), train + evaluate each variant x seed, write the report."""
+    preset says), train + evaluate each variant x seed, write the report.
+
+    `jobs` > 1 trains and evaluates that many runs at once, each in its own process with one
+    torch thread (collection and pretraining stay in this process, on every core): on a small
+    CPU one thread per run and one run per core beats one run on every core."""
     get_task(task)
     variants = tuple(variants or default_variants(task))
     unknown = [v for v in variants if v not in available_presets()]
@@ -356,6 +385,8 @@ def ablate(
     store = work / f"{task}_{demos}demos.zarr"
     t_start = time.time()
     revision = git_revision()  # of the code that runs, not of the tree when the report is written
+    if jobs < 1:
+        raise ConfigError(f"jobs={jobs} must be >= 1")
     if encoders not in ENCODER_RECIPES:
         raise ConfigError(f"encoders={encoders!r} must be one of {', '.join(ENCODER_RECIPES)}")
     collect(task, store, demos, seed=collect_seed, size=size, workers=workers, progress=progress)
@@ -374,33 +405,38 @@ def ablate(
             progress,
         )
         pretrain_minutes = (time.time() - t0) / 60
-    rows, curves = [], {}
+    plan: dict[str, list[tuple[Path, list[str]]]] = {}  # variant -> (run dir, overrides) per seed
+    batches: dict[str, int] = {}
     for variant in variants:
-        per_seed, timings = [], []
         frozen = (
             [f"policy.encoders={files[variant].resolve()}", "policy.freeze_encoders=true"]
             if variant in files
             else []
         )
         variant_overrides = [*frozen, *(overrides or [])]
-        batch = load_preset(variant, size, variant_overrides).train.batch_size
-        for k in range(seeds):
-            run_dir = work / variant / f"seed{k}"
-            res = run_variant(
-                task,
-                variant,
-                size,
-                store,
-                run_dir,
-                [*variant_overrides, f"train.seed={k}"],
-                trials,
-                workers,
-                progress,
-            )
-            per_seed.append(res)
-            timings.append(json.loads((run_dir / "timing.json").read_text()))
-            curves.setdefault(variant, []).append(read_curve(run_dir, batch))
-        rows.append(summarise(task, variant, per_seed, timings))
+        batches[variant] = load_preset(variant, size, variant_overrides).train.batch_size
+        plan[variant] = [
+            (work / variant / f"seed{k}", [*variant_overrides, f"train.seed={k}"])
+            for k in range(seeds)
+        ]
+    results: dict[tuple[str, int], dict] = {}
+    rows: list[dict] = []
+    reported: list[str] = []
+
+    def report_finished() -> None:
+        """Rows for every variant (in order) whose seeds have all finished: an interrupted
+        study still reports what it ran."""
+        done = [v for v in variants if all((v, k) in results for k in range(seeds))]
+        if done == reported:
+            return
+        reported[:] = done
+        rows.clear()
+        curves = {}
+        for variant in done:
+            timings = [json.loads((d / "timing.json").read_text()) for d, _ in plan[variant]]
+            per_seed = [results[(variant, k)] for k in range(seeds)]
+            rows.append(summarise(task, variant, per_seed, timings))
+            curves[variant] = [read_curve(d, batches[variant]) for d, _ in plan[variant]]
         header = {
             "task": task,
             "size": size,
@@ -409,6 +445,7 @@ def ablate(
             "machine": describe(),
             "demonstrations": demos,
             "seeds per variant": seeds,
+            "parallel jobs": jobs,
             "encoders": (
                 f"pretrained in-domain and frozen ({pretrain_episodes} pretraining episodes, "
                 f"{pretrain_epochs} epochs; {pretrain_minutes:.1f} min in this invocation)"
@@ -417,8 +454,42 @@ def ablate(
             ),
             "wall time of this invocation (min)": f"{(time.time() - t_start) / 60:.1f}",
         }
-        write_report(out, rows, header)  # after every variant: an interrupted study reports
+        write_report(out, rows, header)
         plot_learning_curves(curves, out / "learning_curves.png", f"{task} ({size})")
+
+    runs = [(v, k, *plan[v][k]) for v in variants for k in range(seeds)]
+    if jobs == 1:
+        for variant, k, run_dir, run_overrides in runs:
+            results[(variant, k)] = run_variant(
+                task, variant, size, store, run_dir, run_overrides, trials, workers, progress
+            )
+            report_finished()
+    else:
+        with (
+            _single_threaded_children(),
+            ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool,
+        ):
+            futures = {
+                pool.submit(
+                    run_variant,
+                    task,
+                    variant,
+                    size,
+                    store,
+                    run_dir,
+                    run_overrides,
+                    trials,
+                    workers,
+                    False,  # one progress bar per job would interleave
+                ): (variant, k)
+                for variant, k, run_dir, run_overrides in runs
+            }
+            for future in as_completed(futures):
+                results[futures[future]] = future.result()
+                variant, k = futures[future]
+                if progress:
+                    print(f"ablate {task}: {variant} seed {k} done ({len(results)}/{len(runs)})")
+                report_finished()
     return rows
 
 

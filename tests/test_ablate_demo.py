@@ -62,8 +62,8 @@ def test_ablate_killed_and_rerun_skips_finished_variants(tmp_path):
     finally:
         proc.wait()
     stamp = first.stat().st_mtime_ns
-    encoders = work / "encoders" / "gelfusion.safetensors"  # one file for both variants
-    assert encoders.is_file()
+    (encoders,) = (work / "encoders").iterdir()  # one file for both variants
+    assert encoders.suffix == ".safetensors"
     encoders_stamp = encoders.stat().st_mtime_ns
     done = subprocess.run(
         _ablate_cmd(work, out, variants), capture_output=True, text=True, timeout=600
@@ -71,7 +71,15 @@ def test_ablate_killed_and_rerun_skips_finished_variants(tmp_path):
     assert done.returncode == 0, done.stderr[-2000:]
     assert first.stat().st_mtime_ns == stamp, "a finished variant was evaluated again"
     assert encoders.stat().st_mtime_ns == encoders_stamp, "the encoders were pretrained again"
-    assert sorted(p.name for p in (work / "encoders").iterdir()) == ["gelfusion.safetensors"]
+    assert list((work / "encoders").iterdir()) == [encoders]
+    # a separate invocation for one variant (a parallel process) finds the same file
+    from gelfusion.ablation import pretrained_encoders
+
+    files = pretrained_encoders(
+        "chip_pick", "small", ("vision_only",), work, TINY_TRAIN, 2, 1, 1, False
+    )
+    assert files == {"vision_only": encoders}
+    assert encoders.stat().st_mtime_ns == encoders_stamp
     for variant in variants:  # every variant trained its head on the shared, frozen encoders
         saved = json.loads((work / variant / "seed0" / "policy" / "config.json").read_text())
         assert saved["policy"]["freeze_encoders"] is True
@@ -151,3 +159,34 @@ def test_ablate_calls_the_library_in_process_never_the_cli(tmp_path, monkeypatch
     assert collected == [("chip_pick", 2, os.getpid())]
     assert [r["variant"] for r in rows] == ["vision_only"] and rows[0]["trials"] == 1
     assert json.loads((tmp_path / "out" / "ablation.json").read_text())[0]["trials"] == 1
+
+
+def test_ablate_with_two_jobs_runs_each_seed_in_its_own_single_threaded_process(tmp_path):
+    """`jobs=2`: every variant x seed trains and evaluates in a worker process with one torch
+    thread; the report has every row, in the order of the variants, like a one-job study."""
+    from gelfusion import ablation
+
+    kwargs = dict(
+        demos=2,
+        seeds=2,
+        work_dir=tmp_path / "work",
+        out_dir=tmp_path / "out",
+        overrides=[*TINY_TRAIN, "train.max_steps=2"],
+        trials=1,
+        progress=False,
+        encoders="preset",
+    )
+    rows = ablation.ablate("chip_pick", variants=("vision_only", "no_dynamic"), jobs=2, **kwargs)
+    assert [r["variant"] for r in rows] == ["vision_only", "no_dynamic"]
+    assert all(r["seeds"] == 2 and r["trials"] == 2 for r in rows)
+    report = (tmp_path / "out" / "ablation.md").read_text()
+    assert "parallel jobs: 2" in report
+    for variant in ("vision_only", "no_dynamic"):
+        for k in range(2):
+            timing = json.loads(
+                (tmp_path / "work" / variant / f"seed{k}" / "timing.json").read_text()
+            )
+            assert timing["torch_threads"] == 1 and timing["pid"] != os.getpid()
+    # a rerun finds every result and reruns nothing
+    again = ablation.ablate("chip_pick", variants=("vision_only", "no_dynamic"), jobs=2, **kwargs)
+    assert again == rows

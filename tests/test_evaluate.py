@@ -137,3 +137,14 @@ def test_the_size_of_an_exported_policy_is_read_from_its_config(tmp_path, tiny_p
     tiny_policy.save_pretrained(tmp_path / "paper", experiment_config=trained)
     saved = exported_config(tmp_path / "paper")
     assert (saved.size, saved.data.crop_ratio) == ("paper", 0.9)
+
+
+def test_eval_command_runs_the_expert_without_a_progress_bar(tmp_path, capsys):
+    from gelfusion.cli import main
+
+    out = tmp_path / "eval"
+    args = ["eval", "--agent", "expert", "--task", "chip_pick", "--trials", "1", "--out", str(out)]
+    assert main([*args, "--no-progress"]) == 0
+    captured = capsys.readouterr()
+    assert "eval chip_pick" not in captured.err  # the tqdm bar's label
+    assert json.loads((out / "results.json").read_text())["successes"] == 1

@@ -45,6 +45,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--workers", type=positive_int, default=1, help="processes for collection and rollouts"
     )
     p.add_argument(
+        "--jobs",
+        type=positive_int,
+        default=1,
+        help="runs trained and evaluated at once, one torch thread each (default 1; on a "
+        "2-core machine 2 halves the study's wall time)",
+    )
+    p.add_argument(
         "--encoders",
         default="pretrained",
         choices=["pretrained", "preset"],
@@ -91,6 +98,7 @@ def run(args) -> int:
         workers=args.workers,
         progress=not args.no_progress,
         encoders=args.encoders,
+        jobs=args.jobs,
         **{
             k: v
             for k, v in (

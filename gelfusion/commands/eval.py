@@ -15,7 +15,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--trials",
         type=positive_int,
         default=None,
-        help="number of trials (default: the paper's: 20 wipe/insertion, 10 chip_pick)",
+        help="number of trials (default: the whole test set: 20 per task)",
     )
     p.add_argument(
         "--scenarios",
@@ -65,6 +65,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--seed", type=non_negative_int, default=0, help="seed of the policy's diffusion noise"
     )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def run(args) -> int:
@@ -104,6 +105,7 @@ def run(args) -> int:
         trials=args.trials,
         video_dir=args.video,
         workers=args.workers,
+        progress=not args.no_progress,
     )
     print(format_table(results))
     print(
