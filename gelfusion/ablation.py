@@ -339,7 +339,7 @@ def plot_learning_curves(curves: dict[str, list[list[tuple[int, float]]]], path:
     ax.set_xlabel("training samples")
     ax.set_ylabel("open-loop TCP error, first 6 actions (mm)")
     ax.set_yscale("log")
-    ax.set_title(f"Learning curves: {title} (validation episodes)")
+    ax.set_title(f"Learning curves on the validation episodes: {title}")
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=7)
     fig.tight_layout()

@@ -129,6 +129,20 @@ def test_demo_runs_end_to_end_at_tiny_size(tmp_path, capsys):
     assert saved["policy"]["freeze_encoders"] and (tmp_path / "encoders.safetensors").is_file()
 
 
+def _tiny_study(tmp_path, seeds: int = 1) -> dict:
+    """`ablate` keyword arguments of a seconds-long study (2 demos, 2 steps, 1 trial)."""
+    return dict(
+        demos=2,
+        seeds=seeds,
+        work_dir=tmp_path / "work",
+        out_dir=tmp_path / "out",
+        overrides=[*TINY_TRAIN, "train.max_steps=2"],
+        trials=1,
+        progress=False,
+        encoders="preset",
+    )
+
+
 def test_ablate_calls_the_library_in_process_never_the_cli(tmp_path, monkeypatch):
     from gelfusion import ablation
 
@@ -145,17 +159,7 @@ def test_ablate_calls_the_library_in_process_never_the_cli(tmp_path, monkeypatch
 
     monkeypatch.setattr(ablation, "collect", spy)
     monkeypatch.setattr(ablation.subprocess, "run", no_cli)
-    rows = ablation.ablate(
-        "chip_pick",
-        variants=("vision_only",),
-        demos=2,
-        work_dir=tmp_path / "work",
-        out_dir=tmp_path / "out",
-        overrides=[*TINY_TRAIN, "train.max_steps=2"],
-        trials=1,
-        progress=False,
-        encoders="preset",
-    )
+    rows = ablation.ablate("chip_pick", variants=("vision_only",), **_tiny_study(tmp_path))
     assert collected == [("chip_pick", 2, os.getpid())]
     assert [r["variant"] for r in rows] == ["vision_only"] and rows[0]["trials"] == 1
     assert json.loads((tmp_path / "out" / "ablation.json").read_text())[0]["trials"] == 1
@@ -166,16 +170,7 @@ def test_ablate_with_two_jobs_runs_each_seed_in_its_own_single_threaded_process(
     thread; the report has every row, in the order of the variants, like a one-job study."""
     from gelfusion import ablation
 
-    kwargs = dict(
-        demos=2,
-        seeds=2,
-        work_dir=tmp_path / "work",
-        out_dir=tmp_path / "out",
-        overrides=[*TINY_TRAIN, "train.max_steps=2"],
-        trials=1,
-        progress=False,
-        encoders="preset",
-    )
+    kwargs = _tiny_study(tmp_path, seeds=2)
     rows = ablation.ablate("chip_pick", variants=("vision_only", "no_dynamic"), jobs=2, **kwargs)
     assert [r["variant"] for r in rows] == ["vision_only", "no_dynamic"]
     assert all(r["seeds"] == 2 and r["trials"] == 2 for r in rows)
