@@ -194,6 +194,9 @@ class PolicyConfig:
     tactile_obs_steps: int = 2  # T_t: GelSight frames (3 or 4 in the long-horizon variants)
     action_horizon: int = 16  # actions predicted per call
     action_mode: str = "relative"  # 'relative' to the last observed pose (UMI) | 'absolute'
+    # 'absolute' gripper width (Diffusion Policy, UMI) | 'relative' to the last measured width:
+    # then a grasp's squeeze (command minus measured width) is the predicted quantity itself
+    gripper_mode: str = "absolute"
     obs_stride: int = 1  # frames between observation steps (the dataset samples with it)
     vision: VitConfig = field(default_factory=VitConfig)  # wrist encoder (CLS per frame)
     tactile: TactileEncoderConfig = field(default_factory=TactileEncoderConfig)  # geometric channel
@@ -222,6 +225,7 @@ class PolicyConfig:
         for name in ("n_obs_steps", "tactile_obs_steps", "action_horizon", "obs_stride"):
             _positive(name, getattr(self, name))
         _one_of("action_mode", self.action_mode, ("relative", "absolute"))
+        _one_of("gripper_mode", self.gripper_mode, ("absolute", "relative"))
         _check(
             not self.use_dynamic or self.tactile_obs_steps >= 2,
             f"use_dynamic needs tactile_obs_steps >= 2 (got {self.tactile_obs_steps})",

@@ -5,7 +5,7 @@ import torch
 from conftest import TINY, make_policy, synthetic_batch
 
 from gelfusion.config import available_presets
-from gelfusion.errors import CheckpointError, ObservationError
+from gelfusion.errors import CheckpointError, ConfigError, ObservationError
 from gelfusion.models.policy import GelFusionPolicy
 from gelfusion.schema import CAMERA, EEF_POS, GEL_LEFT, GEL_RIGHT
 
@@ -122,9 +122,11 @@ def test_unfitted_normaliser_is_refused():
         policy.compute_loss(synthetic_batch(policy.config, 2))
 
 
+@pytest.mark.parametrize("gripper", ["absolute", "relative"])
 @pytest.mark.parametrize("mode", ["relative", "absolute"])
-def test_action_representation_round_trips_to_real_units(mode):
-    policy = make_policy("gelfusion", "small", [*TINY, f"policy.action_mode={mode}"])
+def test_action_representation_round_trips_to_real_units(mode, gripper):
+    overrides = [*TINY, f"policy.action_mode={mode}", f"policy.gripper_mode={gripper}"]
+    policy = make_policy("gelfusion", "small", overrides)
     batch = synthetic_batch(policy.config, 4)
     _, reference = policy._poses(batch["obs"])
     model_space = policy.normalizer.normalize(
@@ -134,6 +136,22 @@ def test_action_representation_round_trips_to_real_units(mode):
         policy.normalizer.unnormalize("action", model_space), reference
     )
     torch.testing.assert_close(back, batch["action"], atol=1e-5, rtol=0)
+
+
+def test_relative_gripper_actions_are_the_squeeze_past_the_measured_width():
+    """gripper_mode=relative: the model's gripper channel is the command minus the last measured
+    width (a grasp's squeeze), whatever the pose's mode; the pose channels do not change."""
+    absolute = make_policy("gelfusion", "small", [*TINY, "policy.gripper_mode=absolute"])
+    relative = make_policy("gelfusion", "small", [*TINY, "policy.gripper_mode=relative"])
+    batch = synthetic_batch(absolute.config, 4)
+    _, reference = relative._poses(batch["obs"])
+    measured = batch["obs"]["robot0_gripper_width"][:, -1]  # (B, 1)
+    a = absolute._actions_to_model(batch["action"], reference)
+    r = relative._actions_to_model(batch["action"], reference)
+    torch.testing.assert_close(r[..., :9], a[..., :9])
+    torch.testing.assert_close(r[..., 9:], batch["action"][..., 9:] - measured[:, None])
+    with pytest.raises(ConfigError, match="gripper_mode"):
+        make_policy("gelfusion", "small", [*TINY, "policy.gripper_mode=delta"])
 
 
 def test_normaliser_maps_fitted_range_to_unit_interval_and_survives_constant_dims():

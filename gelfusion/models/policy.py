@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
@@ -65,6 +66,13 @@ def make_scheduler(config: PolicyConfig):
 
 
 CONSTANT_ACTION_SPAN = 2e-4  # m: the range a never-varying action dimension is mapped onto
+
+
+class ActionReference(NamedTuple):
+    """What model-space actions are relative to: the last observed pose and gripper width."""
+
+    pose: torch.Tensor  # (B, 4, 4)
+    width: torch.Tensor  # (B, 1) m, measured between the gel surfaces
 
 
 class GelFusionPolicy(nn.Module):
@@ -142,28 +150,34 @@ class GelFusionPolicy(nn.Module):
                 raise ObservationError(f"observation {key!r}: expected float, got {obs[key].dtype}")
             batch = got[0]
 
-    def _poses(self, obs) -> tuple[torch.Tensor, torch.Tensor]:
-        """-> (proprio (B, T_o, 10) in model space, reference pose (B, 4, 4) = last observed)."""
+    def _poses(self, obs) -> tuple[torch.Tensor, ActionReference]:
+        """-> (proprio (B, T_o, 10) in model space, the last observed pose and gripper width)."""
         T = geometry.pose_to_matrix(obs[EEF_POS].float(), obs[EEF_ROT].float())  # (B, T_o, 4, 4)
-        reference = T[:, -1]
+        width = obs[GRIPPER].float()  # (B, T_o, 1)
+        reference = ActionReference(T[:, -1], width[:, -1])  # (B, 4, 4), (B, 1)
         if self.config.action_mode == "relative":
-            T = geometry.relative_transform(T, reference[:, None])
-        return geometry.matrix_to_pose10(T, obs[GRIPPER].float()), reference
+            T = geometry.relative_transform(T, reference.pose[:, None])
+        return geometry.matrix_to_pose10(T, width), reference
 
-    def _actions_to_model(self, action: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
-        """Absolute (B, H, 10) -> model space (relative to `reference` in 'relative' mode)."""
-        if self.config.action_mode == "absolute":
-            return action
-        T, gripper = geometry.pose10_to_matrix(action)
-        return geometry.matrix_to_pose10(
-            geometry.relative_transform(T, reference[:, None]), gripper
-        )
+    def _actions_to_model(self, action: torch.Tensor, reference: ActionReference) -> torch.Tensor:
+        """Absolute (B, H, 10) -> model space: the pose relative to the last observed one in
+        'relative' action_mode, the width minus the last measured one in 'relative' gripper_mode."""
+        if self.config.action_mode == "relative":
+            T, gripper = geometry.pose10_to_matrix(action)
+            action = geometry.matrix_to_pose10(
+                geometry.relative_transform(T, reference.pose[:, None]), gripper
+            )
+        if self.config.gripper_mode == "relative":
+            action = torch.cat([action[..., :9], action[..., 9:] - reference.width[:, None]], -1)
+        return action
 
-    def _actions_from_model(self, action: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
+    def _actions_from_model(self, action: torch.Tensor, reference: ActionReference) -> torch.Tensor:
         """Inverse of `_actions_to_model`; the 6D rotation is re-orthonormalised either way."""
+        if self.config.gripper_mode == "relative":
+            action = torch.cat([action[..., :9], action[..., 9:] + reference.width[:, None]], -1)
         T, gripper = geometry.pose10_to_matrix(action)
         if self.config.action_mode == "relative":
-            T = geometry.absolute_transform(T, reference[:, None])
+            T = geometry.absolute_transform(T, reference.pose[:, None])
         return geometry.matrix_to_pose10(T, gripper)
 
     def frame_encoder(self, key: str):
@@ -202,7 +216,7 @@ class GelFusionPolicy(nn.Module):
         return rearrange(feats, "(b t) d -> b t d", b=b)
 
     def encode_observation(self, obs) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
-        """-> (global condition (B, cond_dim), reference pose (B, 4, 4), weights (B, 3) or None)."""
+        """-> (global condition (B, cond_dim), the `ActionReference`, weights (B, 3) or None)."""
         visual = rearrange(
             self.encode_frames(CAMERA, obs.get(CAMERA), obs), "b t d -> b (t d)"
         )  # F_v
