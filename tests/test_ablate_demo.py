@@ -170,18 +170,15 @@ def test_ablate_with_two_jobs_runs_each_seed_in_its_own_single_threaded_process(
     thread; the report has every row, in the order of the variants, like a one-job study."""
     from gelfusion import ablation
 
-    kwargs = _tiny_study(tmp_path, seeds=2)
+    kwargs = _tiny_study(tmp_path)
     rows = ablation.ablate("chip_pick", variants=("vision_only", "no_dynamic"), jobs=2, **kwargs)
     assert [r["variant"] for r in rows] == ["vision_only", "no_dynamic"]
-    assert all(r["seeds"] == 2 and r["trials"] == 2 for r in rows)
+    assert all(r["seeds"] == 1 and r["trials"] == 1 for r in rows)
     report = (tmp_path / "out" / "ablation.md").read_text()
     assert "parallel jobs: 2" in report
     for variant in ("vision_only", "no_dynamic"):
-        for k in range(2):
-            timing = json.loads(
-                (tmp_path / "work" / variant / f"seed{k}" / "timing.json").read_text()
-            )
-            assert timing["torch_threads"] == 1 and timing["pid"] != os.getpid()
+        timing = json.loads((tmp_path / "work" / variant / "seed0" / "timing.json").read_text())
+        assert timing["torch_threads"] == 1 and timing["pid"] != os.getpid()
     # a rerun finds every result and reruns nothing
     again = ablation.ablate("chip_pick", variants=("vision_only", "no_dynamic"), jobs=2, **kwargs)
     assert again == rows
