@@ -16,7 +16,6 @@ import os
 import subprocess
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +32,7 @@ from gelfusion.machine import describe
 from gelfusion.models.encoder_file import encoder_signature
 from gelfusion.pretrain import PretrainConfig, pretrain
 from gelfusion.sim.tasks import get_task
+from gelfusion.threads import single_threaded_children
 from gelfusion.train import train
 
 PAPER_VARIANTS = (
@@ -79,20 +79,6 @@ def git_revision() -> str:
         return rev + ("-dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
-
-
-@contextmanager
-def _single_threaded_children():
-    """Processes started inside get one torch thread (OpenMP reads its environment at start)."""
-    saved = os.environ.get("OMP_NUM_THREADS")
-    os.environ["OMP_NUM_THREADS"] = "1"
-    try:
-        yield
-    finally:
-        if saved is None:
-            os.environ.pop("OMP_NUM_THREADS", None)
-        else:
-            os.environ["OMP_NUM_THREADS"] = saved
 
 
 def run_variant(
@@ -457,36 +443,26 @@ def ablate(
         write_report(out, rows, header)
         plot_learning_curves(curves, out / "learning_curves.png", f"{task} ({size})")
 
-    runs = [(v, k, *plan[v][k]) for v in variants for k in range(seeds)]
+    # (variant, seed) -> run_variant's arguments but the last (progress)
+    runs = {
+        (v, k): (task, v, size, store, *plan[v][k], trials, workers)
+        for v in variants
+        for k in range(seeds)
+    }
     if jobs == 1:
-        for variant, k, run_dir, run_overrides in runs:
-            results[(variant, k)] = run_variant(
-                task, variant, size, store, run_dir, run_overrides, trials, workers, progress
-            )
+        for key, args in runs.items():
+            results[key] = run_variant(*args, progress)
             report_finished()
     else:
         with (
-            _single_threaded_children(),
+            single_threaded_children(),
             ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool,
         ):
-            futures = {
-                pool.submit(
-                    run_variant,
-                    task,
-                    variant,
-                    size,
-                    store,
-                    run_dir,
-                    run_overrides,
-                    trials,
-                    workers,
-                    False,  # one progress bar per job would interleave
-                ): (variant, k)
-                for variant, k, run_dir, run_overrides in runs
-            }
+            # no progress bars in the jobs: one per job would interleave
+            futures = {pool.submit(run_variant, *args, False): key for key, args in runs.items()}
             for future in as_completed(futures):
-                results[futures[future]] = future.result()
                 variant, k = futures[future]
+                results[(variant, k)] = future.result()
                 if progress:
                     print(f"ablate {task}: {variant} seed {k} done ({len(results)}/{len(runs)})")
                 report_finished()

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import os
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -131,3 +132,18 @@ class ThreadGovernor:
             self.threads = want
             self.changes += 1
         return self.threads
+
+
+@contextmanager
+def single_threaded_children():
+    """Processes started inside run one torch thread each (OpenMP reads its environment when a
+    process starts): `gelfusion ablate --jobs N` runs N one-thread trainings side by side."""
+    saved = os.environ.get("OMP_NUM_THREADS")
+    os.environ["OMP_NUM_THREADS"] = "1"
+    try:
+        yield
+    finally:
+        if saved is None:
+            os.environ.pop("OMP_NUM_THREADS", None)
+        else:
+            os.environ["OMP_NUM_THREADS"] = saved
