@@ -3,6 +3,7 @@ runs end to end, both at a tiny network size."""
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -121,8 +122,19 @@ def test_demo_runs_end_to_end_at_tiny_size(tmp_path, capsys):
     assert code == 0
     text = capsys.readouterr().out
     assert "not the paper's result" in text
+    # each stage's time is reported, and they add up to the total
+    total, breakdown = re.search(r"done in ([\d.]+) min \((.*)\)", text).groups()
+    stages = dict(re.findall(r"([a-z ]+) ([\d.]+)", breakdown))
+    assert [s.strip() for s in stages] == [
+        "collection",
+        "pretraining",
+        "head training",
+        "evaluation",
+    ]
+    assert abs(sum(map(float, stages.values())) - float(total)) <= 0.25
     res = json.loads((tmp_path / "eval" / "results.json").read_text())
     assert res["task"] == "wipe" and res["trials"] == 1
+    assert int(res["agent"]["n_action_steps"]) == 4  # the demo's executed horizon, not eval's 6
     assert (tmp_path / "eval" / "attention.png").is_file()
     assert list((tmp_path / "videos").glob("*.mp4"))
     saved = json.loads((tmp_path / "run" / "policy" / "config.json").read_text())
