@@ -123,6 +123,8 @@ def run(args) -> int:
         f"train.max_steps={args.steps}",
         "train.warmup_steps=50",
         "train.checkpoint_every_steps=100",
+        # validate once, at the end: each pass denoises 256 windows (about 20 s on 2 cores)
+        f"train.val_every={args.steps}",
         *tiny,
     ]
     cfg = load_preset("gelfusion", DEFAULT_SIZE, overrides)
