@@ -81,6 +81,12 @@ def git_revision() -> str:
         return "unknown"
 
 
+def eval_dirname(n_action_steps: int) -> str:
+    """A run's evaluation folder: `eval` at the agent's default executed horizon, `eval_n<N>`
+    otherwise, so one trained policy keeps a result per horizon."""
+    return "eval" if n_action_steps == AgentSpec.n_action_steps else f"eval_n{n_action_steps}"
+
+
 def run_variant(
     task: str,
     variant: str,
@@ -90,10 +96,12 @@ def run_variant(
     overrides: list[str],
     trials: int | None,
     workers: int,
+    n_action_steps: int,
     progress: bool,
 ) -> dict:
     """Train (resuming if interrupted) and evaluate one variant; returns its results.json."""
-    results_path = run_dir / "eval" / "results.json"
+    eval_dir = run_dir / eval_dirname(n_action_steps)
+    results_path = eval_dir / "results.json"
     if results_path.is_file():
         return json.loads(results_path.read_text())
     timing_path = run_dir / "timing.json"
@@ -118,8 +126,8 @@ def run_variant(
     t0 = time.time()
     res = evaluate(
         task,
-        AgentSpec(policy=str((run_dir / "policy").resolve())),
-        run_dir / "eval",
+        AgentSpec(policy=str((run_dir / "policy").resolve()), n_action_steps=n_action_steps),
+        eval_dir,
         size=size,
         trials=trials,
         workers=workers,
@@ -351,10 +359,12 @@ def ablate(
     pretrain_episodes: int = PretrainConfig.episodes,
     pretrain_epochs: int = PretrainConfig.epochs,
     jobs: int = 1,
+    n_action_steps: int = AgentSpec.n_action_steps,
 ) -> list[dict]:
     """Collect (or reuse) the store, pretrain the encoders once (`encoders="pretrained"`: every
     variant and seed trains its head on the same frozen in-domain encoders; "preset": as the
-    preset says), train + evaluate each variant x seed, write the report.
+    preset says), train + evaluate each variant x seed, write the report. Each policy executes
+    `n_action_steps` actions of every predicted chunk.
 
     `jobs` > 1 trains and evaluates that many runs at once, each in its own process with one
     torch thread (collection and pretraining stay in this process, on every core): on a small
@@ -373,6 +383,8 @@ def ablate(
     revision = git_revision()  # of the code that runs, not of the tree when the report is written
     if jobs < 1:
         raise ConfigError(f"jobs={jobs} must be >= 1")
+    if n_action_steps < 1:
+        raise ConfigError(f"n_action_steps={n_action_steps} must be >= 1")
     if encoders not in ENCODER_RECIPES:
         raise ConfigError(f"encoders={encoders!r} must be one of {', '.join(ENCODER_RECIPES)}")
     collect(task, store, demos, seed=collect_seed, size=size, workers=workers, progress=progress)
@@ -432,6 +444,7 @@ def ablate(
             "demonstrations": demos,
             "seeds per variant": seeds,
             "parallel jobs": jobs,
+            "actions executed per predicted chunk": n_action_steps,
             "encoders": (
                 f"pretrained in-domain and frozen ({pretrain_episodes} pretraining episodes, "
                 f"{pretrain_epochs} epochs; {pretrain_minutes:.1f} min in this invocation)"
@@ -445,7 +458,7 @@ def ablate(
 
     # (variant, seed) -> run_variant's arguments but the last (progress)
     runs = {
-        (v, k): (task, v, size, store, *plan[v][k], trials, workers)
+        (v, k): (task, v, size, store, *plan[v][k], trials, workers, n_action_steps)
         for v in variants
         for k in range(seeds)
     }

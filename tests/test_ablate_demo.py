@@ -9,8 +9,11 @@ import subprocess
 import sys
 import time
 
+import pytest
+
 from gelfusion.cli import main
 from gelfusion.commands.demo import TINY_OVERRIDES
+from gelfusion.errors import ConfigError
 
 TINY_TRAIN = [*TINY_OVERRIDES, "train.batch_size=8", "train.warmup_steps=1", "data.val_ratio=0.0"]
 
@@ -194,3 +197,28 @@ def test_ablate_with_two_jobs_runs_each_seed_in_its_own_single_threaded_process(
     # a rerun finds every result and reruns nothing
     again = ablation.ablate("chip_pick", variants=("vision_only", "no_dynamic"), jobs=2, **kwargs)
     assert again == rows
+
+
+def test_ablate_at_a_new_executed_horizon_evaluates_the_trained_runs_again(tmp_path, monkeypatch):
+    """`n_action_steps`: the report and results.json say how many actions each chunk executed; a
+    finished study asked for another horizon re-evaluates the same policies without retraining."""
+    from gelfusion import ablation
+
+    kwargs = _tiny_study(tmp_path)
+    first = ablation.ablate("chip_pick", variants=("vision_only",), **kwargs)
+    run = tmp_path / "work" / "vision_only" / "seed0"
+    weights = (run / "policy" / "model.safetensors").read_bytes()
+    monkeypatch.setattr(ablation, "train", lambda *a, **k: pytest.fail("retrained"))
+    rows = ablation.ablate("chip_pick", variants=("vision_only",), n_action_steps=2, **kwargs)
+    assert rows[0]["trials"] == first[0]["trials"] == 1
+    assert (
+        int(json.loads((run / "eval" / "results.json").read_text())["agent"]["n_action_steps"]) == 6
+    )
+    res = json.loads((run / "eval_n2" / "results.json").read_text())
+    assert int(res["agent"]["n_action_steps"]) == 2
+    assert (run / "policy" / "model.safetensors").read_bytes() == weights
+    assert (
+        "actions executed per predicted chunk: 2" in (tmp_path / "out" / "ablation.md").read_text()
+    )
+    with pytest.raises(ConfigError, match="n_action_steps=0"):
+        ablation.ablate("chip_pick", variants=("vision_only",), n_action_steps=0, **kwargs)

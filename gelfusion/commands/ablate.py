@@ -71,6 +71,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="epochs of the pretraining (default: gelfusion pretrain's)",
     )
+    p.add_argument(
+        "--n-action-steps",
+        type=positive_int,
+        default=6,
+        help="actions executed per predicted chunk in the evaluations (default 6, as `gelfusion "
+        "eval`); a finished run is evaluated again at a new value, into RUN/eval_n<N>",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument(
         "overrides", nargs="*", metavar="field=value", help="config overrides for every variant"
@@ -98,6 +105,7 @@ def run(args) -> int:
         workers=args.workers,
         progress=not args.no_progress,
         encoders=args.encoders,
+        n_action_steps=args.n_action_steps,
         jobs=args.jobs,
         **{
             k: v
