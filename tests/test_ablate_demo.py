@@ -137,7 +137,7 @@ def test_demo_runs_end_to_end_at_tiny_size(tmp_path, capsys):
     assert abs(sum(map(float, stages.values())) - float(total)) <= 0.25
     res = json.loads((tmp_path / "eval" / "results.json").read_text())
     assert res["task"] == "wipe" and res["trials"] == 1
-    assert int(res["agent"]["n_action_steps"]) == 4  # the demo's executed horizon, not eval's 6
+    assert res["agent"]["n_action_steps"] == 4  # the demo's executed horizon, not eval's 6
     assert (tmp_path / "eval" / "attention.png").is_file()
     assert list((tmp_path / "videos").glob("*.mp4"))
     saved = json.loads((tmp_path / "run" / "policy" / "config.json").read_text())
@@ -211,11 +211,9 @@ def test_ablate_at_a_new_executed_horizon_evaluates_the_trained_runs_again(tmp_p
     monkeypatch.setattr(ablation, "train", lambda *a, **k: pytest.fail("retrained"))
     rows = ablation.ablate("chip_pick", variants=("vision_only",), n_action_steps=2, **kwargs)
     assert rows[0]["trials"] == first[0]["trials"] == 1
-    assert (
-        int(json.loads((run / "eval" / "results.json").read_text())["agent"]["n_action_steps"]) == 6
-    )
+    assert json.loads((run / "eval" / "results.json").read_text())["agent"]["n_action_steps"] == 6
     res = json.loads((run / "eval_n2" / "results.json").read_text())
-    assert int(res["agent"]["n_action_steps"]) == 2
+    assert res["agent"]["n_action_steps"] == 2
     assert (run / "policy" / "model.safetensors").read_bytes() == weights
     assert (
         "actions executed per predicted chunk: 2" in (tmp_path / "out" / "ablation.md").read_text()

@@ -116,7 +116,7 @@ def test_an_agent_spec_is_checked_when_made_and_saved_with_the_results(tmp_path)
     res = evaluate(
         "wipe", AgentSpec("hold", seed=3), tmp_path, trials=1, plot=False, progress=False
     )
-    assert res["agent"]["kind"] == "hold" and res["agent"]["seed"] == "3"
+    assert res["agent"]["kind"] == "hold" and res["agent"]["seed"] == 3
 
 
 def test_parallel_workers_give_the_same_trials_in_the_same_order(tmp_path):

@@ -103,7 +103,7 @@ def evaluate(
     bar.close()
     results = [done[i] for i in sorted(done)]
     meta = {
-        "agent": {k: str(v) for k, v in asdict(spec).items()},
+        "agent": asdict(spec),  # JSON-native: kind, policy path, ints, null for the defaults
         "size": size,
         "scenarios": scenarios,
     }
