@@ -148,3 +148,9 @@ def test_eval_command_runs_the_expert_without_a_progress_bar(tmp_path, capsys):
     captured = capsys.readouterr()
     assert "eval chip_pick" not in captured.err  # the tqdm bar's label
     assert json.loads((out / "results.json").read_text())["successes"] == 1
+
+
+def test_the_commands_default_executed_horizon_is_the_agents():
+    from gelfusion.commands._args import EVAL_ACTION_STEPS
+
+    assert AgentSpec.n_action_steps == EVAL_ACTION_STEPS

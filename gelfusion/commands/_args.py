@@ -11,6 +11,11 @@ import math
 import os
 from pathlib import Path
 
+# Actions executed per predicted chunk in simulated evaluations (UMI's receding horizon): the
+# default of `gelfusion eval` and `gelfusion ablate`, equal to `AgentSpec.n_action_steps` (which
+# imports torch, so the parsers cannot read it).
+EVAL_ACTION_STEPS = 6
+
 
 def _int(text: str) -> int:
     try:

@@ -6,7 +6,7 @@ import argparse
 import shlex
 import sys
 
-from gelfusion.commands._args import output_path, positive_int
+from gelfusion.commands._args import EVAL_ACTION_STEPS, output_path, positive_int
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -74,9 +74,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--n-action-steps",
         type=positive_int,
-        default=6,
-        help="actions executed per predicted chunk in the evaluations (default 6, as `gelfusion "
-        "eval`); a finished run is evaluated again at a new value, into RUN/eval_n<N>",
+        default=EVAL_ACTION_STEPS,
+        help=f"actions executed per predicted chunk in the evaluations (default "
+        f"{EVAL_ACTION_STEPS}, as `gelfusion eval`); a finished run is evaluated again at a new "
+        "value, into RUN/eval_n<N>",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument(

@@ -13,7 +13,7 @@ import os
 import time
 from pathlib import Path
 
-from gelfusion.commands._args import output_path, positive_int
+from gelfusion.commands._args import EVAL_ACTION_STEPS, output_path, positive_int
 
 # Actions executed per predicted chunk. The demo's own policy (defaults, 20 wipe test trials, one
 # measurement each): 11/20 executing 6 (UMI's receding horizon, `gelfusion eval`'s default), 19/20
@@ -70,7 +70,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=positive_int,
         default=DEMO_ACTION_STEPS,
         help=f"actions executed per predicted chunk (default {DEMO_ACTION_STEPS}; "
-        "`gelfusion eval` defaults to UMI's 6)",
+        f"`gelfusion eval` defaults to UMI's {EVAL_ACTION_STEPS})",
     )
     p.add_argument(
         "--tiny", action="store_true", help="a tiny network (for tests; seconds, not minutes)"

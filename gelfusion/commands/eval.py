@@ -5,7 +5,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from gelfusion.commands._args import non_negative_int, output_path, positive_int
+from gelfusion.commands._args import (
+    EVAL_ACTION_STEPS,
+    non_negative_int,
+    output_path,
+    positive_int,
+)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -40,8 +45,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--n-action-steps",
         type=positive_int,
-        default=6,
-        help="actions executed per predicted 16-step chunk (receding horizon, UMI: 6)",
+        default=EVAL_ACTION_STEPS,
+        help=f"actions executed per predicted 16-step chunk (receding horizon, UMI: "
+        f"{EVAL_ACTION_STEPS})",
     )
     p.add_argument(
         "--inference-steps",
