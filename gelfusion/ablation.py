@@ -24,7 +24,7 @@ from matplotlib import colormaps
 from matplotlib.figure import Figure
 
 from gelfusion.collect import collect
-from gelfusion.config import DEFAULT_SIZE, available_presets, load_preset
+from gelfusion.config import DEFAULT_SIZE, available_presets, load_preset, recipe_pretrain
 from gelfusion.errors import ConfigError
 from gelfusion.eval import AgentSpec, evaluate, wilson_interval
 from gelfusion.io import atomic_path, write_json_atomic, write_text_atomic
@@ -107,7 +107,7 @@ def run_variant(
     timing_path = run_dir / "timing.json"
     timing = json.loads(timing_path.read_text()) if timing_path.is_file() else {}
     if not (run_dir / "policy" / "config.json").is_file() or not timing.get("train_done"):
-        cfg = load_preset(variant, size, overrides)
+        cfg = load_preset(variant, size, overrides, task=task)
         cfg.data.store = str(store.resolve())
         resume = (run_dir / "checkpoints" / "latest").exists()
         t0 = time.time()
@@ -281,7 +281,7 @@ def pretrained_encoders(
     files: dict[str, Path] = {}
     by_architecture: dict[str, Path] = {}
     for variant in variants:
-        policy = load_preset(variant, size, overrides).policy
+        policy = load_preset(variant, size, overrides, task=task).policy
         key = json.dumps(encoder_signature(policy), sort_keys=True)
         if key not in by_architecture:
             digest = hashlib.sha256(key.encode()).hexdigest()[:12]
@@ -356,8 +356,8 @@ def ablate(
     progress: bool = True,
     command: str = "",
     encoders: str = "pretrained",
-    pretrain_episodes: int = PretrainConfig.episodes,
-    pretrain_epochs: int = PretrainConfig.epochs,
+    pretrain_episodes: int | None = None,
+    pretrain_epochs: int | None = None,
     jobs: int = 1,
     n_action_steps: int = AgentSpec.n_action_steps,
 ) -> list[dict]:
@@ -365,6 +365,9 @@ def ablate(
     variant and seed trains its head on the same frozen in-domain encoders; "preset": as the
     preset says), train + evaluate each variant x seed, write the report. Each policy executes
     `n_action_steps` actions of every predicted chunk.
+
+    The task's recipe (`gelfusion.config.task_recipe`) is merged under every variant; its
+    `pretrain:` section gives the pretraining's episodes and epochs unless they are passed.
 
     `jobs` > 1 trains and evaluates that many runs at once, each in its own process with one
     torch thread (collection and pretraining stay in this process, on every core): on a small
@@ -387,6 +390,11 @@ def ablate(
         raise ConfigError(f"n_action_steps={n_action_steps} must be >= 1")
     if encoders not in ENCODER_RECIPES:
         raise ConfigError(f"encoders={encoders!r} must be one of {', '.join(ENCODER_RECIPES)}")
+    recipe = recipe_pretrain(task, size)
+    if pretrain_episodes is None:
+        pretrain_episodes = recipe.get("episodes", PretrainConfig.episodes)
+    if pretrain_epochs is None:
+        pretrain_epochs = recipe.get("epochs", PretrainConfig.epochs)
     collect(task, store, demos, seed=collect_seed, size=size, workers=workers, progress=progress)
     files = {}
     if encoders == "pretrained":
@@ -412,7 +420,7 @@ def ablate(
             else []
         )
         variant_overrides = [*frozen, *(overrides or [])]
-        batches[variant] = load_preset(variant, size, variant_overrides).train.batch_size
+        batches[variant] = load_preset(variant, size, variant_overrides, task=task).train.batch_size
         plan[variant] = [
             (work / variant / f"seed{k}", [*variant_overrides, f"train.seed={k}"])
             for k in range(seeds)

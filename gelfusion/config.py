@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+from omegaconf import OmegaConf
 
 from gelfusion.errors import ConfigError
 from gelfusion.io import write_text_atomic
@@ -197,6 +198,10 @@ class PolicyConfig:
     # 'absolute' gripper width (Diffusion Policy, UMI) | 'relative' to the last measured width:
     # then a grasp's squeeze (command minus measured width) is the predicted quantity itself
     gripper_mode: str = "absolute"
+    # m; 0 = linear. With gripper_mode=relative, the squeeze g is modelled as symlog
+    # s * sign(g) * log(1 + |g| / s) (DreamerV3's companding), so the normaliser's [-1, 1] spends
+    # its resolution on the millimetre squeezes of a grasp, not on the centimetres of an opening.
+    gripper_symlog: float = 0.0
     obs_stride: int = 1  # frames between observation steps (the dataset samples with it)
     vision: VitConfig = field(default_factory=VitConfig)  # wrist encoder (CLS per frame)
     tactile: TactileEncoderConfig = field(default_factory=TactileEncoderConfig)  # geometric channel
@@ -226,6 +231,15 @@ class PolicyConfig:
             _positive(name, getattr(self, name))
         _one_of("action_mode", self.action_mode, ("relative", "absolute"))
         _one_of("gripper_mode", self.gripper_mode, ("absolute", "relative"))
+        _check(
+            self.gripper_symlog >= 0.0,
+            f"gripper_symlog={self.gripper_symlog!r} must be >= 0 metres (0 = linear)",
+        )
+        _check(
+            self.gripper_symlog == 0.0 or self.gripper_mode == "relative",
+            f"gripper_symlog={self.gripper_symlog!r} needs gripper_mode=relative (an absolute "
+            "width has no zero to compand around)",
+        )
         _check(
             not self.use_dynamic or self.tactile_obs_steps >= 2,
             f"use_dynamic needs tactile_obs_steps >= 2 (got {self.tactile_obs_steps})",
@@ -358,6 +372,7 @@ class ExperimentConfig:
     """Everything one run needs: which preset it came from, the policy, the data and training."""
 
     preset: str = "gelfusion"  # the variant name (informational once resolved)
+    task: str = ""  # the task whose recipe (presets/tasks/) was merged; "" for none
     size: str = DEFAULT_SIZE  # a key of SIZES: the row the image shapes came from
     description: str = ""  # one line from the preset file
     policy: PolicyConfig = field(default_factory=PolicyConfig)  # the network
@@ -394,21 +409,62 @@ def available_presets() -> list[str]:
     return sorted(p.stem for p in PRESET_DIR.glob("*.yaml") if not p.stem.startswith("base_"))
 
 
+PRETRAIN_RECIPE_FIELDS = ("episodes", "epochs")  # what a recipe's `pretrain:` may set
+
+
+def task_recipe(task: str, size: str) -> tuple[Path | None, dict[str, Any]]:
+    """`presets/tasks/<task>_<size>.yaml`: what one task needs at one size on top of the size's
+    base (an action representation, a longer schedule), with the measurement that chose it.
+    -> (its path, its contents); (None, {}) where the task needs nothing beyond the base. Its
+    `pretrain:` section holds `gelfusion pretrain` defaults (PRETRAIN_RECIPE_FIELDS)."""
+    from gelfusion.sim.contract import TASKS  # the registry only: imports no simulator
+
+    _one_of("task", task, tuple(TASKS))
+    _one_of("size", size, tuple(SIZES))
+    path = PRESET_DIR / "tasks" / f"{task}_{size}.yaml"
+    if not path.is_file():
+        return None, {}
+    recipe = OmegaConf.to_container(read_yaml(path, "task recipe"))
+    pretrain = recipe.get("pretrain", {})
+    _check(
+        isinstance(pretrain, dict) and set(pretrain) <= set(PRETRAIN_RECIPE_FIELDS),
+        f"{path}: pretrain must be a mapping of {', '.join(PRETRAIN_RECIPE_FIELDS)}",
+    )
+    for key, value in pretrain.items():
+        _check(
+            isinstance(value, int) and not isinstance(value, bool) and value >= 1,
+            f"{path}: pretrain.{key}={value!r} must be a positive integer",
+        )
+    return path, recipe
+
+
+def recipe_pretrain(task: str, size: str) -> dict[str, int]:
+    """The task recipe's `gelfusion pretrain` defaults ({} for none)."""
+    return dict(task_recipe(task, size)[1].get("pretrain", {}))
+
+
 def load_preset(
-    name: str = "gelfusion", size: str = DEFAULT_SIZE, overrides: list[str] | None = None
+    name: str = "gelfusion",
+    size: str = DEFAULT_SIZE,
+    overrides: list[str] | None = None,
+    task: str | None = None,
 ) -> ExperimentConfig:
-    """Resolve SIZES[size] + `base_<size>.yaml` + `<name>.yaml` + overrides into a config."""
+    """Resolve SIZES[size] + `base_<size>.yaml` + the task's recipe (`task_recipe`, when `task`
+    is given and has one) + `<name>.yaml` + overrides into a config."""
     presets = available_presets()
     _check(name in presets, f"unknown preset {name!r}; available: {', '.join(presets)}")
     _one_of("size", size, tuple(SIZES))
     shapes = dataclasses.asdict(SIZES[size])
     base, variant = PRESET_DIR / f"base_{size}.yaml", PRESET_DIR / f"{name}.yaml"
+    path, recipe = task_recipe(task, size) if task else (None, {})
+    recipe = {k: v for k, v in recipe.items() if k != "pretrain"}
     return build(
         ExperimentConfig,
         Source(f"size {size!r}", {"policy": shapes}),
         Source(str(base), read_yaml(base, "preset")),
+        *([Source(str(path), recipe)] if path else []),
         Source(str(variant), read_yaml(variant, "preset")),
-        Source("", {"preset": name, "size": size}),
+        Source("", {"preset": name, "size": size, "task": task or ""}),
         *override_sources(overrides),
     )
 

@@ -343,7 +343,7 @@ def train_encoders(
     progress: bool = True,
 ) -> Pretrained:
     """Train vision encoder + tactile trunk on `episodes` (from `collect_frames`); deterministic."""
-    exp = load_preset(cfg.preset, cfg.size, cfg.overrides)
+    exp = load_preset(cfg.preset, cfg.size, cfg.overrides, task=cfg.task)
     p = exp.policy
     _, label_spec = get_task(cfg.task).labels()
     train_ids, val_ids = split_episodes(len(episodes), cfg.val_ratio, cfg.seed)
@@ -452,7 +452,9 @@ def _predict(vision, tactile, vhead, thead, frames: Frames, cam_tf, gel_tf, batc
 
 def pretrain(cfg: PretrainConfig, out: str | Path, progress: bool = True) -> Pretrained:
     """Collect, train and write `out` (a `gelfusion-encoders/1` file); returns what was saved."""
-    load_preset(cfg.preset, cfg.size, cfg.overrides)  # a bad preset fails before the simulation
+    load_preset(
+        cfg.preset, cfg.size, cfg.overrides, task=cfg.task
+    )  # a bad preset fails before the simulation
     t0 = time.perf_counter()
     episodes = collect_frames(cfg, progress)
     collect_seconds = time.perf_counter() - t0

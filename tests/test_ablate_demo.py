@@ -178,6 +178,12 @@ def test_ablate_calls_the_library_in_process_never_the_cli(tmp_path, monkeypatch
     assert collected == [("chip_pick", 2, os.getpid())]
     assert [r["variant"] for r in rows] == ["vision_only"] and rows[0]["trials"] == 1
     assert json.loads((tmp_path / "out" / "ablation.json").read_text())[0]["trials"] == 1
+    # the task's recipe (presets/tasks/chip_pick_small.yaml) reaches the run, under the overrides
+    from gelfusion.config import load_config
+
+    run = load_config(tmp_path / "work" / "vision_only" / "seed0" / "config.yaml")
+    assert run.task == "chip_pick" and run.policy.gripper_symlog == 0.0005
+    assert run.policy.fusion.type == "none" and run.train.max_steps == 2
 
 
 def test_ablate_with_two_jobs_runs_each_seed_in_its_own_single_threaded_process(tmp_path):

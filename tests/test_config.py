@@ -162,3 +162,43 @@ def test_to_dict_of_a_config_equals_to_dict_of_it_saved_and_read_back(tmp_path):
     save_config(config, tmp_path / "config.yaml")
     assert to_dict(load_config(tmp_path / "config.yaml")) == to_dict(config)
     assert to_dict(config)["policy"]["camera_shape"] == [96, 96]  # lists, as YAML/JSON give
+
+
+def test_a_task_recipe_sits_between_the_size_base_and_the_variant():
+    """`task=`: the recipe's fields arrive (chip picking's squeeze channel and schedule), the
+    variant still changes what it changes, and an override still wins over both."""
+    plain = load_preset("gelfusion", "small")
+    chip = load_preset("gelfusion", "small", task="chip_pick")
+    assert (plain.policy.gripper_mode, plain.policy.gripper_symlog) == ("absolute", 0.0)
+    assert (chip.policy.gripper_mode, chip.policy.gripper_symlog) == ("relative", 0.0005)
+    assert chip.train.epochs == 12 != plain.train.epochs and chip.task == "chip_pick"
+    vision = load_preset("vision_only", "small", task="chip_pick")
+    assert vision.policy.fusion.type == "none" and vision.policy.gripper_symlog == 0.0005
+    assert load_preset("gelfusion", "small", ["train.epochs=3"], task="chip_pick").train.epochs == 3
+    # a task without a recipe, or the paper size: the base alone
+    assert to_dict(load_preset("gelfusion", "small", task="wipe").policy) == to_dict(plain.policy)
+    paper = load_preset("gelfusion", "paper", task="chip_pick")
+    assert paper.policy.gripper_mode == "absolute" and paper.train.epochs == 50
+
+
+def test_task_recipe_pretraining_defaults_and_errors(tmp_path, monkeypatch):
+    import gelfusion.config as config
+
+    assert config.recipe_pretrain("chip_pick", "small") == {"epochs": 16}
+    assert config.recipe_pretrain("wipe", "small") == {}
+    with pytest.raises(ConfigError, match="task='peeling'"):
+        load_preset("gelfusion", "small", task="peeling")
+    (tmp_path / "tasks").mkdir()
+    for name in ("base_small.yaml", "gelfusion.yaml"):
+        (tmp_path / name).write_text((config.PRESET_DIR / name).read_text())
+    monkeypatch.setattr(config, "PRESET_DIR", tmp_path)
+    bad = tmp_path / "tasks" / "wipe_small.yaml"
+    bad.write_text("pretrain:\n  epochs: 0\n")
+    with pytest.raises(ConfigError, match=r"wipe_small.yaml: pretrain.epochs=0"):
+        config.recipe_pretrain("wipe", "small")
+    bad.write_text("pretrain:\n  lr: 0.1\n")
+    with pytest.raises(ConfigError, match=r"wipe_small.yaml: pretrain must be a mapping of"):
+        config.recipe_pretrain("wipe", "small")
+    bad.write_text("policy:\n  gripper_mood: relative\n")
+    with pytest.raises(ConfigError, match="gripper_mood"):
+        load_preset("gelfusion", "small", task="wipe")

@@ -2,7 +2,7 @@
 
 import pytest
 import torch
-from conftest import TINY, make_policy, synthetic_batch
+from conftest import TINY, lowdim_of, make_policy, synthetic_batch
 
 from gelfusion.config import available_presets
 from gelfusion.errors import CheckpointError, ConfigError, ObservationError
@@ -122,10 +122,17 @@ def test_unfitted_normaliser_is_refused():
         policy.compute_loss(synthetic_batch(policy.config, 2))
 
 
-@pytest.mark.parametrize("gripper", ["absolute", "relative"])
+GRIPPERS = {
+    "absolute": ["policy.gripper_mode=absolute"],
+    "relative": ["policy.gripper_mode=relative"],
+    "symlog": ["policy.gripper_mode=relative", "policy.gripper_symlog=0.0005"],
+}
+
+
+@pytest.mark.parametrize("gripper", list(GRIPPERS))
 @pytest.mark.parametrize("mode", ["relative", "absolute"])
 def test_action_representation_round_trips_to_real_units(mode, gripper):
-    overrides = [*TINY, f"policy.action_mode={mode}", f"policy.gripper_mode={gripper}"]
+    overrides = [*TINY, f"policy.action_mode={mode}", *GRIPPERS[gripper]]
     policy = make_policy("gelfusion", "small", overrides)
     batch = synthetic_batch(policy.config, 4)
     _, reference = policy._poses(batch["obs"])
@@ -152,6 +159,39 @@ def test_relative_gripper_actions_are_the_squeeze_past_the_measured_width():
     torch.testing.assert_close(r[..., 9:], batch["action"][..., 9:] - measured[:, None])
     with pytest.raises(ConfigError, match="gripper_mode"):
         make_policy("gelfusion", "small", [*TINY, "policy.gripper_mode=delta"])
+
+
+def test_symlog_gripper_spends_the_unit_interval_on_small_squeezes():
+    """gripper_symlog: a squeeze within the scale keeps nearly its units, a wide opening is
+    compressed logarithmically, so after fitting, 0.1 mm near a grasp's squeeze spans several
+    times more of [-1, 1] than with the linear channel over the same data."""
+    linear = make_policy("gelfusion", "small", [*TINY, *GRIPPERS["relative"]])
+    symlog = make_policy("gelfusion", "small", [*TINY, *GRIPPERS["symlog"]])
+    batch = synthetic_batch(linear.config, 8)
+    measured = batch["obs"]["robot0_gripper_width"][:, -1:]  # (B, 1, 1)
+    squeeze = torch.linspace(-0.034, 0.016, 16)  # a close from wide open .. a release
+    batch["action"][..., 9] = (measured + squeeze[None, :, None]).squeeze(-1)
+    for policy in (linear, symlog):
+        policy.fit_normalizer(lowdim_of(batch))
+    _, reference = linear._poses(batch["obs"])
+
+    def normalized_gripper(policy, s):  # the model-space value of a squeeze s (m)
+        action = batch["action"].clone()
+        action[..., 9] = measured[:, :, 0] + s
+        return policy.normalizer.normalize("action", policy._actions_to_model(action, reference))[
+            0, 0, 9
+        ]
+
+    def resolution(policy):  # normalised units per 0.1 mm around a hold's squeeze of 0.8 mm
+        return (normalized_gripper(policy, -0.0008) - normalized_gripper(policy, -0.0009)).item()
+
+    assert resolution(symlog) > 4 * resolution(linear) > 0
+    with pytest.raises(ConfigError, match="gripper_symlog"):
+        make_policy("gelfusion", "small", [*TINY, "policy.gripper_symlog=0.0005"])
+    with pytest.raises(ConfigError, match="gripper_symlog"):
+        make_policy(
+            "gelfusion", "small", [*TINY, *GRIPPERS["relative"], "policy.gripper_symlog=-1"]
+        )
 
 
 def test_normaliser_maps_fitted_range_to_unit_interval_and_survives_constant_dims():

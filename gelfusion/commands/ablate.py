@@ -63,13 +63,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--pretrain-episodes",
         type=positive_int,
         default=None,
-        help="episodes for the pretraining (default: gelfusion pretrain's)",
+        help="episodes for the pretraining (default: the task recipe's, else gelfusion pretrain's)",
     )
     p.add_argument(
         "--pretrain-epochs",
         type=positive_int,
         default=None,
-        help="epochs of the pretraining (default: gelfusion pretrain's)",
+        help="epochs of the pretraining (default: the task recipe's, else gelfusion pretrain's)",
     )
     p.add_argument(
         "--n-action-steps",

@@ -53,10 +53,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--size", choices=["small", "paper"], default="small", help="network size")
     p.add_argument(
-        "--episodes", type=positive_int, default=60, help="noisy expert episodes (default 60)"
+        "--episodes",
+        type=positive_int,
+        default=None,
+        help="noisy expert episodes (default: the task recipe's, else 60)",
     )
     p.add_argument(
-        "--epochs", type=positive_int, default=4, help="passes over the frames (default 4)"
+        "--epochs",
+        type=positive_int,
+        default=None,
+        help="passes over the frames (default: the task recipe's, else 4)",
     )
     p.add_argument(
         "--batch-size", type=positive_int, default=64, help="frames per step (default 64)"
@@ -99,17 +105,18 @@ def check_writable(out: Path) -> None:
 
 
 def run(args) -> int:
+    from gelfusion.config import recipe_pretrain
     from gelfusion.pretrain import PretrainConfig, format_report, pretrain
 
     check_writable(Path(args.out))
-
+    recipe = recipe_pretrain(args.task, args.size)  # gelfusion/presets/tasks/TASK_SIZE.yaml
     cfg = PretrainConfig(
         task=args.task,
         preset=args.preset,
         size=args.size,
         overrides=list(args.overrides),
-        episodes=args.episodes,
-        epochs=args.epochs,
+        episodes=args.episodes or recipe.get("episodes", PretrainConfig.episodes),
+        epochs=args.epochs or recipe.get("epochs", PretrainConfig.epochs),
         seed=args.seed,
         workers=args.workers,
         noise=args.noise,

@@ -11,6 +11,7 @@ EPILOG = """\
 examples:
   gelfusion train --preset gelfusion --size small --data wipe.zarr --out runs/wipe --epochs 50
   gelfusion train --preset vision_only --data wipe.zarr --out runs/dp --steps 2000 train.lr=1e-4
+  gelfusion train --preset gelfusion --task chip_pick --data chip.zarr --out runs/chip
   gelfusion train --out runs/wipe --resume           # continue from runs/wipe/checkpoints/latest
   torchrun --nproc_per_node 2 -m gelfusion train --preset gelfusion --data wipe.zarr --out runs/ddp
   accelerate launch --multi_gpu --num_processes 2 -m gelfusion train ...   (GPUs, or CPUs + gloo)
@@ -42,6 +43,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="small",
         choices=("small", "paper"),
         help="network size (default: small, trains on a CPU)",
+    )
+    parser.add_argument(
+        "--task",
+        default=None,
+        help="merge the task's recipe (gelfusion/presets/tasks/TASK_SIZE.yaml, where one exists: "
+        "what `gelfusion ablate --task TASK` trains with) under the preset",
     )
     parser.add_argument(
         "--data",
@@ -99,7 +106,9 @@ def resolve_config(args: argparse.Namespace):
     if args.resume and args.preset is None and saved.is_file():
         cfg = load_config(saved, overrides)
     else:
-        cfg = load_preset(args.preset or "gelfusion", args.size or DEFAULT_SIZE, overrides)
+        cfg = load_preset(
+            args.preset or "gelfusion", args.size or DEFAULT_SIZE, overrides, task=args.task
+        )
     if args.data is not None:
         cfg.data.store = str(Path(args.data).resolve())
     if not cfg.data.store:

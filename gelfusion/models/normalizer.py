@@ -78,3 +78,18 @@ class Normalizer(nn.Module):
                 "the policy's normaliser was never fitted: call fit_normalizer(dataset."
                 "get_lowdim_batch()) before training, or load a trained checkpoint"
             )
+
+
+def symlog(x: torch.Tensor, scale: float) -> torch.Tensor:
+    """scale * sign(x) * log(1 + |x| / scale): linear within ~scale of 0, logarithmic beyond;
+    the identity for scale 0. Its slope is 1 at 0, so small values keep their units."""
+    if scale <= 0:
+        return x
+    return torch.sign(x) * scale * torch.log1p(x.abs() / scale)
+
+
+def symexp(y: torch.Tensor, scale: float) -> torch.Tensor:
+    """The inverse of `symlog` (for any finite y)."""
+    if scale <= 0:
+        return y
+    return torch.sign(y) * scale * torch.expm1(y.abs() / scale)

@@ -21,7 +21,7 @@ from gelfusion import geometry
 from gelfusion.config import PolicyConfig, policy_config_from_dict, to_dict
 from gelfusion.errors import CheckpointError, ObservationError
 from gelfusion.models.fusion import build_fusion
-from gelfusion.models.normalizer import Normalizer
+from gelfusion.models.normalizer import Normalizer, symexp, symlog
 from gelfusion.models.tactile_encoder import TactileEncoder
 from gelfusion.models.unet import ConditionalUnet1D
 from gelfusion.models.vision_encoder import VisionEncoder
@@ -168,13 +168,15 @@ class GelFusionPolicy(nn.Module):
                 geometry.relative_transform(T, reference.pose[:, None]), gripper
             )
         if self.config.gripper_mode == "relative":
-            action = torch.cat([action[..., :9], action[..., 9:] - reference.width[:, None]], -1)
+            squeeze = action[..., 9:] - reference.width[:, None]
+            action = torch.cat([action[..., :9], symlog(squeeze, self.config.gripper_symlog)], -1)
         return action
 
     def _actions_from_model(self, action: torch.Tensor, reference: ActionReference) -> torch.Tensor:
         """Inverse of `_actions_to_model`; the 6D rotation is re-orthonormalised either way."""
         if self.config.gripper_mode == "relative":
-            action = torch.cat([action[..., :9], action[..., 9:] + reference.width[:, None]], -1)
+            squeeze = symexp(action[..., 9:], self.config.gripper_symlog)
+            action = torch.cat([action[..., :9], squeeze + reference.width[:, None]], -1)
         T, gripper = geometry.pose10_to_matrix(action)
         if self.config.action_mode == "relative":
             T = geometry.absolute_transform(T, reference.pose[:, None])
