@@ -343,6 +343,13 @@ def test_a_second_train_on_one_run_directory_is_refused(clean_store, tmp_path, c
     assert tree_digest(run) == before
 
 
+def test_an_unknown_task_recipe_is_one_line_and_nothing_is_written(clean_store, tmp_path, capsys):
+    run = tmp_path / "run"
+    argv = train_args(clean_store, run, "--task", "peeling", "--steps", "2")
+    one_line(capsys, argv, 2, "ConfigError:", "task='peeling'", "'chip_pick'")
+    assert not run.exists()
+
+
 def test_prune_keeps_the_temporary_of_a_live_writer(tmp_path):
     import subprocess
     import sys

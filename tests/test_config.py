@@ -202,3 +202,18 @@ def test_task_recipe_pretraining_defaults_and_errors(tmp_path, monkeypatch):
     bad.write_text("policy:\n  gripper_mood: relative\n")
     with pytest.raises(ConfigError, match="gripper_mood"):
         load_preset("gelfusion", "small", task="wipe")
+
+
+def test_train_task_flag_merges_the_recipe_and_flags_still_win(tmp_path):
+    import argparse
+
+    from gelfusion.commands import train as command
+
+    parser = argparse.ArgumentParser()
+    command.add_arguments(parser)
+    base = ["--data", str(tmp_path / "s.zarr"), "--out", str(tmp_path / "run")]
+    cfg = command.resolve_config(parser.parse_args(["--task", "chip_pick", *base]))
+    assert (cfg.task, cfg.policy.gripper_symlog, cfg.train.epochs) == ("chip_pick", 0.0005, 12)
+    cfg = command.resolve_config(parser.parse_args(["--task", "chip_pick", "--epochs", "2", *base]))
+    assert cfg.train.epochs == 2
+    assert command.resolve_config(parser.parse_args(base)).policy.gripper_mode == "absolute"

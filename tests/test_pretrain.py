@@ -15,7 +15,7 @@ from conftest import TINY
 
 from gelfusion.cli import main
 from gelfusion.config import load_preset
-from gelfusion.errors import CheckpointError
+from gelfusion.errors import CheckpointError, ConfigError
 from gelfusion.models.encoder_file import load_encoders, read_encoders
 from gelfusion.models.policy import GelFusionPolicy
 from gelfusion.pretrain import (
@@ -294,3 +294,29 @@ def test_cli_bad_input_is_one_line(argv, message, tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert message in err and "\n" not in err
     assert not (tmp_path / "e.safetensors").exists()
+
+
+@pytest.mark.parametrize(
+    "argv, epochs",
+    [
+        (["--task", "chip_pick"], 16),
+        (["--task", "wipe"], 4),
+        (["--task", "chip_pick", "--epochs", "2"], 2),
+    ],
+)
+def test_pretrain_takes_its_default_epochs_from_the_task_recipe(
+    tmp_path, monkeypatch, argv, epochs
+):
+    """`gelfusion pretrain`: chip picking's recipe pretrains 16 epochs, a task without one the
+    default 4, and --epochs wins over both."""
+    import gelfusion.pretrain as module
+
+    seen = []
+
+    def stop(cfg, out, progress=True):
+        seen.append(cfg)
+        raise ConfigError("stopped before the simulation")
+
+    monkeypatch.setattr(module, "pretrain", stop)
+    assert main(["pretrain", *argv, "--out", str(tmp_path / "e.safetensors"), "--no-progress"]) == 2
+    assert seen[0].epochs == epochs and seen[0].episodes == 60
