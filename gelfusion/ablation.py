@@ -303,8 +303,15 @@ def pretrained_encoders(
     return files
 
 
-def read_curve(run_dir: Path, batch_size: int) -> list[tuple[int, float]]:
-    """(training samples seen, open-loop position error mm) at each validation of one run."""
+CURVE_METRICS = (  # (metrics.jsonl key, axis label) of each learning-curve panel
+    ("val/action_mm", "open-loop TCP error, first 6 actions (mm)"),
+    ("val/gripper_mm", "open-loop width error, first 6 actions (mm)"),
+)
+
+
+def read_curve(run_dir: Path, batch_size: int) -> list[tuple[int, float, float]]:
+    """(training samples seen, open-loop position error mm, width error mm) at each validation
+    of one run; the width error is NaN where a run's log predates it."""
     path = run_dir / "metrics.jsonl"
     if not path.is_file():
         return []
@@ -315,27 +322,33 @@ def read_curve(run_dir: Path, batch_size: int) -> list[tuple[int, float]]:
         except json.JSONDecodeError:
             continue  # a line cut short by a kill
         if "val/action_mm" in row:
-            points.append((int(row["step"]) * batch_size, float(row["val/action_mm"])))
+            errors = (float(row.get(key, float("nan"))) for key, _ in CURVE_METRICS)
+            points.append((int(row["step"]) * batch_size, *errors))
     return points
 
 
-def plot_learning_curves(curves: dict[str, list[list[tuple[int, float]]]], path: Path, title: str):
-    """Open-loop validation error against training samples, one line per variant and seed."""
-    fig = Figure(figsize=(7, 4))
-    ax = fig.subplots()
+def plot_learning_curves(
+    curves: dict[str, list[list[tuple[int, float, float]]]], path: Path, title: str
+) -> None:
+    """Open-loop validation errors (TCP position, gripper width) against training samples, one
+    line per variant and seed: whether a row is converged or under-trained."""
+    fig = Figure(figsize=(11, 4))
+    axes = fig.subplots(1, len(CURVE_METRICS))
     colours = colormaps["tab10"](np.linspace(0, 1, 10))
-    for i, (variant, runs) in enumerate(curves.items()):
-        for k, points in enumerate(runs):
-            if points:
-                x, y = zip(*points)
-                label = variant if k == 0 else None
-                ax.plot(x, y, color=colours[i % 10], marker=".", lw=1, alpha=0.8, label=label)
-    ax.set_xlabel("training samples")
-    ax.set_ylabel("open-loop TCP error, first 6 actions (mm)")
-    ax.set_yscale("log")
-    ax.set_title(f"Learning curves on the validation episodes: {title}")
-    if ax.get_legend_handles_labels()[0]:
-        ax.legend(fontsize=7)
+    for m, (ax, (_, label)) in enumerate(zip(axes, CURVE_METRICS)):
+        for i, (variant, runs) in enumerate(curves.items()):
+            for k, points in enumerate(runs):
+                if points:
+                    x = [p[0] for p in points]
+                    y = [p[1 + m] for p in points]
+                    name = variant if k == 0 else None
+                    ax.plot(x, y, color=colours[i % 10], marker=".", lw=1, alpha=0.8, label=name)
+        ax.set_xlabel("training samples")
+        ax.set_ylabel(label)
+        ax.set_yscale("log")
+    fig.suptitle(f"Learning curves on the validation episodes: {title}")
+    if axes[0].get_legend_handles_labels()[0]:
+        axes[0].legend(fontsize=7)
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=120)

@@ -226,3 +226,26 @@ def test_ablate_at_a_new_executed_horizon_evaluates_the_trained_runs_again(tmp_p
     )
     with pytest.raises(ConfigError, match="n_action_steps=0"):
         ablation.ablate("chip_pick", variants=("vision_only",), n_action_steps=0, **kwargs)
+
+
+def test_learning_curves_read_both_open_loop_errors_and_survive_a_cut_line(tmp_path):
+    """read_curve: samples = step x batch, the TCP and the width error per validation (NaN for
+    a log without the width), a line cut short by a kill skipped; the chart has both panels."""
+    import math
+
+    from gelfusion.ablation import plot_learning_curves, read_curve
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "metrics.jsonl").write_text(
+        '{"step": 10, "train/loss": 0.5}\n'
+        '{"step": 20, "val/action_mm": 8.0}\n'
+        '{"step": 40, "val/action_mm": 4.0, "val/gripper_mm": 0.5}\n'
+        '{"step": 60, "val/act'
+    )
+    points = read_curve(run, batch_size=16)
+    assert [p[:2] for p in points] == [(320, 8.0), (640, 4.0)]
+    assert math.isnan(points[0][2]) and points[1][2] == 0.5
+    assert read_curve(tmp_path / "missing", 16) == []
+    plot_learning_curves({"gelfusion": [points]}, tmp_path / "curves.png", "chip_pick (small)")
+    assert (tmp_path / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
