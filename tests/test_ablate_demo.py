@@ -249,3 +249,28 @@ def test_learning_curves_read_both_open_loop_errors_and_survive_a_cut_line(tmp_p
     assert read_curve(tmp_path / "missing", 16) == []
     plot_learning_curves({"gelfusion": [points]}, tmp_path / "curves.png", "chip_pick (small)")
     assert (tmp_path / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_ablate_all_runs_each_task_in_its_own_folders(tmp_path, monkeypatch, capsys):
+    """`--task all`: the three tasks in turn, --work and --out as parents (WORK/TASK_SIZE,
+    OUT/TASK), the other flags passed to each; each task's table is printed under its name."""
+    from gelfusion import ablation
+
+    calls = []
+
+    def fake(task, size, variants, **kwargs):
+        calls.append((task, size, kwargs["work_dir"], kwargs["out_dir"], kwargs["seeds"]))
+        return [{"variant": "gelfusion", "successes": 1, "trials": 2, "failure_modes": {}}]
+
+    monkeypatch.setattr(ablation, "ablate", fake)
+    argv = ["ablate", "--task", "all", "--seeds", "3", "--work", tmp_path / "w", "--out", tmp_path]
+    assert main([str(a) for a in argv]) == 0
+    assert calls == [
+        (t, "small", tmp_path / "w" / f"{t}_small", tmp_path / t, 3)
+        for t in ("wipe", "insertion", "chip_pick")
+    ]
+    printed = capsys.readouterr().out
+    assert all(f"{t}:\n" in printed for t in ("wipe", "insertion", "chip_pick"))
+    calls.clear()
+    assert main(["ablate", "--task", "wipe"]) == 0  # one task: the defaults as before
+    assert calls == [("wipe", "small", None, None, 1)]

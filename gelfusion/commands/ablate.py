@@ -5,12 +5,18 @@ from __future__ import annotations
 import argparse
 import shlex
 import sys
+from pathlib import Path
 
 from gelfusion.commands._args import EVAL_ACTION_STEPS, output_path, positive_int
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--task", required=True, help="wipe | insertion | chip_pick")
+    p.add_argument(
+        "--task",
+        required=True,
+        help="wipe | insertion | chip_pick | all (the three in turn; --work and --out are then "
+        "parent folders: WORK/TASK_SIZE, OUT/TASK)",
+    )
     p.add_argument("--size", default="small", choices=["small", "paper"], help="network/image size")
     p.add_argument(
         "--variants",
@@ -87,40 +93,48 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args) -> int:
     from gelfusion.ablation import ablate
+    from gelfusion.sim.contract import TASKS
 
     # `--variants a b x.y=z`: argparse gives trailing overrides to --variants; a name has no '='.
     names = [v for v in args.variants or [] if "=" not in v]
     overrides = [v for v in args.variants or [] if "=" in v] + list(args.overrides)
     if args.steps is not None:
         overrides.append(f"train.max_steps={args.steps}")
-    rows = ablate(
-        args.task,
-        args.size,
-        tuple(names) or None,
-        demos=args.demos,
-        seeds=args.seeds,
-        work_dir=args.work,
-        out_dir=args.out,
-        overrides=overrides,
-        trials=args.trials,
-        workers=args.workers,
-        progress=not args.no_progress,
-        encoders=args.encoders,
-        n_action_steps=args.n_action_steps,
-        jobs=args.jobs,
-        **{
-            k: v
-            for k, v in (
-                ("pretrain_episodes", args.pretrain_episodes),
-                ("pretrain_epochs", args.pretrain_epochs),
-            )
-            if v is not None
-        },
-        command="gelfusion " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
-    )
-    width = max(len(r["variant"]) for r in rows)
-    print(f"{'variant':<{width}}  success  failure modes")
-    for r in rows:
-        modes = ", ".join(f"{m} {c}" for m, c in r["failure_modes"].items() if c)
-        print(f"{r['variant']:<{width}}  {r['successes']:>2}/{r['trials']:<3}   {modes}")
+    tasks = list(TASKS) if args.task == "all" else [args.task]
+    for task in tasks:
+        work, out = args.work, args.out
+        if len(tasks) > 1:  # one folder per task under the given parents
+            work = Path(work) / f"{task}_{args.size}" if work else None
+            out = Path(out) / task if out else None
+        rows = ablate(
+            task,
+            args.size,
+            tuple(names) or None,
+            demos=args.demos,
+            seeds=args.seeds,
+            work_dir=work,
+            out_dir=out,
+            overrides=overrides,
+            trials=args.trials,
+            workers=args.workers,
+            progress=not args.no_progress,
+            encoders=args.encoders,
+            n_action_steps=args.n_action_steps,
+            jobs=args.jobs,
+            **{
+                k: v
+                for k, v in (
+                    ("pretrain_episodes", args.pretrain_episodes),
+                    ("pretrain_epochs", args.pretrain_epochs),
+                )
+                if v is not None
+            },
+            command="gelfusion " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
+        )
+        width = max(len(r["variant"]) for r in rows)
+        print(f"{task}:")
+        print(f"{'variant':<{width}}  success  failure modes")
+        for r in rows:
+            modes = ", ".join(f"{m} {c}" for m, c in r["failure_modes"].items() if c)
+            print(f"{r['variant']:<{width}}  {r['successes']:>2}/{r['trials']:<3}   {modes}")
     return 0
