@@ -121,14 +121,8 @@ def run(args) -> int:
             encoders=args.encoders,
             n_action_steps=args.n_action_steps,
             jobs=args.jobs,
-            **{
-                k: v
-                for k, v in (
-                    ("pretrain_episodes", args.pretrain_episodes),
-                    ("pretrain_epochs", args.pretrain_epochs),
-                )
-                if v is not None
-            },
+            pretrain_episodes=args.pretrain_episodes,  # None: the task recipe's, else the default
+            pretrain_epochs=args.pretrain_epochs,
             command="gelfusion " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
         )
         width = max(len(r["variant"]) for r in rows)
