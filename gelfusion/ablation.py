@@ -24,13 +24,13 @@ from matplotlib import colormaps
 from matplotlib.figure import Figure
 
 from gelfusion.collect import collect
-from gelfusion.config import DEFAULT_SIZE, available_presets, load_preset, recipe_pretrain
+from gelfusion.config import DEFAULT_SIZE, available_presets, load_preset
 from gelfusion.errors import ConfigError
 from gelfusion.eval import AgentSpec, evaluate, wilson_interval
 from gelfusion.io import atomic_path, write_json_atomic, write_text_atomic
 from gelfusion.machine import describe
 from gelfusion.models.encoder_file import encoder_signature
-from gelfusion.pretrain import PretrainConfig, pretrain
+from gelfusion.pretrain import PretrainConfig, pretrain, schedule
 from gelfusion.sim.tasks import get_task
 from gelfusion.threads import single_threaded_children
 from gelfusion.train import train
@@ -403,11 +403,7 @@ def ablate(
         raise ConfigError(f"n_action_steps={n_action_steps} must be >= 1")
     if encoders not in ENCODER_RECIPES:
         raise ConfigError(f"encoders={encoders!r} must be one of {', '.join(ENCODER_RECIPES)}")
-    recipe = recipe_pretrain(task, size)
-    if pretrain_episodes is None:
-        pretrain_episodes = recipe.get("episodes", PretrainConfig.episodes)
-    if pretrain_epochs is None:
-        pretrain_epochs = recipe.get("epochs", PretrainConfig.epochs)
+    pretrain_episodes, pretrain_epochs = schedule(task, size, pretrain_episodes, pretrain_epochs)
     collect(task, store, demos, seed=collect_seed, size=size, workers=workers, progress=progress)
     files = {}
     if encoders == "pretrained":

@@ -32,7 +32,13 @@ from torch import nn
 from tqdm import tqdm
 
 from gelfusion import schema
-from gelfusion.config import DEFAULT_SIZE, ExperimentConfig, PolicyConfig, load_preset
+from gelfusion.config import (
+    DEFAULT_SIZE,
+    ExperimentConfig,
+    PolicyConfig,
+    load_preset,
+    recipe_pretrain,
+)
 from gelfusion.data.transforms import Augmentation, ImageTransform, resize_frames
 from gelfusion.errors import ConfigError
 from gelfusion.models.encoder_file import save_encoders
@@ -450,11 +456,22 @@ def _predict(vision, tactile, vhead, thead, frames: Frames, cam_tf, gel_tf, batc
     return torch.cat(v), torch.cat(t)
 
 
+def schedule(
+    task: str, size: str, episodes: int | None = None, epochs: int | None = None
+) -> tuple[int, int]:
+    """(episodes, epochs) of a pretraining: those given, else the task recipe's
+    (`gelfusion.config.recipe_pretrain`), else PretrainConfig's defaults."""
+    recipe = recipe_pretrain(task, size)
+    return (
+        episodes or recipe.get("episodes", PretrainConfig.episodes),
+        epochs or recipe.get("epochs", PretrainConfig.epochs),
+    )
+
+
 def pretrain(cfg: PretrainConfig, out: str | Path, progress: bool = True) -> Pretrained:
     """Collect, train and write `out` (a `gelfusion-encoders/1` file); returns what was saved."""
-    load_preset(
-        cfg.preset, cfg.size, cfg.overrides, task=cfg.task
-    )  # a bad preset fails before the simulation
+    # a bad preset fails before the simulation
+    load_preset(cfg.preset, cfg.size, cfg.overrides, task=cfg.task)
     t0 = time.perf_counter()
     episodes = collect_frames(cfg, progress)
     collect_seconds = time.perf_counter() - t0

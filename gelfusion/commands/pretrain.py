@@ -105,18 +105,17 @@ def check_writable(out: Path) -> None:
 
 
 def run(args) -> int:
-    from gelfusion.config import recipe_pretrain
-    from gelfusion.pretrain import PretrainConfig, format_report, pretrain
+    from gelfusion.pretrain import PretrainConfig, format_report, pretrain, schedule
 
     check_writable(Path(args.out))
-    recipe = recipe_pretrain(args.task, args.size)  # gelfusion/presets/tasks/TASK_SIZE.yaml
+    episodes, epochs = schedule(args.task, args.size, args.episodes, args.epochs)
     cfg = PretrainConfig(
         task=args.task,
         preset=args.preset,
         size=args.size,
         overrides=list(args.overrides),
-        episodes=args.episodes or recipe.get("episodes", PretrainConfig.episodes),
-        epochs=args.epochs or recipe.get("epochs", PretrainConfig.epochs),
+        episodes=episodes,
+        epochs=epochs,
         seed=args.seed,
         workers=args.workers,
         noise=args.noise,
