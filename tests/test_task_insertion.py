@@ -6,10 +6,11 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
+from gelfusion.errors import SimError
 from gelfusion.geometry import matrix_to_rot6d
-from gelfusion.sim import Outcome
+from gelfusion.sim import Outcome, SimConfig
 from gelfusion.sim.env import DOWN
-from gelfusion.sim.tasks.insertion import judge, scenarios, scene
+from gelfusion.sim.tasks.insertion import InsertionEnv, judge, scenarios, scene
 from gelfusion.sim.tasks.insertion.expert import Expert
 from gelfusion.sim.tasks.insertion.judge import InsertionProgress, PegState
 
@@ -245,3 +246,53 @@ def test_expert_succeeds_by_vision_alone_and_by_contact_correction(env):
 def test_expert_without_touch_presses_on_the_rim_and_fails(env):
     info, _ = run_expert(env, scenarios.test_scenarios()[2], privileged=False)
     assert info.get("success") is False and info["failure_mode"] == "continuous_collision"
+
+
+def _in_wrist_view(u, point) -> bool:
+    """Whether a world point projects inside the wrist camera's image (pinhole, square pixels)."""
+    cam = u.wrist_cam
+    v = u.data.cam_xmat[cam].reshape(3, 3).T @ (np.asarray(point) - u.data.cam_xpos[cam])
+    if v[2] >= 0:  # behind the camera (it looks along its -z)
+        return False
+    f = 1.0 / np.tan(np.deg2rad(u.model.cam_fovy[cam]) / 2)
+    return bool(max(abs(f * v[0] / v[2]), abs(f * v[1] / v[2])) < 1.0)
+
+
+def test_wrist_camera_sees_the_target_hole_while_the_peg_is_carried():
+    """The wide wrist lens: the hole is in view as the peg is lifted and carried (a 90-degree lens
+    sees it in about half of those steps), so where to carry it can be read from the image."""
+    seen = {}
+    for fovy in (None, 90.0):
+        e = gym.make(
+            "gelfusion/Insertion-v0",
+            render=False,
+            config=SimConfig(render=False, max_episode_steps=150, wrist_fovy_deg=fovy),
+        )
+        u = e.unwrapped
+        expert = Expert()
+        counts = [0, 0]
+        for sc in scenarios.train_scenarios(50, 0)[:10]:
+            obs, info = e.reset(options={"scenario": sc})
+            expert.reset(e)
+            for _ in range(150):
+                if expert.phase in ("lift", "transport"):
+                    hole = (*info["target_hole"], scene.BOX_TOP)
+                    counts[0] += _in_wrist_view(u, hole)
+                    counts[1] += 1
+                obs, _, term, trunc, info = e.step(expert.act(obs, info))
+                if term or trunc:
+                    break
+        seen[fovy] = counts
+        e.close()
+    assert u.model.cam_fovy[u.wrist_cam] == 90.0  # the override wins over the task's lens
+    assert seen[None][1] > 100 and seen[None][0] >= 0.9 * seen[None][1]
+    assert seen[90.0][0] < 0.7 * seen[90.0][1]
+
+
+def test_wrist_field_of_view_is_the_tasks_unless_configured():
+    e = gym.make("gelfusion/Insertion-v0", render=False)
+    u = e.unwrapped
+    assert u.model.cam_fovy[u.wrist_cam] == pytest.approx(InsertionEnv.wrist_fovy_deg)
+    e.close()
+    with pytest.raises(SimError, match="wrist_fovy_deg=180"):
+        InsertionEnv(config=SimConfig(render=False, wrist_fovy_deg=180.0))

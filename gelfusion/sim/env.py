@@ -46,7 +46,9 @@ class SimConfig:
     physics_dt: float = 0.002  # s per MuJoCo step
     camera_size: tuple[int, int] = (96, 96)  # wrist camera (height, width)
     gel_size: tuple[int, int] = (64, 64)  # each GelSight image (height, width)
-    wrist_fovy_deg: float = 90.0  # vertical; the paper's 150-degree lens is diagonal fisheye
+    # Vertical field of view of the wrist camera (degrees); None: the task's own (each task env's
+    # `wrist_fovy_deg`). The paper's lens is a 150-degree (diagonal) fisheye; MuJoCo renders pinhole.
+    wrist_fovy_deg: float | None = None
     coupling_timeconst: float = 0.1  # s: weld solref time constant; ~2 kN/m (stiffness ~ 1/tc^2)
     coupling_dampratio: float = 1.0
     gripper_kp: float = 2000.0  # N/m on the width command (the pads add compliance in series)
@@ -128,6 +130,7 @@ class GelSightGripperEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": CONTROL_HZ}
     task_name = "base"
     default_max_steps = 300  # a task's episode limit when no config is given
+    wrist_fovy_deg = 90.0  # the task's wrist camera (vertical, degrees) unless the config sets one
     scenario_type: type | None = None  # the task's Scenario class: what options["scenario"] takes
 
     def __init__(
@@ -270,7 +273,10 @@ class GelSightGripperEnv(gym.Env):
         m.actuator_gainprm[self.width_act, 0] = c.gripper_kp
         m.actuator_biasprm[self.width_act, 1] = -c.gripper_kp
         m.actuator_forcerange[self.width_act] = (-c.gripper_force_limit, c.gripper_force_limit)
-        m.cam_fovy[self.wrist_cam] = c.wrist_fovy_deg
+        fovy = self.wrist_fovy_deg if c.wrist_fovy_deg is None else c.wrist_fovy_deg
+        if not 0.0 < fovy < 180.0:
+            raise SimError(f"SimConfig: wrist_fovy_deg={fovy} must be in (0, 180) degrees")
+        m.cam_fovy[self.wrist_cam] = fovy
         # Scene options: the wrist camera sees groups 0-4 (not the group-5 helper sites); each
         # depth camera sees colliding geoms (groups 0, 2) and the other finger, never its own
         # finger (group 3 left, 4 right) nor visual-only geoms (group 1).

@@ -35,6 +35,11 @@ class InsertionEnv(GelSightGripperEnv):
 
     task_name = "insertion"
     default_max_steps = MAX_STEPS
+    # Wider than the other tasks' 90 degrees, toward the paper's 150-degree wide-angle lens (a
+    # 96 px pinhole at 120 degrees vertical spans 135 degrees on its diagonal). At 90 degrees the
+    # target hole is in the image in 41 of 130 lift steps and 74 of 95 transport steps of ten
+    # expert episodes; at 120, in 119 / 130 and 95 / 95 (the box shows while the peg is carried).
+    wrist_fovy_deg = 120.0
     scenario_type = Scenario
     judge = staticmethod(insertion_judge.judge)
 
