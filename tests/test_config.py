@@ -179,6 +179,11 @@ def test_a_task_recipe_sits_between_the_size_base_and_the_variant():
     assert to_dict(load_preset("gelfusion", "small", task="wipe").policy) == to_dict(plain.policy)
     paper = load_preset("gelfusion", "paper", task="chip_pick")
     assert paper.policy.gripper_mode == "absolute" and paper.train.epochs == 50
+    # insertion: absolute poses for every variant at the small size, UMI's relative elsewhere
+    assert plain.policy.action_mode == "relative"
+    for variant in ("gelfusion", "vision_only", "tactile_vit"):
+        assert load_preset(variant, "small", task="insertion").policy.action_mode == "absolute"
+    assert load_preset("gelfusion", "paper", task="insertion").policy.action_mode == "relative"
 
 
 def test_task_recipe_pretraining_defaults_and_errors(tmp_path, monkeypatch):

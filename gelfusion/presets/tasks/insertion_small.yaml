@@ -1,0 +1,19 @@
+# Peg insertion at the small size. The grasp and the carry are defined in the world frame (the
+# table, the peg's height, the box's top), so the policy needs to know its own height, which a
+# real arm reports from its joints. Merged over base_small.yaml and under every variant by
+# `gelfusion ablate --task insertion` and `gelfusion train --task insertion`.
+# Measured on one 50-demonstration store (120-degree lens), encoders pretrained on 60 episodes
+# for 16 epochs, 12 head epochs, 20 test trials, on a 2-core AMD EPYC (results/insertion/
+# investigation.md, section 6):
+# | action_mode         | trials with the TCP below 50 mm | median lowest TCP (expert: 72 mm) |
+# | relative, gelfusion | 13/20                           | 16 mm                             |
+# | relative, vision    | 15/20                           | 30 mm                             |
+# | absolute, gelfusion | 0/20                            | 72 mm                             |
+# | absolute, vision    | 0/20                            | 72 mm                             |
+policy:
+  # Diffusion Policy's absolute poses. In UMI's relative representation the proprioception is
+  # the pose relative to the current one, so only the wrist image tells the height above the
+  # table, and the policy descended past the grasp height in most trials.
+  action_mode: absolute
+train:
+  epochs: 12
