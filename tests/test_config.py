@@ -190,6 +190,7 @@ def test_task_recipe_pretraining_defaults_and_errors(tmp_path, monkeypatch):
     import gelfusion.config as config
 
     assert config.recipe_pretrain("chip_pick", "small") == {"epochs": 16}
+    assert config.recipe_pretrain("insertion", "small") == {"epochs": 16}
     assert config.recipe_pretrain("wipe", "small") == {}
     with pytest.raises(ConfigError, match="task='peeling'"):
         load_preset("gelfusion", "small", task="peeling")

@@ -17,3 +17,8 @@ policy:
   action_mode: absolute
 train:
   epochs: 12
+pretrain:
+  # The rows above used encoders pretrained for 16 epochs on 60 episodes (18.7 min): peg tip R2
+  # 0.81 / 0.51 (x / y), target hole 0.41 / 0.59. At the 90-degree lens the peg's R2 was still
+  # rising between 4 and 8 epochs (investigation.md, section 5), so the default 4 is short.
+  epochs: 16
