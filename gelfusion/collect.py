@@ -7,11 +7,16 @@ the table's proportions. Slot i always gets the same scenario sequence, so a rer
 call appends exactly the missing episodes (resumable); each episode is appended atomically (an
 interrupted run leaves only whole episodes). `workers > 1` runs slots in a pool of its own
 spawned processes and still appends in slot order.
+
+`dart_noise > 0` executes the expert's actions with DART-style noise bursts (`Perturbation`) in
+the phases its script moves in free space (`Expert.FREE_SPACE_PHASES`) and records the expert's
+clean actions: the demonstrations then show how to come back from the states a policy drifts into.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import multiprocessing as mp
 import queue
 import time
@@ -27,9 +32,12 @@ from gelfusion.data.episodes import EpisodeStore
 from gelfusion.errors import ConfigError, DatasetError, SimError
 from gelfusion.geometry import matrix_to_axis_angle, pose10_to_matrix
 from gelfusion.sim import make_env
+from gelfusion.sim.perturbation import Perturbation
 from gelfusion.sim.tasks import task_module
 
 MAX_ATTEMPTS = 10  # per slot: a task whose expert fails this often is broken, not unlucky
+DART_RATE = 0.15  # per clean step in a free-space phase: the chance a noise burst starts
+RECORD_DEFAULTS = {"dart_noise": 0.0, "dart_rate": DART_RATE}  # of stores that predate them
 log = logging.getLogger(__name__)
 
 
@@ -57,8 +65,10 @@ def slot_scenario(module, planned: list, i: int, attempt: int, seed: int):
     return pool[rank % len(pool)]
 
 
-def record_episode(env, expert, scenario) -> tuple[dict, dict]:
-    """Run the expert once; (episode arrays in the store's layout, final info)."""
+def record_episode(env, expert, scenario, perturb: Perturbation | None = None) -> tuple[dict, dict]:
+    """Run the expert once; (episode arrays in the store's layout, final info). With `perturb`,
+    the env executes the noisy action in the expert's free-space phases, the store keeps the
+    expert's."""
     obs, info = env.reset(seed=scenario.seed, options={"scenario": scenario})
     expert.reset(env.unwrapped)
     frames: dict[str, list] = {k: [] for k in obs}
@@ -68,7 +78,10 @@ def record_episode(env, expert, scenario) -> tuple[dict, dict]:
         for k, v in obs.items():
             frames[k].append(v)
         actions.append(action)
-        obs, _, terminated, truncated, info = env.step(action)
+        executed = action
+        if perturb is not None:
+            executed = perturb(action, active=expert.phase in expert.FREE_SPACE_PHASES)
+        obs, _, terminated, truncated, info = env.step(executed)
         if terminated or truncated:
             break
     n = len(actions)
@@ -85,25 +98,30 @@ def record_episode(env, expert, scenario) -> tuple[dict, dict]:
     return episode, info
 
 
-def _worker(task: str, size: str, seed: int, n: int, jobs, results) -> None:
+def _worker(task: str, size: str, seed: int, n: int, dart: tuple, jobs, results) -> None:
     """Worker process: build one env, run slots from `jobs` until a None arrives."""
     module = task_module(task)
     planned = module.train_scenarios(n, seed=seed)
     env = make_env(task, size=size)
     try:
         for i in iter(jobs.get, None):
-            results.put(run_slot(env, module, planned, i, seed))
+            results.put(run_slot(env, module, planned, i, seed, dart))
     finally:
         env.close()
 
 
-def run_slot(env, module, planned: list, i: int, seed: int):
-    """(slot, episode or None, meta, [(scenario key, failure mode) of each discarded attempt])."""
+def run_slot(env, module, planned: list, i: int, seed: int, dart: tuple = (0.0, DART_RATE)):
+    """(slot, episode or None, meta, [(scenario key, failure mode) of each discarded attempt]).
+    `dart` is (noise std in m, burst rate); its noise is drawn per slot and attempt."""
     failures = []
+    noise, rate = dart
     for attempt in range(MAX_ATTEMPTS):
         sc = slot_scenario(module, planned, i, attempt, seed)
         expert = module.Expert(privileged_contact=True, seed=seed * 1_000_003 + i)
-        episode, info = record_episode(env, expert, sc)
+        perturb = None
+        if noise > 0:
+            perturb = Perturbation(np.random.default_rng([seed, i, attempt]), noise, 0.0, rate)
+        episode, info = record_episode(env, expert, sc, perturb)
         if info.get("success"):
             meta = {
                 "task": env.unwrapped.task_name,
@@ -116,8 +134,18 @@ def run_slot(env, module, planned: list, i: int, seed: int):
     return i, None, None, failures, scenario_key(planned[i])
 
 
-def _open_store(out: Path, task: str, size: str, seed: int, episodes: int):
-    record = {"task": task, "size": size, "seed": seed}
+def _record(found: dict) -> dict:
+    """What must match to resume a store: task, size, seed and the noise (its rate only if any)."""
+    r = {
+        k: found.get(k, RECORD_DEFAULTS.get(k)) for k in ("task", "size", "seed", *RECORD_DEFAULTS)
+    }
+    if not r["dart_noise"]:
+        r["dart_rate"] = None
+    return r
+
+
+def _open_store(out: Path, task: str, size: str, seed: int, episodes: int, dart: tuple):
+    record = {"task": task, "size": size, "seed": seed, "dart_noise": dart[0], "dart_rate": dart[1]}
     if out.exists():
         # A full store is only read, so several study processes can share one (`ablate`).
         store = EpisodeStore(out)
@@ -125,8 +153,10 @@ def _open_store(out: Path, task: str, size: str, seed: int, episodes: int):
             store.close()
             store = EpisodeStore(out, mode="a")
         found = store.root.attrs.get("gelfusion_collect")
-        if found is not None and {k: found.get(k) for k in record} != record:
-            raise DatasetError(f"{out}: collected with {found}, not {record}; use another --out")
+        if found is not None and _record(found) != _record(record):
+            raise DatasetError(
+                f"{out}: collected with {_record(found)}, not {_record(record)}; use another --out"
+            )
         if found is not None and found.get("episodes") not in (None, episodes):
             log.warning(
                 "%s was planned for %s episodes; slots from %s on follow the plan for %s",
@@ -149,13 +179,21 @@ def collect(
     size: str = DEFAULT_SIZE,
     workers: int = 1,
     progress: bool = True,
+    dart_noise: float = 0.0,
+    dart_rate: float = DART_RATE,
 ) -> dict:
-    """Fill `out` up to `episodes` successful demonstrations; returns a summary dict."""
+    """Fill `out` up to `episodes` successful demonstrations; returns a summary dict.
+    `dart_noise` (m) and `dart_rate`: the noise bursts of the executed actions (module doc)."""
     if episodes < 1 or workers < 1:
         raise ConfigError(f"--episodes={episodes} and --workers={workers} must be >= 1")
+    if not (math.isfinite(dart_noise) and 0 <= dart_noise <= 0.05):
+        raise ConfigError(f"--dart-noise={dart_noise} must be in [0, 0.05] m")
+    if not (math.isfinite(dart_rate) and 0 < dart_rate <= 1):
+        raise ConfigError(f"--dart-rate={dart_rate} must be in (0, 1]")
+    dart = (float(dart_noise), float(dart_rate))
     module = task_module(task)
     planned = module.train_scenarios(episodes, seed=seed)
-    store = _open_store(Path(out), task, size, seed, episodes)
+    store = _open_store(Path(out), task, size, seed, episodes, dart)
     try:  # the store's writer lock is held only while this call appends
         start = store.n_episodes
         todo = list(range(start, episodes))
@@ -194,12 +232,12 @@ def collect(
                 env = make_env(task, size=size)
                 try:
                     for i in todo:
-                        consume(run_slot(env, module, planned, i, seed), pending)
+                        consume(run_slot(env, module, planned, i, seed, dart), pending)
                 finally:
                     env.close()
             else:
                 _run_parallel(
-                    task, size, seed, episodes, todo, workers, lambda r: consume(r, pending)
+                    task, size, seed, episodes, dart, todo, workers, lambda r: consume(r, pending)
                 )
         finally:
             bar.close()
@@ -220,11 +258,11 @@ def collect(
         store.close()
 
 
-def _run_parallel(task, size, seed, n, todo, workers, consume) -> None:
+def _run_parallel(task, size, seed, n, dart, todo, workers, consume) -> None:
     ctx = mp.get_context("spawn")  # fresh interpreters: GL contexts and MuJoCo do not survive fork
     jobs, results = ctx.Queue(), ctx.Queue()
     procs = [
-        ctx.Process(target=_worker, args=(task, size, seed, n, jobs, results), daemon=True)
+        ctx.Process(target=_worker, args=(task, size, seed, n, dart, jobs, results), daemon=True)
         for _ in range(min(workers, len(todo)))
     ]
     for p in procs:

@@ -46,6 +46,7 @@ from gelfusion.models.tactile_encoder import ResNetAttentionPool
 from gelfusion.models.vision_encoder import VisionEncoder
 from gelfusion.sim import get_task, make_env
 from gelfusion.sim.labels import SIDES
+from gelfusion.sim.perturbation import Perturbation
 
 PRETRAIN_SEED = 1000  # scenario seeds are PRETRAIN_SEED + --seed: never `gelfusion collect`'s 0
 IMAGE_KEYS = (schema.CAMERA, schema.GEL_LEFT, schema.GEL_RIGHT)
@@ -101,32 +102,6 @@ class PretrainConfig:
 
 
 # ----------------------------------------------------------------------------- data
-
-
-class Perturbation:
-    """DART-style noise on the executed actions, in bursts: from a clean step, with probability
-    `rate` a burst of 2-6 steps starts that shifts the commanded TCP position and width by one
-    Gaussian offset (std `noise`, `width_noise` m). The expert never sees the offset, so the arm
-    leaves the demonstration's path and the expert's closed loop brings it back; between bursts
-    the expert's own settling checks pass (i.i.d. noise on every step of a few mm stalls the
-    scripted experts in their wait-until-settled phases)."""
-
-    def __init__(self, rng: np.random.Generator, noise: float, width_noise: float, rate: float):
-        self.rng, self.noise, self.width_noise, self.rate = rng, noise, width_noise, rate
-        self.left, self.offset = 0, np.zeros(4)
-
-    def __call__(self, action: np.ndarray) -> np.ndarray:
-        a = np.array(action, dtype=np.float32, copy=True)
-        noisy = self.noise > 0 or self.width_noise > 0
-        if self.left == 0 and noisy and self.rng.random() < self.rate:
-            self.left = int(self.rng.integers(2, 7))
-            scale = [self.noise] * 3 + [self.width_noise]
-            self.offset = self.rng.normal(0.0, 1.0, 4) * scale
-        if self.left > 0:
-            self.left -= 1
-            a[:3] += self.offset[:3]
-            a[9] = max(0.0, a[9] + self.offset[3])
-        return a
 
 
 def record_episode(env, expert, scenario, labeller, perturb: Perturbation) -> dict:

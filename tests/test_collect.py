@@ -10,7 +10,8 @@ from gelfusion import schema
 from gelfusion.cli import main
 from gelfusion.data.episodes import EpisodeStore
 from gelfusion.errors import DatasetError
-from gelfusion.sim.tasks import wipe
+from gelfusion.sim.perturbation import Perturbation
+from gelfusion.sim.tasks import insertion, wipe
 
 
 def test_collect_stores_successful_expert_episodes_in_the_schema(tmp_path):
@@ -48,10 +49,10 @@ def test_an_interrupted_collection_keeps_whole_episodes_and_resumes(tmp_path, mo
     out = tmp_path / "wipe.zarr"
     real = collect_lib.run_slot
 
-    def interrupted(env, module, planned, i, seed):
+    def interrupted(env, module, planned, i, seed, *dart):
         if i == 1:
             raise KeyboardInterrupt
-        return real(env, module, planned, i, seed)
+        return real(env, module, planned, i, seed, *dart)
 
     monkeypatch.setattr(collect_lib, "run_slot", interrupted)
     with pytest.raises(KeyboardInterrupt):
@@ -66,8 +67,8 @@ def test_failed_demonstrations_are_discarded_and_replaced_by_the_same_kind(tmp_p
     real = collect_lib.record_episode
     calls = []
 
-    def first_fails(env, expert, scenario):
-        episode, info = real(env, expert, scenario)
+    def first_fails(env, expert, scenario, *perturb):
+        episode, info = real(env, expert, scenario, *perturb)
         calls.append(scenario)
         if len(calls) == 1:
             info = {**info, "success": False, "failure_mode": "floating"}
@@ -133,3 +134,53 @@ def test_a_finished_collection_releases_the_store(tmp_path):
         assert again["new"] == 0 and again["episodes"] == 1
     finally:
         writer.close()
+
+
+def test_dart_noise_moves_the_arm_and_the_store_keeps_the_experts_actions(tmp_path):
+    clean, noisy = tmp_path / "clean.zarr", tmp_path / "noisy.zarr"
+    collect_lib.collect("insertion", clean, episodes=1, seed=0, progress=False)
+    collect_lib.collect(
+        "insertion", noisy, episodes=1, seed=0, progress=False, dart_noise=0.01, dart_rate=0.3
+    )
+    a, b = EpisodeStore(clean).get_episode(0), EpisodeStore(noisy).get_episode(0)
+    # The approach is planned in the world, whatever the arm does: its actions are the same ...
+    expert = insertion.Expert()
+    env = collect_lib.make_env("insertion")
+    obs, info = env.reset(options={"scenario": insertion.train_scenarios(1, seed=0)[0]})
+    expert.reset(env)
+    n = 0
+    while expert.phase == "approach":
+        expert.act(obs, info)
+        n += 1
+    env.close()
+    assert n >= 3
+    np.testing.assert_array_equal(a[schema.ACTION][:n], b[schema.ACTION][:n])
+    # ... while the executed commands were offset, so the arm went elsewhere and came back
+    drift = np.linalg.norm(a[schema.EEF_POS][1 : n + 1] - b[schema.EEF_POS][1 : n + 1], axis=1)
+    assert drift.max() > 0.003
+    record = EpisodeStore(noisy).root.attrs["gelfusion_collect"]
+    assert record["dart_noise"] == 0.01 and record["dart_rate"] == 0.3
+    with pytest.raises(DatasetError, match="dart_noise"):
+        collect_lib.collect("insertion", noisy, episodes=2, seed=0, progress=False)
+    with pytest.raises(DatasetError, match="dart_noise"):
+        collect_lib.collect("insertion", clean, episodes=2, seed=0, progress=False, dart_noise=0.01)
+
+
+def test_a_gated_perturbation_passes_steps_clean_and_ends_its_burst():
+    action = np.array([0.1, 0.2, 0.3, 1, 0, 0, 0, 1, 0, 0.02], np.float32)
+    p = Perturbation(np.random.default_rng(0), 0.01, 0.0, 1.0)
+    assert not np.array_equal(p(action), action)  # a burst started
+    assert np.array_equal(p(action, active=False), action)
+    assert p.left == 0
+    shifted = p(action)  # a new burst, with a new offset
+    assert np.all(shifted[3:] == action[3:])
+
+
+@pytest.mark.parametrize("flag, value", [("--dart-noise", "0.5"), ("--dart-rate", "0")])
+def test_bad_dart_settings_are_one_line_and_write_nothing(tmp_path, capsys, flag, value):
+    out = tmp_path / "w.zarr"
+    argv = ["collect", "--task", "wipe", "--out", str(out), "--no-progress", flag, value]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and flag in err and value in err
+    assert not out.exists()

@@ -20,7 +20,6 @@ from gelfusion.models.encoder_file import load_encoders, read_encoders
 from gelfusion.models.policy import GelFusionPolicy
 from gelfusion.pretrain import (
     PRETRAIN_SEED,
-    Perturbation,
     PretrainConfig,
     collect_frames,
     format_report,
@@ -31,6 +30,7 @@ from gelfusion.pretrain import (
 )
 from gelfusion.sim import get_task, make_env
 from gelfusion.sim.labels import SIDES
+from gelfusion.sim.perturbation import Perturbation
 
 
 def _labels(task: str):

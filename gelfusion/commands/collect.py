@@ -39,6 +39,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--workers", type=positive_int, default=1, help="parallel simulation processes (default 1)"
     )
+    p.add_argument(
+        "--dart-noise",
+        type=float,
+        default=0.0,
+        metavar="M",
+        help="std (m) of DART noise bursts on the executed TCP position in the expert's free-space"
+        " phases; the store keeps the expert's clean actions (default 0: none)",
+    )
+    p.add_argument(
+        "--dart-rate",
+        type=float,
+        default=0.15,
+        help="chance per clean free-space step that a 2-6 step noise burst starts (default 0.15)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -57,6 +71,8 @@ def run(args) -> int:
         args.size,
         args.workers,
         progress=not args.no_progress,
+        dart_noise=args.dart_noise,
+        dart_rate=args.dart_rate,
     )
     kept, failed = summary["kept"], summary["failed"]
     attempts = summary["attempts"]

@@ -38,6 +38,11 @@ FAST_STEP, SLOW_STEP, MAX_FORCE_STEP = 0.003, 0.0003, 0.0004  # m of width per c
 class Expert:
     """Phase machine over the privileged state of a `ChipPickEnv` (through `env.unwrapped`)."""
 
+    # Where an offset of the executed TCP cannot wreck the episode (`gelfusion collect
+    # --dart-noise`): carrying the held chip to the plate. The script is timed, not closed-loop:
+    # after a burst the arm returns to the planned path.
+    FREE_SPACE_PHASES = frozenset({"carry"})
+
     def __init__(self, privileged_contact: bool = True, seed: int = 0):
         self.privileged_contact = privileged_contact
         self.seed = seed

@@ -34,6 +34,10 @@ RELEASE_STEPS, CLOSE_STEPS = 4, 5
 class Expert:
     """`act(obs, info) -> (10,)` absolute action; reads privileged state through `env.unwrapped`."""
 
+    # Where an offset of the executed TCP cannot wreck the episode (`gelfusion collect
+    # --dart-noise`): above the peg before the close, and carrying it 4 cm above the box.
+    FREE_SPACE_PHASES = frozenset({"approach", "descend", "transport"})
+
     def __init__(self, privileged_contact: bool = True, seed: int = 0):
         self.privileged_contact = privileged_contact
         self.seed = seed

@@ -29,6 +29,10 @@ PRESS_STIFFNESS = 1290.0
 class Expert:
     """`act(obs, info) -> (10,)` absolute action; privileged state read through `env.unwrapped`."""
 
+    # Where an offset of the executed TCP cannot wreck the episode (`gelfusion collect
+    # --dart-noise`): moving to the board and away from it, not pressing on it.
+    FREE_SPACE_PHASES = frozenset({"approach", "lift"})
+
     def __init__(
         self,
         privileged_contact: bool = True,
