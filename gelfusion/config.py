@@ -195,6 +195,9 @@ class PolicyConfig:
     tactile_obs_steps: int = 2  # T_t: GelSight frames (3 or 4 in the long-horizon variants)
     action_horizon: int = 16  # actions predicted per call
     action_mode: str = "relative"  # 'relative' to the last observed pose (UMI) | 'absolute'
+    # The poses of the condition: None = action_mode's; 'absolute' keeps the world pose (the
+    # height above the table) in view of relative actions (UMI's obs_pose_repr / action_pose_repr)
+    proprio_mode: str | None = None
     # 'absolute' gripper width (Diffusion Policy, UMI) | 'relative' to the last measured width:
     # then a grasp's squeeze (command minus measured width) is the predicted quantity itself
     gripper_mode: str = "absolute"
@@ -230,6 +233,8 @@ class PolicyConfig:
         for name in ("n_obs_steps", "tactile_obs_steps", "action_horizon", "obs_stride"):
             _positive(name, getattr(self, name))
         _one_of("action_mode", self.action_mode, ("relative", "absolute"))
+        if self.proprio_mode is not None:
+            _one_of("proprio_mode", self.proprio_mode, ("relative", "absolute"))
         _one_of("gripper_mode", self.gripper_mode, ("absolute", "relative"))
         _check(
             self.gripper_symlog >= 0.0,

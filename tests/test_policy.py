@@ -145,6 +145,30 @@ def test_action_representation_round_trips_to_real_units(mode, gripper):
     torch.testing.assert_close(back, batch["action"], atol=1e-5, rtol=0)
 
 
+@pytest.mark.parametrize("proprio", [None, "absolute"])
+def test_relative_actions_follow_a_lift_and_only_absolute_proprio_sees_it(proprio):
+    """action_mode=relative: the condition and the predicted chunk move with the observed poses.
+    Relative proprioception cannot tell the arm 5 cm higher (the same condition, the same chunk
+    5 cm up); proprio_mode=absolute can (another condition: the height is in view)."""
+    overrides = [*TINY, "policy.action_mode=relative"]
+    if proprio:
+        overrides.append(f"policy.proprio_mode={proprio}")
+    policy = make_policy("gelfusion", "small", overrides)
+    obs = synthetic_batch(policy.config, 2)["obs"]
+    lifted = {**obs, EEF_POS: obs[EEF_POS] + torch.tensor([0.0, 0.0, 0.05])}
+    cond, _, _ = policy.encode_observation(obs)
+    cond_lifted, _, _ = policy.encode_observation(lifted)
+    if proprio == "absolute":
+        assert (cond - cond_lifted).abs().max() > 1e-3
+    else:
+        torch.testing.assert_close(cond, cond_lifted)
+        a = policy.predict_action(obs, seed=0)
+        b = policy.predict_action(lifted, seed=0)
+        torch.testing.assert_close(b[..., :3], a[..., :3] + torch.tensor([0.0, 0.0, 0.05]))
+    with pytest.raises(ConfigError, match="proprio_mode"):
+        make_policy("gelfusion", "small", [*TINY, "policy.proprio_mode=world"])
+
+
 def test_relative_gripper_actions_are_the_squeeze_past_the_measured_width():
     """gripper_mode=relative: the model's gripper channel is the command minus the last measured
     width (a grasp's squeeze), whatever the pose's mode; the pose channels do not change."""

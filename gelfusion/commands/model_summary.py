@@ -50,6 +50,7 @@ def summarize(policy) -> dict:
         "obs_shapes": {k: list(v) for k, v in policy.expected_shapes().items()},
         "action_shape": [c.action_horizon, 10],
         "action_mode": c.action_mode,
+        "proprio_mode": c.proprio_mode or c.action_mode,
     }
 
 
@@ -75,5 +76,6 @@ def run(args) -> int:
     print(f"condition dim {summary['cond_dim']} ({parts}); F_v dim {summary['visual_feature_dim']}")
     for key, shape in summary["obs_shapes"].items():
         print(f"obs {key:<28} (B, {', '.join(map(str, shape))})")
+    print(f"proprioception {summary['proprio_mode']}")
     print(f"action ({config.policy.action_mode}) (B, {summary['action_shape'][0]}, 10)")
     return 0

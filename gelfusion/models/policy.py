@@ -155,7 +155,7 @@ class GelFusionPolicy(nn.Module):
         T = geometry.pose_to_matrix(obs[EEF_POS].float(), obs[EEF_ROT].float())  # (B, T_o, 4, 4)
         width = obs[GRIPPER].float()  # (B, T_o, 1)
         reference = ActionReference(T[:, -1], width[:, -1])  # (B, 4, 4), (B, 1)
-        if self.config.action_mode == "relative":
+        if (self.config.proprio_mode or self.config.action_mode) == "relative":
             T = geometry.relative_transform(T, reference.pose[:, None])
         return geometry.matrix_to_pose10(T, width), reference
 
