@@ -276,13 +276,21 @@ def pretrained_encoders(
     """variant -> its `gelfusion pretrain` file: one pretraining per distinct encoder architecture
     (the six paper variants share one; each tactile backbone gets its own), reused by every
     seed and skipped when the file exists (written atomically, so it is whole). The file is
-    named after the architecture, so separate invocations on one work directory (one variant
-    each, as parallel processes) share it too."""
+    named after the architecture and what it was trained on (the task's labels, the episodes
+    and epochs), so separate invocations on one work directory (one variant each, as parallel
+    processes) share it too, and another schedule or label set never reuses a stale file."""
     files: dict[str, Path] = {}
     by_architecture: dict[str, Path] = {}
+    _, spec = get_task(task).labels()
+    trained_on = {
+        "task": task,
+        "episodes": episodes,
+        "epochs": epochs,
+        "labels": [spec.vision_names, spec.tactile_names],
+    }
     for variant in variants:
         policy = load_preset(variant, size, overrides, task=task).policy
-        key = json.dumps(encoder_signature(policy), sort_keys=True)
+        key = json.dumps({**encoder_signature(policy), "trained_on": trained_on}, sort_keys=True)
         if key not in by_architecture:
             digest = hashlib.sha256(key.encode()).hexdigest()[:12]
             path = work / "encoders" / f"{digest}.safetensors"

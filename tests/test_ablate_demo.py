@@ -14,6 +14,7 @@ import pytest
 from gelfusion.cli import main
 from gelfusion.commands.demo import TINY_OVERRIDES
 from gelfusion.errors import ConfigError
+from gelfusion.models.encoder_file import read_encoders
 
 TINY_TRAIN = [*TINY_OVERRIDES, "train.batch_size=8", "train.warmup_steps=1", "data.val_ratio=0.0"]
 
@@ -84,6 +85,12 @@ def test_ablate_killed_and_rerun_skips_finished_variants(tmp_path):
     )
     assert files == {"vision_only": encoders}
     assert encoders.stat().st_mtime_ns == encoders_stamp
+    # another pretraining schedule is another file, never the stale one
+    longer = pretrained_encoders(
+        "chip_pick", "small", ("vision_only",), work, TINY_TRAIN, 2, 2, 1, False
+    )
+    assert longer["vision_only"] != encoders and longer["vision_only"].is_file()
+    assert read_encoders(longer["vision_only"])[2]["steps"] > read_encoders(encoders)[2]["steps"]
     for variant in variants:  # every variant trained its head on the shared, frozen encoders
         saved = json.loads((work / variant / "seed0" / "policy" / "config.json").read_text())
         assert saved["policy"]["freeze_encoders"] is True
