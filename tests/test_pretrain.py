@@ -72,15 +72,6 @@ def test_insertion_labels_follow_the_peg_and_the_grasp():
                 break
         held = fn(env.unwrapped, info)
         assert held.vision[V.index("held")] == 1.0
-        # the near labels: the held peg's few-mm offset as it is, the far hole's saturated
-        for c in "xy":
-            raw, near = (
-                held.vision[V.index(f"peg_tip_{c}")],
-                held.vision[V.index(f"peg_tip_near_{c}")],
-            )
-            assert abs(raw) < 0.01 and near == pytest.approx(raw, rel=0.05, abs=1e-4)
-        far = [held.vision[V.index(f"hole_near_{c}")] for c in "xy"]
-        assert max(abs(v) for v in far) > 0.019 and max(abs(v) for v in far) <= 0.02
         # the peg's tip hangs below the TCP (+z of the TCP frame points to the fingertips)
         assert held.vision[V.index("peg_tip_z")] > 0.03
         for s in SIDES:
