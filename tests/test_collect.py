@@ -184,3 +184,16 @@ def test_bad_dart_settings_are_one_line_and_write_nothing(tmp_path, capsys, flag
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and flag in err and value in err
     assert not out.exists()
+
+
+def test_a_store_collected_before_the_noise_fields_resumes_as_noiseless(tmp_path):
+    out = tmp_path / "wipe.zarr"
+    collect_lib.collect("wipe", out, episodes=1, seed=0, progress=False)
+    store = EpisodeStore(out, mode="a")
+    record = dict(store.root.attrs["gelfusion_collect"])
+    del record["dart_noise"], record["dart_rate"]
+    store.root.attrs["gelfusion_collect"] = record
+    store.close()
+    assert collect_lib.collect("wipe", out, episodes=2, seed=0, progress=False)["new"] == 1
+    with pytest.raises(DatasetError, match="dart_noise"):
+        collect_lib.collect("wipe", out, episodes=3, seed=0, progress=False, dart_noise=0.01)
