@@ -32,12 +32,11 @@ from gelfusion.data.episodes import EpisodeStore
 from gelfusion.errors import ConfigError, DatasetError, SimError
 from gelfusion.geometry import matrix_to_axis_angle, pose10_to_matrix
 from gelfusion.sim import make_env
-from gelfusion.sim.perturbation import Perturbation
+from gelfusion.sim.perturbation import BURST_RATE, Perturbation
 from gelfusion.sim.tasks import task_module
 
 MAX_ATTEMPTS = 10  # per slot: a task whose expert fails this often is broken, not unlucky
-DART_RATE = 0.15  # per clean step in a free-space phase: the chance a noise burst starts
-RECORD_DEFAULTS = {"dart_noise": 0.0, "dart_rate": DART_RATE}  # of stores that predate them
+RECORD_DEFAULTS = {"dart_noise": 0.0, "dart_rate": BURST_RATE}  # of stores that predate them
 log = logging.getLogger(__name__)
 
 
@@ -110,7 +109,7 @@ def _worker(task: str, size: str, seed: int, n: int, dart: tuple, jobs, results)
         env.close()
 
 
-def run_slot(env, module, planned: list, i: int, seed: int, dart: tuple = (0.0, DART_RATE)):
+def run_slot(env, module, planned: list, i: int, seed: int, dart: tuple = (0.0, BURST_RATE)):
     """(slot, episode or None, meta, [(scenario key, failure mode) of each discarded attempt]).
     `dart` is (noise std in m, burst rate); its noise is drawn per slot and attempt."""
     failures = []
@@ -180,7 +179,7 @@ def collect(
     workers: int = 1,
     progress: bool = True,
     dart_noise: float = 0.0,
-    dart_rate: float = DART_RATE,
+    dart_rate: float = BURST_RATE,
 ) -> dict:
     """Fill `out` up to `episodes` successful demonstrations; returns a summary dict.
     `dart_noise` (m) and `dart_rate`: the noise bursts of the executed actions (module doc)."""

@@ -46,7 +46,7 @@ from gelfusion.models.tactile_encoder import ResNetAttentionPool
 from gelfusion.models.vision_encoder import VisionEncoder
 from gelfusion.sim import get_task, make_env
 from gelfusion.sim.labels import SIDES
-from gelfusion.sim.perturbation import Perturbation
+from gelfusion.sim.perturbation import BURST_RATE, Perturbation
 
 PRETRAIN_SEED = 1000  # scenario seeds are PRETRAIN_SEED + --seed: never `gelfusion collect`'s 0
 IMAGE_KEYS = (schema.CAMERA, schema.GEL_LEFT, schema.GEL_RIGHT)
@@ -66,7 +66,9 @@ class PretrainConfig:
     workers: int = 1
     noise: float = 0.003  # m: std of a noise burst's offset of the executed TCP position
     width_noise: float = 0.001  # m: the same for the gripper width command
-    noise_rate: float = 0.15  # per clean step: the chance a noise burst starts (`Perturbation`)
+    noise_rate: float = (
+        BURST_RATE  # per clean step: the chance a noise burst starts (`Perturbation`)
+    )
     batch_size: int = 64
     lr: float = 1e-3
     weight_decay: float = 0.01

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 
 from gelfusion.commands._args import non_negative_int, output_path, positive_int
+from gelfusion.sim.perturbation import BURST_RATE
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -50,8 +51,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--dart-rate",
         type=float,
-        default=0.15,
-        help="chance per clean free-space step that a 2-6 step noise burst starts (default 0.15)",
+        default=BURST_RATE,
+        help="chance per clean free-space step that a 2-6 step noise burst starts"
+        f" (default {BURST_RATE})",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 

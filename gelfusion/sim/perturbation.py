@@ -10,6 +10,10 @@ from __future__ import annotations
 
 import numpy as np
 
+BURST_RATE = (
+    0.15  # per clean step: the chance a noise burst starts (demonstrations and pretraining)
+)
+
 
 class Perturbation:
     """Noise on the executed actions, in bursts: from a clean step, with probability `rate` a
