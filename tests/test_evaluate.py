@@ -154,3 +154,68 @@ def test_the_commands_default_executed_horizon_is_the_agents():
     from gelfusion.commands._args import EVAL_ACTION_STEPS
 
     assert AgentSpec.n_action_steps == EVAL_ACTION_STEPS
+
+
+def _counting_agent(tiny_policy, monkeypatch, decay):
+    """A PolicyAgent whose k-th prediction is the chunk that holds position (k, 0, 0) and width
+    k mm at all 16 steps, so the executed action shows which chunks were averaged, and how."""
+    import torch
+
+    from gelfusion.eval import agents
+    from gelfusion.geometry import axis_angle_to_rot6d
+
+    monkeypatch.setattr(agents, "stack_observations", lambda *a, **k: {})
+    calls = []
+    rot6d = torch.as_tensor(axis_angle_to_rot6d(np.zeros(3)), dtype=torch.float32)
+
+    def predict_action(obs, **kwargs):
+        k = float(len(calls))
+        calls.append(k)
+        a = torch.cat([torch.tensor([k, 0.0, 0.0]), rot6d, torch.tensor([k / 1000])])
+        return a.expand(1, 16, 10)
+
+    monkeypatch.setattr(tiny_policy, "predict_action", predict_action)
+    agent = agents.PolicyAgent(tiny_policy, n_action_steps=1, temporal_ensemble=decay)
+    agent.reset()
+    return agent
+
+
+def test_temporal_ensembling_executes_the_weighted_mean_of_the_overlapping_chunks(
+    tiny_policy, monkeypatch
+):
+    agent = _counting_agent(tiny_policy, monkeypatch, decay=0.0)
+    xs = [float(agent.plan([], {})[0, 0]) for _ in range(20)]
+    # equal weights: step t averages the chunks of steps max(0, t - 15) .. t
+    expected = [np.mean(np.arange(max(0, t - 15), t + 1)) for t in range(20)]
+    np.testing.assert_allclose(xs, expected, atol=1e-5)
+    # ACT's weights favour the oldest prediction: at step 3, exp(-k) over chunks 0..3
+    agent = _counting_agent(tiny_policy, monkeypatch, decay=1.0)
+    out = [agent.plan([], {}) for _ in range(4)][-1]
+    w = np.exp(-np.arange(4.0))
+    assert out.shape == (1, 10)
+    np.testing.assert_allclose(out[0, 0], (w * np.arange(4)).sum() / w.sum(), atol=1e-5)
+    np.testing.assert_allclose(out[0, 9], out[0, 0] / 1000, atol=1e-8)  # the width alike
+    # a new episode starts a new schedule: nothing of the last episode's chunks is averaged in
+    agent.reset()
+    first = float(agent.plan([], {})[0, 0])
+    assert first == 4.0  # the 5th prediction, alone
+
+
+def test_temporal_ensembling_is_refused_with_more_than_one_action_per_chunk(
+    tiny_policy, tmp_path, capsys
+):
+    from gelfusion.cli import main
+    from gelfusion.eval.agents import PolicyAgent
+
+    with pytest.raises(ConfigError, match="n_action_steps=3"):
+        PolicyAgent(tiny_policy, n_action_steps=3, temporal_ensemble=0.1)
+    with pytest.raises(ConfigError, match="decay >= 0"):
+        PolicyAgent(tiny_policy, n_action_steps=1, temporal_ensemble=-0.5)
+    out = tmp_path / "eval"
+    args = ["eval", "--agent", "expert", "--task", "wipe", "--out", str(out)]
+    assert main([*args, "--temporal-ensemble", "0.1", "--n-action-steps", "3"]) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--n-action-steps 3 with --temporal-ensemble" in err[0]
+    assert main([*args, "--temporal-ensemble", "-1"]) == 2
+    assert "must be a finite number >= 0" in capsys.readouterr().err
+    assert not out.exists()  # refused before anything was rolled out or written

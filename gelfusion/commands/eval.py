@@ -7,6 +7,7 @@ from pathlib import Path
 
 from gelfusion.commands._args import (
     EVAL_ACTION_STEPS,
+    non_negative_float,
     non_negative_int,
     output_path,
     positive_int,
@@ -45,9 +46,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--n-action-steps",
         type=positive_int,
-        default=EVAL_ACTION_STEPS,
+        default=None,
         help=f"actions executed per predicted 16-step chunk (receding horizon, UMI: "
-        f"{EVAL_ACTION_STEPS})",
+        f"{EVAL_ACTION_STEPS}; 1 with --temporal-ensemble)",
+    )
+    p.add_argument(
+        "--temporal-ensemble",
+        type=non_negative_float,
+        default=None,
+        metavar="DECAY",
+        help="ACT's temporal ensembling: predict a chunk every step and execute the mean of "
+        "the overlapping chunks' actions, weights exp(-DECAY * k), oldest first (0: equal)",
     )
     p.add_argument(
         "--inference-steps",
@@ -87,10 +96,19 @@ def run(args) -> int:
     if args.agent == "policy" and not args.policy:
         raise ConfigError("--policy is required with --agent policy")
     policy = str(Path(args.policy).resolve()) if args.agent == "policy" else None
+    n_action_steps = args.n_action_steps
+    if args.temporal_ensemble is not None:
+        if n_action_steps not in (None, 1):
+            raise ConfigError(
+                f"--n-action-steps {n_action_steps} with --temporal-ensemble: an ensemble "
+                "executes one action per prediction (leave --n-action-steps out)"
+            )
+        n_action_steps = 1
     spec = AgentSpec(
         kind=args.agent,
         policy=policy,
-        n_action_steps=args.n_action_steps,
+        n_action_steps=n_action_steps or EVAL_ACTION_STEPS,
+        temporal_ensemble=args.temporal_ensemble,
         num_inference_steps=args.inference_steps,
         seed=args.seed,
     )

@@ -7,6 +7,7 @@ sent to worker processes and written into results.json.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
@@ -19,6 +20,7 @@ from gelfusion.config import ExperimentConfig
 from gelfusion.data.transforms import stack_observations
 from gelfusion.errors import ConfigError
 from gelfusion.geometry import axis_angle_to_rot6d
+from gelfusion.hardware.schedule import ActionSchedule
 from gelfusion.models.policy import CONFIG_FILE, GelFusionPolicy
 from gelfusion.sim.tasks import expert_class
 from gelfusion.structured import Source, build, read_yaml
@@ -77,7 +79,13 @@ class ExpertAgent:
 
 class PolicyAgent:
     """A trained policy in the deployment loop: stack the last T observations exactly as the
-    dataset does in evaluation mode, predict a 16-step chunk, execute its first `n_action_steps`."""
+    dataset does in evaluation mode, predict a 16-step chunk, execute its first `n_action_steps`.
+
+    With `temporal_ensemble` (ACT's temporal ensembling, a decay >= 0) it predicts a chunk at
+    every step and executes one action: the weighted mean of what every chunk still covering
+    this step predicted for it, weights exp(-decay * k), k = 0 for the oldest. It is the robot
+    loop's `ActionSchedule` run on the control steps, so sim and robot execute chunks alike.
+    """
 
     def __init__(
         self,
@@ -86,9 +94,11 @@ class PolicyAgent:
         seed: int = 0,
         crop_ratio: float = 0.95,
         num_inference_steps: int | None = None,
+        temporal_ensemble: float | None = None,
     ):
         self.policy = policy.eval()
         self.n_action_steps = n_action_steps
+        self.temporal_ensemble = temporal_ensemble
         self.seed = seed
         self.crop_ratio = crop_ratio
         self.num_inference_steps = num_inference_steps
@@ -101,6 +111,16 @@ class PolicyAgent:
             raise ConfigError(
                 f"n_action_steps={n_action_steps} must be in [1, {cfg.action_horizon}]"
             )
+        if temporal_ensemble is not None:
+            if not (math.isfinite(temporal_ensemble) and temporal_ensemble >= 0):
+                raise ConfigError(f"temporal_ensemble={temporal_ensemble}: expected a decay >= 0")
+            if n_action_steps != 1:
+                raise ConfigError(
+                    f"temporal_ensemble executes one action per chunk; got n_action_steps="
+                    f"{n_action_steps} (expected 1)"
+                )
+        self._schedule: ActionSchedule | None = None
+        self._step = 0
         self._generator = torch.Generator().manual_seed(seed)
         self.last_attention = None
 
@@ -114,6 +134,11 @@ class PolicyAgent:
         self.policy.reset()
         self._generator = torch.Generator().manual_seed(self.seed)
         self.last_attention = None
+        self._step = 0
+        if self.temporal_ensemble is not None:  # one time unit per control step
+            self._schedule = ActionSchedule(
+                1.0, ensemble=True, ensemble_decay=self.temporal_ensemble
+            )
 
     def plan(self, history: list[dict], info: dict) -> np.ndarray:
         cfg = self.policy.config
@@ -131,7 +156,15 @@ class PolicyAgent:
         )
         w = self.policy.last_attention_weights
         self.last_attention = None if w is None else w[0].float().cpu().numpy()
-        return actions[0, : self.n_action_steps].float().cpu().numpy()
+        chunk = actions[0].float().cpu().numpy()  # (H, 10)
+        if self._schedule is None:
+            return chunk[: self.n_action_steps]
+        now = float(self._step)
+        self._step += 1
+        self._schedule.add_chunk(now, chunk, arrival=now)
+        cmd = self._schedule.sample(now)
+        action = np.concatenate([cmd.pos, axis_angle_to_rot6d(cmd.rotvec), [cmd.gripper_width]])
+        return action[None].astype(np.float32)
 
 
 def exported_config(path: str | Path) -> ExperimentConfig:
@@ -150,6 +183,7 @@ class AgentSpec:
     policy: str | None = None  # exported policy directory (kind 'policy')
     n_action_steps: int = 6  # actions executed per predicted chunk (kind 'policy')
     num_inference_steps: int | None = None  # DDIM steps; None = the policy's (kind 'policy')
+    temporal_ensemble: float | None = None  # ACT's decay; None = receding horizon (kind 'policy')
     seed: int = 0  # diffusion noise (policy) or the expert's randomness
 
     def __post_init__(self):
@@ -168,6 +202,7 @@ class AgentSpec:
                 n_action_steps=self.n_action_steps,
                 seed=self.seed,
                 num_inference_steps=self.num_inference_steps,
+                temporal_ensemble=self.temporal_ensemble,
             )
         if self.kind == "hold":
             return HoldAgent()
