@@ -1,0 +1,161 @@
+"""Insertion with a perfect wrist encoder: is localisation what the learned policy lacks?
+
+    python benchmarks/insertion_privileged.py train --preset vision_only --task insertion \
+        --data STORE --out RUN policy.encoders=ENC policy.freeze_encoders=true
+    python benchmarks/insertion_privileged.py eval --policy RUN/policy --task insertion --workers 1
+    python benchmarks/insertion_privileged.py copy --policy RUN/policy --data STORE --episode 0
+
+`train` and `eval` run `gelfusion train` / `gelfusion eval` with the frozen wrist features replaced
+by the privileged answer to what the camera must find: the peg's and the target hole's world xy (in
+decimetres, in the first 4 of the feature's dimensions, the rest 0), constant over an episode. The
+training side reads each stored episode's scenario back from its seed (stores written by `gelfusion
+collect` for insertion); the evaluation side reads it from the env's info. Everything else (the
+GelSight features, proprioception, the head, the recipe) is the tool's. Evaluate with `--workers 1`:
+the replacement lives in this process.
+
+`copy` measures how much of a shift of the proprioceptive TCP position passes into the first
+predicted action, on chosen frames of a stored episode (64 samples per frame). At these frames the
+demonstrated action is the peg's position, which the privileged feature states exactly, so a
+policy that reads it should not follow the shift at all; one that copies its own pose does. (With
+image features the probe means nothing: the camera moves with the TCP, so a shifted pose with the
+same image is a target shifted alike.)
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+import torch
+
+from gelfusion.collect import slot_scenario
+from gelfusion.data.episodes import EpisodeStore
+from gelfusion.eval.agents import PolicyAgent
+from gelfusion.models.policy import FEATURES, GelFusionPolicy
+from gelfusion.schema import CAMERA, EEF_POS, IMAGE_KEYS
+from gelfusion.sim.tasks import task_module
+from gelfusion.sim.tasks.insertion.judge import InsertionProgress
+
+DIMS = 4  # peg x, y and hole x, y
+SCALE = 10.0  # metres -> decimetres: about the range of the learned features
+
+
+def privileged(scenario) -> np.ndarray:
+    """(4,) the peg's and the target hole's world xy, in decimetres."""
+    hole = InsertionProgress.start(scenario).target
+    return np.array([*scenario.peg_xy, *hole], dtype=np.float32) * SCALE
+
+
+def store_scenarios(store: EpisodeStore) -> list:
+    """The scenario of every stored episode, matched by seed to the collection's plan."""
+    record = store.root.attrs.get("gelfusion_collect") or {}
+    if record.get("task") != "insertion":
+        raise SystemExit(f"{store.path}: not an insertion store written by `gelfusion collect`")
+    module = task_module("insertion")
+    planned = module.train_scenarios(int(record["episodes"]), seed=int(record["seed"]))
+    out = []
+    for i in range(store.n_episodes):
+        seed = int(store.episode_meta(i)["seed"])
+        for attempt in range(100):
+            sc = slot_scenario(module, planned, i, attempt, int(record["seed"]))
+            if sc.seed == seed:
+                out.append(sc)
+                break
+        else:
+            raise SystemExit(f"{store.path}: episode {i} (seed {seed}) matches no planned scenario")
+    return out
+
+
+def install() -> None:
+    """Replace the wrist features in training (the cached table) and in rollouts."""
+    import gelfusion.train as train_module
+
+    cached = train_module.frame_feature_tables
+
+    def tables(policy, dataset, device):
+        out = cached(policy, dataset, device)
+        store = EpisodeStore(dataset.store_path)
+        feats = torch.zeros_like(out[CAMERA + FEATURES])  # (N, frame_dim)
+        start = 0
+        for end, sc in zip(store.episode_ends, store_scenarios(store)):
+            feats[start:end, :DIMS] = torch.as_tensor(privileged(sc))
+            start = int(end)
+        out[CAMERA + FEATURES] = feats
+        return out
+
+    train_module.frame_feature_tables = tables
+    encode, plan = GelFusionPolicy.encode_frames, PolicyAgent.plan
+
+    def encode_frames(self, key, images, obs=None):
+        answer = getattr(self, "_privileged", None)
+        if key != CAMERA or answer is None or (obs is not None and key + FEATURES in obs):
+            return encode(self, key, images, obs)
+        out = torch.zeros(*images.shape[:2], self.frame_encoder(key).frame_dim)  # (B, T, d)
+        out[..., :DIMS] = answer
+        return out
+
+    def plan_with_answer(self, history, info):
+        self.policy._privileged = torch.as_tensor(privileged(info["scenario"]))
+        return plan(self, history, info)
+
+    GelFusionPolicy.encode_frames = encode_frames
+    PolicyAgent.plan = plan_with_answer
+
+
+def copy_probe(args) -> None:
+    policy = GelFusionPolicy.from_pretrained(args.policy).eval()
+    store = EpisodeStore(args.data)
+    sc = store_scenarios(store)[args.episode]
+    ep = store.get_episode(args.episode)
+    lowdim = [k for k in policy.expected_shapes() if k not in IMAGE_KEYS]
+    n = 64
+    print(f"episode {args.episode}: first action's xy minus the demonstrated one, mean of {n}")
+    print("frame | TCP-peg mm | shift x mm | action offset x, y mm | passed on")
+    for t in args.frames:
+        idx = np.array([max(t - 1, 0), t])  # the two observed frames
+        base = None
+        for shift in args.shifts:
+            feats = torch.zeros(n, 2, policy.vision.frame_dim)
+            feats[..., :DIMS] = torch.as_tensor(privileged(sc))
+            obs = {CAMERA + FEATURES: feats}
+            for k in lowdim:
+                obs[k] = torch.as_tensor(ep[k][idx]).float()[None].repeat(n, 1, 1)
+            obs[EEF_POS][..., 0] += shift / 1000
+            with torch.no_grad():
+                cond, reference, _ = policy.encode_observation(obs)
+                sample = policy.denoise(cond, torch.Generator().manual_seed(0))
+                action = policy._actions_from_model(
+                    policy.normalizer.unnormalize("action", sample.float()), reference
+                )
+            off = (action[:, 0, :2].numpy() - ep["action"][t, :2]).mean(0) * 1000
+            base = off if base is None else base
+            gap = np.linalg.norm(ep[EEF_POS][t, :2] - np.asarray(sc.peg_xy)) * 1000
+            passed = "" if shift == 0 else f"{(off[0] - base[0]) / shift:.0%}"
+            print(f"{t:5d} | {gap:10.1f} | {shift:10.1f} | {off[0]:9.1f}, {off[1]:6.1f} | {passed}")
+
+
+def main() -> int:
+    if len(sys.argv) > 1 and sys.argv[1] in ("train", "eval"):
+        install()
+        from gelfusion.cli import main as gelfusion
+
+        return gelfusion(sys.argv[1:])
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    sub = p.add_subparsers(dest="cmd", required=True)
+    c = sub.add_parser("copy", help="response of the first action to a shifted TCP position")
+    c.add_argument("--policy", required=True)
+    c.add_argument("--data", required=True)
+    c.add_argument("--episode", type=int, default=0)
+    c.add_argument("--frames", type=int, nargs="+", default=[10, 18])
+    c.add_argument("--shifts", type=float, nargs="+", default=[0.0, 10.0, 30.0], help="mm")
+    sub.add_parser("train", help="gelfusion train with the privileged wrist feature")
+    sub.add_parser("eval", help="gelfusion eval with the privileged wrist feature")
+    args = p.parse_args()
+    torch.set_num_threads(1)
+    copy_probe(args)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
