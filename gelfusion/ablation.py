@@ -22,6 +22,7 @@ import numpy as np
 import torch
 from matplotlib import colormaps
 from matplotlib.figure import Figure
+from matplotlib.ticker import EngFormatter, FormatStrFormatter
 
 from gelfusion.collect import collect
 from gelfusion.config import DEFAULT_SIZE, available_presets, load_preset
@@ -352,8 +353,11 @@ def plot_learning_curves(
                     name = variant if k == 0 else None
                     ax.plot(x, y, color=colours[i % 10], marker=".", lw=1, alpha=0.8, label=name)
         ax.set_xlabel("training samples")
+        ax.xaxis.set_major_formatter(EngFormatter(sep=""))  # 200k, not 200000 (ticks collide)
         ax.set_ylabel(label)
         ax.set_yscale("log")
+        for axis in (ax.yaxis.set_major_formatter, ax.yaxis.set_minor_formatter):
+            axis(FormatStrFormatter("%g"))  # 20, not 2 x 10^1
     fig.suptitle(f"Learning curves on the validation episodes: {title}")
     if axes[0].get_legend_handles_labels()[0]:
         axes[0].legend(fontsize=7)
