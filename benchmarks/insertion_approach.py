@@ -14,49 +14,41 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections import Counter
 from pathlib import Path
 
 import numpy as np
 
-from gelfusion.sim.contract import get_task
-
-PHASES = get_task("insertion").phases  # grasp, transport, align, insert, release
 NEAR_MM = 10.0
 
 
-def trial_row(trial: dict) -> dict:
-    """Approach figures of one trial record of results.json."""
+def approach(trial: dict) -> tuple[float, float]:
+    """(closest xy approach to the peg, lowest TCP height) of one trial record, in mm."""
     path = np.asarray(trial["tcp_path"], dtype=float)  # (T, 4): x, y, z, width in mm
     peg = np.asarray(trial["scenario"]["peg_xy"], dtype=float) * 1000.0
     gaps = np.linalg.norm(path[:, :2] - peg, axis=1)  # the peg's start; it moves once held
-    return {
-        "closest": float(gaps.min()),
-        "lowest": float(path[:, 2].min()),
-        "phase": PHASES.index(trial["phase"]) if trial["phase"] in PHASES else 0,
-        "failure": trial["failure_mode"] or ("success" if trial["success"] else "timeout"),
-    }
+    return float(gaps.min()), float(path[:, 2].min())
 
 
 def summary(results_dir: Path) -> dict:
-    """The row of one evaluation directory."""
+    """The row of one evaluation directory (the phase funnel and failures as `gelfusion eval`
+    counted them)."""
     path = results_dir / "results.json"
     if not path.is_file():
         raise SystemExit(f"{path}: no results.json (expected a `gelfusion eval` output directory)")
     results = json.loads(path.read_text())
-    if results.get("task") not in (None, "insertion"):
+    if results.get("task") != "insertion":
         raise SystemExit(f"{path}: task {results.get('task')!r}, expected 'insertion'")
-    rows = [trial_row(t) for t in results["per_trial"]]
+    closest, lowest = np.array([approach(t) for t in results["per_trial"]]).T
     return {
         "dir": str(results_dir),
-        "trials": len(rows),
-        "success": sum(r["failure"] == "success" for r in rows),
-        "closest_mm": float(np.median([r["closest"] for r in rows])),
-        "near": sum(r["closest"] < NEAR_MM for r in rows),
-        "lowest_mm": float(np.median([r["lowest"] for r in rows])),
-        "transport": sum(r["phase"] >= PHASES.index("transport") for r in rows),
-        "align": sum(r["phase"] >= PHASES.index("align") for r in rows),
-        "failures": dict(Counter(r["failure"] for r in rows if r["failure"] != "success")),
+        "trials": results["trials"],
+        "success": results["successes"],
+        "closest_mm": float(np.median(closest)),
+        "near": int((closest < NEAR_MM).sum()),
+        "lowest_mm": float(np.median(lowest)),
+        "transport": results["phases_reached"]["transport"],
+        "align": results["phases_reached"]["align"],
+        "failures": {k: n for k, n in results["failure_modes"].items() if n},
     }
 
 
