@@ -29,7 +29,7 @@ import sys
 import numpy as np
 import torch
 
-from gelfusion.collect import slot_scenario
+from gelfusion.collect import plan_options, slot_scenario
 from gelfusion.data.episodes import EpisodeStore
 from gelfusion.eval.agents import PolicyAgent
 from gelfusion.models.policy import FEATURES, GelFusionPolicy
@@ -53,12 +53,13 @@ def store_scenarios(store: EpisodeStore) -> list:
     if record.get("task") != "insertion":
         raise SystemExit(f"{store.path}: not an insertion store written by `gelfusion collect`")
     module = task_module("insertion")
-    planned = module.train_scenarios(int(record["episodes"]), seed=int(record["seed"]))
+    options = plan_options(record.get("contact_fraction"))
+    planned = module.train_scenarios(int(record["episodes"]), seed=int(record["seed"]), **options)
     out = []
     for i in range(store.n_episodes):
         seed = int(store.episode_meta(i)["seed"])
         for attempt in range(100):
-            sc = slot_scenario(module, planned, i, attempt, int(record["seed"]))
+            sc = slot_scenario(module, planned, i, attempt, int(record["seed"]), options)
             if sc.seed == seed:
                 out.append(sc)
                 break

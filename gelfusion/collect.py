@@ -36,7 +36,8 @@ from gelfusion.sim.perturbation import BURST_RATE, Perturbation
 from gelfusion.sim.tasks import task_module
 
 MAX_ATTEMPTS = 10  # per slot: a task whose expert fails this often is broken, not unlucky
-RECORD_DEFAULTS = {"dart_noise": 0.0, "dart_rate": BURST_RATE}  # of stores that predate them
+# Of stores that predate them. `contact_fraction` None: the task's own (the paper's) scenario mix.
+RECORD_DEFAULTS = {"dart_noise": 0.0, "dart_rate": BURST_RATE, "contact_fraction": None}
 log = logging.getLogger(__name__)
 
 
@@ -48,7 +49,12 @@ def scenario_key(sc) -> tuple:
     return (sc.category, getattr(sc, "region", None), kind)
 
 
-def slot_scenario(module, planned: list, i: int, attempt: int, seed: int):
+def plan_options(contact_fraction: float | None) -> dict:
+    """The keyword arguments of the task's `train_scenarios` that a collection overrides."""
+    return {} if contact_fraction is None else {"contact_fraction": contact_fraction}
+
+
+def slot_scenario(module, planned: list, i: int, attempt: int, seed: int, options=None):
     """The scenario of slot i at a given attempt: the plan's first, then same-kind replacements."""
     if attempt == 0:
         return planned[i]
@@ -56,11 +62,11 @@ def slot_scenario(module, planned: list, i: int, attempt: int, seed: int):
     rank = sum(scenario_key(s) == key for s in planned[:i])  # distinct replacement per slot
     pool = [
         s
-        for s in module.train_scenarios(len(planned), seed=seed + 7919 * attempt)
+        for s in module.train_scenarios(len(planned), seed=seed + 7919 * attempt, **(options or {}))
         if scenario_key(s) == key
     ]
     if not pool:  # a kind absent from this pool (tiny plans): any scenario of the pool
-        pool = module.train_scenarios(len(planned), seed=seed + 7919 * attempt)
+        pool = module.train_scenarios(len(planned), seed=seed + 7919 * attempt, **(options or {}))
     return pool[rank % len(pool)]
 
 
@@ -97,25 +103,28 @@ def record_episode(env, expert, scenario, perturb: Perturbation | None = None) -
     return episode, info
 
 
-def _worker(task: str, size: str, seed: int, n: int, dart: tuple, jobs, results) -> None:
+def _worker(task: str, size: str, seed: int, n: int, dart: tuple, options, jobs, results) -> None:
     """Worker process: build one env, run slots from `jobs` until a None arrives."""
     module = task_module(task)
-    planned = module.train_scenarios(n, seed=seed)
+    planned = module.train_scenarios(n, seed=seed, **options)
     env = make_env(task, size=size)
     try:
         for i in iter(jobs.get, None):
-            results.put(run_slot(env, module, planned, i, seed, dart))
+            results.put(run_slot(env, module, planned, i, seed, dart, options))
     finally:
         env.close()
 
 
-def run_slot(env, module, planned: list, i: int, seed: int, dart: tuple = (0.0, BURST_RATE)):
+def run_slot(
+    env, module, planned: list, i: int, seed: int, dart: tuple = (0.0, BURST_RATE), options=None
+):
     """(slot, episode or None, meta, [(scenario key, failure mode) of each discarded attempt]).
-    `dart` is (noise std in m, burst rate); its noise is drawn per slot and attempt."""
+    `dart` is (noise std in m, burst rate); its noise is drawn per slot and attempt; `options`
+    the plan's `train_scenarios` overrides (`plan_options`)."""
     failures = []
     noise, rate = dart
     for attempt in range(MAX_ATTEMPTS):
-        sc = slot_scenario(module, planned, i, attempt, seed)
+        sc = slot_scenario(module, planned, i, attempt, seed, options)
         expert = module.Expert(privileged_contact=True, seed=seed * 1_000_003 + i)
         perturb = None
         if noise > 0:
@@ -143,8 +152,11 @@ def _record(found: dict) -> dict:
     return r
 
 
-def _open_store(out: Path, task: str, size: str, seed: int, episodes: int, dart: tuple):
+def _open_store(
+    out: Path, task: str, size: str, seed: int, episodes: int, dart: tuple, options: dict
+):
     record = {"task": task, "size": size, "seed": seed, "dart_noise": dart[0], "dart_rate": dart[1]}
+    record.update(options)
     if out.exists():
         # A full store is only read, so several study processes can share one (`ablate`).
         store = EpisodeStore(out)
@@ -180,19 +192,32 @@ def collect(
     progress: bool = True,
     dart_noise: float = 0.0,
     dart_rate: float = BURST_RATE,
+    contact_fraction: float | None = None,
 ) -> dict:
     """Fill `out` up to `episodes` successful demonstrations; returns a summary dict.
-    `dart_noise` (m) and `dart_rate`: the noise bursts of the executed actions (module doc)."""
+    `dart_noise` (m) and `dart_rate`: the noise bursts of the executed actions (module doc).
+    `contact_fraction` (insertion): the share of contact-corrected scenarios in the plan, in place
+    of the paper's third; None keeps the paper's."""
     if episodes < 1 or workers < 1:
         raise ConfigError(f"--episodes={episodes} and --workers={workers} must be >= 1")
     if not (math.isfinite(dart_noise) and 0 <= dart_noise <= 0.05):
         raise ConfigError(f"--dart-noise={dart_noise} must be in [0, 0.05] m")
     if not (math.isfinite(dart_rate) and 0 < dart_rate <= 1):
         raise ConfigError(f"--dart-rate={dart_rate} must be in (0, 1]")
+    if contact_fraction is not None:
+        if task != "insertion":
+            raise ConfigError(
+                f"--contact-fraction is an insertion option (the share of contact-corrected "
+                f"scenarios); task {task!r} has no contact mix"
+            )
+        if not (math.isfinite(contact_fraction) and 0 <= contact_fraction <= 1):
+            raise ConfigError(f"--contact-fraction={contact_fraction} must be in [0, 1]")
+        contact_fraction = float(contact_fraction)
     dart = (float(dart_noise), float(dart_rate))
+    options = plan_options(contact_fraction)
     module = task_module(task)
-    planned = module.train_scenarios(episodes, seed=seed)
-    store = _open_store(Path(out), task, size, seed, episodes, dart)
+    planned = module.train_scenarios(episodes, seed=seed, **options)
+    store = _open_store(Path(out), task, size, seed, episodes, dart, options)
     try:  # the store's writer lock is held only while this call appends
         start = store.n_episodes
         todo = list(range(start, episodes))
@@ -231,12 +256,17 @@ def collect(
                 env = make_env(task, size=size)
                 try:
                     for i in todo:
-                        consume(run_slot(env, module, planned, i, seed, dart), pending)
+                        consume(run_slot(env, module, planned, i, seed, dart, options), pending)
                 finally:
                     env.close()
             else:
                 _run_parallel(
-                    task, size, seed, episodes, dart, todo, workers, lambda r: consume(r, pending)
+                    task,
+                    size,
+                    (seed, episodes, dart, options),
+                    todo,
+                    workers,
+                    lambda r: consume(r, pending),
                 )
         finally:
             bar.close()
@@ -257,11 +287,12 @@ def collect(
         store.close()
 
 
-def _run_parallel(task, size, seed, n, dart, todo, workers, consume) -> None:
+def _run_parallel(task, size, plan: tuple, todo, workers, consume) -> None:
+    """`plan`: (seed, episodes, dart, options) as `collect` has them."""
     ctx = mp.get_context("spawn")  # fresh interpreters: GL contexts and MuJoCo do not survive fork
     jobs, results = ctx.Queue(), ctx.Queue()
     procs = [
-        ctx.Process(target=_worker, args=(task, size, seed, n, dart, jobs, results), daemon=True)
+        ctx.Process(target=_worker, args=(task, size, *plan, jobs, results), daemon=True)
         for _ in range(min(workers, len(todo)))
     ]
     for p in procs:

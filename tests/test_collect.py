@@ -9,7 +9,7 @@ from gelfusion import collect as collect_lib
 from gelfusion import schema
 from gelfusion.cli import main
 from gelfusion.data.episodes import EpisodeStore
-from gelfusion.errors import DatasetError
+from gelfusion.errors import ConfigError, DatasetError
 from gelfusion.sim.perturbation import Perturbation
 from gelfusion.sim.tasks import insertion, wipe
 
@@ -197,3 +197,30 @@ def test_a_store_collected_before_the_noise_fields_resumes_as_noiseless(tmp_path
     assert collect_lib.collect("wipe", out, episodes=2, seed=0, progress=False)["new"] == 1
     with pytest.raises(DatasetError, match="dart_noise"):
         collect_lib.collect("wipe", out, episodes=3, seed=0, progress=False, dart_noise=0.01)
+
+
+def test_contact_fraction_sets_the_share_of_contact_corrected_insertion_scenarios():
+    paper = insertion.train_scenarios(30, seed=3)
+    assert sum(s.contact_corrected for s in paper) == 10  # the paper's third
+    assert paper == insertion.train_scenarios(30, seed=3, contact_fraction=1 / 3)
+    every = insertion.train_scenarios(30, seed=3, contact_fraction=1.0)
+    assert all(s.contact_corrected for s in every)
+    # a contact-corrected scenario's coarse alignment lands 2.5-5 mm off, a visual one < 1 mm
+    assert min(np.hypot(*s.align_error) for s in every) >= 0.0025
+    assert not any(s.contact_corrected for s in insertion.train_scenarios(30, 3, 0.0))
+
+
+def test_collect_records_the_contact_fraction_and_refuses_it_where_it_means_nothing(tmp_path):
+    out = tmp_path / "contact.zarr"
+    collect_lib.collect("insertion", out, episodes=1, seed=0, progress=False, contact_fraction=1.0)
+    store = EpisodeStore(out)
+    assert store.root.attrs["gelfusion_collect"]["contact_fraction"] == 1.0
+    assert int(store.episode_meta(0)["seed"]) == insertion.train_scenarios(1, 0, 1.0)[0].seed
+    store.close()
+    with pytest.raises(DatasetError, match="contact_fraction"):  # resumed with the paper's mix
+        collect_lib.collect("insertion", out, episodes=2, seed=0, progress=False)
+    with pytest.raises(ConfigError, match="insertion option"):
+        collect_lib.collect("wipe", tmp_path / "w.zarr", 1, progress=False, contact_fraction=0.5)
+    with pytest.raises(ConfigError, match=r"\[0, 1\]"):
+        collect_lib.collect("insertion", tmp_path / "i.zarr", 1, progress=False, contact_fraction=2)
+    assert not (tmp_path / "w.zarr").exists() and not (tmp_path / "i.zarr").exists()

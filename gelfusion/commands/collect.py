@@ -55,6 +55,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="chance per clean free-space step that a 2-6 step noise burst starts"
         f" (default {BURST_RATE})",
     )
+    p.add_argument(
+        "--contact-fraction",
+        type=float,
+        default=None,
+        metavar="F",
+        help="insertion: share of contact-corrected scenarios, where the expert's coarse alignment"
+        " lands the peg on the rim and touch corrects it (default: the paper's 1/3)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -75,6 +83,7 @@ def run(args) -> int:
         progress=not args.no_progress,
         dart_noise=args.dart_noise,
         dart_rate=args.dart_rate,
+        contact_fraction=args.contact_fraction,
     )
     kept, failed = summary["kept"], summary["failed"]
     attempts = summary["attempts"]

@@ -76,12 +76,15 @@ def _sample(rng: np.random.Generator, seed: int, category: str, contact: bool) -
     return Scenario(seed, category, peg, box, yaw, _align_error(rng, contact), contact)
 
 
-def train_scenarios(n: int = 50, seed: int = 0) -> list[Scenario]:
-    """Demonstration scenarios with the paper's Table 2 mix (a fifth per row) and 1/3 contact."""
+def train_scenarios(
+    n: int = 50, seed: int = 0, contact_fraction: float = CONTACT_FRACTION
+) -> list[Scenario]:
+    """Demonstration scenarios with the paper's Table 2 mix (a fifth per row) and 1/3 contact
+    (`contact_fraction`: another share of contact-corrected scenarios)."""
     rng = np.random.default_rng(seed)
     rows = [f"rot{r}" for r in TABLE2] + ["random"]
     categories = [rows[i * len(rows) // n] for i in range(n)]
-    n_contact = int(round(n * CONTACT_FRACTION))
+    n_contact = int(round(n * contact_fraction))
     contact = np.zeros(n, dtype=bool)
     contact[rng.permutation(n)[:n_contact]] = True
     return [_sample(rng, seed * 100_003 + i, categories[i], bool(contact[i])) for i in range(n)]
