@@ -13,7 +13,9 @@ the wrist frame, the expert's phase and the true offset from the peg's tip to th
   holds at the rim frames (peg-box force above the expert's contact threshold, tip above the rim):
   the GelSight images' change since the lift (the sensor itself), the frozen tactile features
   (what the policy's head is given), the dynamic channel, and the wrist features. A probe R2 near
-  0 means the input does not carry the direction the correction needs.
+  0 means the input does not carry the direction the correction needs;
+- a contact probe: the same inputs told apart the rim frames from as many free frames less than
+  12 mm above the box top (accuracy, chance 0.5): what knows that the peg is on the rim.
 """
 
 from __future__ import annotations
@@ -242,10 +244,25 @@ def main() -> int:
             f"{res['rmse_mm'][0]:.1f} / {res['rmse_mm'][1]:.1f} | "
             f"{res['median_angle_error_deg']:.0f} deg"
         )
+    free = [i for i, r in enumerate(rows) if r["near"] and "gel_change" in r]
+    # as many free frames as rim frames, drawn at random, so the classes weigh alike
+    free = sorted(np.random.default_rng(0).choice(free, min(len(rim), len(free)), replace=False))
+    both = np.array(rim + free)
+    label = np.arange(len(both)) < len(rim)
+    print(
+        f"\ncontact: {len(rim)} rim frames against {len(free)} free frames less than 12 mm "
+        "above the box top, drawn at random (accuracy, chance 0.5)"
+    )
+    contact = {}
+    for name in ("gel_change", "tactile", "dynamic", "vision"):
+        x = np.stack([rows[i][name] for i in both]).astype(np.float64)
+        contact[name] = classify_cv(x, label, groups[both])
+        print(f"{name:10s} | {contact[name]:.2f}")
     if args.out:
         with open(args.out, "w") as f:
             json.dump(
                 {
+                    "contact_accuracy": contact,
                     "episodes": n,
                     "inserted": successes,
                     "rim_frames": len(rim),
