@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from gelfusion.data.transforms import stack_observations
-from gelfusion.models.policy import GelFusionPolicy
+from gelfusion.models.policy import FEATURES, GelFusionPolicy
 from gelfusion.schema import CAMERA, GEL_LEFT, GEL_RIGHT, IMAGE_KEYS
 from gelfusion.sim.tasks import make_env, task_module
 from gelfusion.sim.tasks.insertion.expert import TOUCH_DETECT
@@ -88,11 +88,11 @@ def run_episode(env, expert, sc, policy, agent_keys) -> tuple[list[dict], bool]:
             crop_ratio=0.95,
         )
         with torch.no_grad():
+            # each stream encoded once: the fusion reads the cached features, the probes the last
+            for k in (CAMERA, GEL_LEFT, GEL_RIGHT):
+                batch[k + FEATURES] = policy.encode_frames(k, batch[k])  # (1, T, frame_dim)
             _, _, weights = policy.encode_observation(batch)
-            frame = {
-                k: policy.encode_frames(k, batch[k][:, -1:])[0, 0].numpy()
-                for k in (CAMERA, GEL_LEFT, GEL_RIGHT)
-            }
+            frame = {k: batch[k + FEATURES][0, -1].numpy() for k in (CAMERA, GEL_LEFT, GEL_RIGHT)}
             dyn = np.concatenate(
                 [
                     dynamic_features(batch[k], cfg.dynamic_threshold)[0].flatten().numpy()
@@ -124,15 +124,19 @@ def _pool(img: np.ndarray, cells: int = 16) -> np.ndarray:
     return img.reshape(cells, h // cells, cells, w // cells, c).mean(axis=(1, 3)).ravel()
 
 
-def ridge_cv(x: np.ndarray, y: np.ndarray, groups: np.ndarray, folds: int = 5) -> dict:
-    """Grouped k-fold ridge (alpha chosen per fold on an inner split): R2 and RMSE per axis."""
-    uniq = np.unique(groups)
-    rng = np.random.default_rng(0)
-    order = rng.permutation(uniq)
+def _cv_predict(x: np.ndarray, y: np.ndarray, groups: np.ndarray, folds: int = 5) -> np.ndarray:
+    """Out-of-fold ridge predictions, the folds made of whole episodes (`groups`)."""
+    order = np.random.default_rng(0).permutation(np.unique(groups))
     pred = np.zeros_like(y)
     for f in range(folds):
         test = np.isin(groups, order[f::folds])
         pred[test] = _ridge_fit_predict(x[~test], y[~test], x[test], groups[~test])
+    return pred
+
+
+def ridge_cv(x: np.ndarray, y: np.ndarray, groups: np.ndarray) -> dict:
+    """Grouped k-fold ridge (alpha chosen per fold on an inner split): R2 and RMSE per axis."""
+    pred = _cv_predict(x, y, groups)
     resid = y - pred
     r2 = 1 - (resid**2).sum(0) / ((y - y.mean(0)) ** 2).sum(0)
     cos = (pred * y).sum(1) / (np.linalg.norm(pred, axis=1) * np.linalg.norm(y, axis=1) + 1e-9)
@@ -144,14 +148,9 @@ def ridge_cv(x: np.ndarray, y: np.ndarray, groups: np.ndarray, folds: int = 5) -
     }
 
 
-def classify_cv(x: np.ndarray, label: np.ndarray, groups: np.ndarray, folds: int = 5) -> float:
+def classify_cv(x: np.ndarray, label: np.ndarray, groups: np.ndarray) -> float:
     """Balanced accuracy of a grouped k-fold ridge classifier (targets +-1, threshold 0)."""
-    y = np.where(label, 1.0, -1.0)[:, None]
-    order = np.random.default_rng(0).permutation(np.unique(groups))
-    pred = np.zeros_like(y)
-    for f in range(folds):
-        test = np.isin(groups, order[f::folds])
-        pred[test] = _ridge_fit_predict(x[~test], y[~test], x[test], groups[~test])
+    pred = _cv_predict(x, np.where(label, 1.0, -1.0)[:, None], groups)
     hit = (pred[:, 0] > 0) == label
     return float((hit[label].mean() + hit[~label].mean()) / 2)
 

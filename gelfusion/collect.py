@@ -60,13 +60,9 @@ def slot_scenario(module, planned: list, i: int, attempt: int, seed: int, option
         return planned[i]
     key = scenario_key(planned[i])
     rank = sum(scenario_key(s) == key for s in planned[:i])  # distinct replacement per slot
-    pool = [
-        s
-        for s in module.train_scenarios(len(planned), seed=seed + 7919 * attempt, **(options or {}))
-        if scenario_key(s) == key
-    ]
-    if not pool:  # a kind absent from this pool (tiny plans): any scenario of the pool
-        pool = module.train_scenarios(len(planned), seed=seed + 7919 * attempt, **(options or {}))
+    candidates = module.train_scenarios(len(planned), seed=seed + 7919 * attempt, **(options or {}))
+    # a kind absent from this pool (tiny plans): any scenario of the pool
+    pool = [s for s in candidates if scenario_key(s) == key] or candidates
     return pool[rank % len(pool)]
 
 
