@@ -6,7 +6,10 @@ Reads each evaluation's `results.json` (`gelfusion eval --task insertion`) and p
 directory: successes, the median over trials of the TCP's closest approach to the peg in xy, the
 trials that came within 10 mm of it, the median lowest TCP height (the expert grasps with the TCP at
 72 mm, 8 mm below the peg's top), how many trials reached the transport and the align phases, and
-the failure modes: the figures of `results/insertion/investigation.md`, sections 6-8.
+the failure modes: the figures of `results/insertion/investigation.md`, sections 6-9. `--hole`
+adds a row per trial that reached the align phase: the TCP's closest approach to the target hole's
+centre in xy, the steps spent within 3 cm of it, the lowest TCP there and the steps that rose by
+more than a millimetre (a back-off), as section 9 quotes them.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 NEAR_MM = 10.0
+HOLE_ZONE_MM = 30.0
 
 
 def approach(trial: dict) -> tuple[float, float]:
@@ -52,14 +56,46 @@ def summary(results_dir: Path) -> dict:
     }
 
 
+def at_hole(results_dir: Path) -> list[dict]:
+    """Per trial that reached align: how the TCP behaved within 3 cm of the target hole."""
+    from gelfusion.sim.tasks.insertion.judge import InsertionProgress
+    from gelfusion.sim.tasks.insertion.scenarios import Scenario
+
+    results = json.loads((results_dir / "results.json").read_text())
+    rows = []
+    for i, t in enumerate(results["per_trial"]):
+        if t["phase"] not in ("align", "insert", "release"):
+            continue
+        hole = np.asarray(InsertionProgress.start(Scenario(**t["scenario"])).target)[:2] * 1000
+        path = np.asarray(t["tcp_path"], dtype=float)  # (T, 4) mm
+        gaps = np.linalg.norm(path[:, :2] - hole, axis=1)
+        near = gaps < HOLE_ZONE_MM
+        if not near.any():
+            continue
+        z = path[near, 2]
+        rows.append(
+            {
+                "trial": i,
+                "closest_mm": float(gaps.min()),
+                "steps_near": int(near.sum()),
+                "lowest_mm": float(z.min()),
+                "rising_steps": int((np.diff(z) > 1.0).sum()),
+                "failure": t["failure_mode"],
+            }
+        )
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("dirs", nargs="+", type=Path, help="gelfusion eval output directories")
     p.add_argument("--json", action="store_true", help="print the rows as JSON")
+    p.add_argument("--hole", action="store_true", help="also the trials' behaviour at the hole")
     args = p.parse_args(argv)
     rows = [summary(d) for d in args.dirs]
+    holes = {str(d): at_hole(d) for d in args.dirs} if args.hole else {}
     if args.json:
-        print(json.dumps(rows, indent=1))
+        print(json.dumps({"rows": rows, "at_hole": holes} if args.hole else rows, indent=1))
         return 0
     print("| eval | success | closest | within 10 mm | lowest TCP | transport / align | failures |")
     print("|---|---|---|---|---|---|---|")
@@ -70,6 +106,16 @@ def main(argv: list[str] | None = None) -> int:
             f"{r['near']}/{r['trials']} | {r['lowest_mm']:.0f} mm | "
             f"{r['transport']} / {r['align']} | {fails} |"
         )
+    for d, trials in holes.items():
+        print(
+            f"\nat the hole, {d}: trial | closest to its centre | steps within 3 cm | lowest TCP "
+            "| rising steps | failure"
+        )
+        for h in trials:
+            print(
+                f"{h['trial']:5d} | {h['closest_mm']:.1f} mm | {h['steps_near']} | "
+                f"{h['lowest_mm']:.0f} mm | {h['rising_steps']} | {h['failure']}"
+            )
     return 0
 
 
