@@ -11,6 +11,8 @@ spawned processes and still appends in slot order.
 `dart_noise > 0` executes the expert's actions with DART-style noise bursts (`Perturbation`) in
 the phases its script moves in free space (`Expert.FREE_SPACE_PHASES`) and records the expert's
 clean actions: the demonstrations then show how to come back from the states a policy drifts into.
+`rim_dwell` (insertion) has the expert hold the peg pressed on the rim for that many control steps
+before it backs off, so the press a policy stalls in is demonstrated with its recovery.
 """
 
 from __future__ import annotations
@@ -37,7 +39,12 @@ from gelfusion.sim.tasks import task_module
 
 MAX_ATTEMPTS = 10  # per slot: a task whose expert fails this often is broken, not unlucky
 # Of stores that predate them. `contact_fraction` None: the task's own (the paper's) scenario mix.
-RECORD_DEFAULTS = {"dart_noise": 0.0, "dart_rate": BURST_RATE, "contact_fraction": None}
+RECORD_DEFAULTS = {
+    "dart_noise": 0.0,
+    "dart_rate": BURST_RATE,
+    "contact_fraction": None,
+    "rim_dwell": 0,
+}
 log = logging.getLogger(__name__)
 
 
@@ -99,29 +106,40 @@ def record_episode(env, expert, scenario, perturb: Perturbation | None = None) -
     return episode, info
 
 
-def _worker(task: str, size: str, seed: int, n: int, dart: tuple, options, jobs, results) -> None:
+def _worker(
+    task: str, size: str, seed: int, n: int, dart: tuple, options, expert_options, jobs, results
+) -> None:
     """Worker process: build one env, run slots from `jobs` until a None arrives."""
     module = task_module(task)
     planned = module.train_scenarios(n, seed=seed, **options)
     env = make_env(task, size=size)
     try:
         for i in iter(jobs.get, None):
-            results.put(run_slot(env, module, planned, i, seed, dart, options))
+            results.put(run_slot(env, module, planned, i, seed, dart, options, expert_options))
     finally:
         env.close()
 
 
 def run_slot(
-    env, module, planned: list, i: int, seed: int, dart: tuple = (0.0, BURST_RATE), options=None
+    env,
+    module,
+    planned: list,
+    i: int,
+    seed: int,
+    dart: tuple = (0.0, BURST_RATE),
+    options=None,
+    expert_options=None,
 ):
     """(slot, episode or None, meta, [(scenario key, failure mode) of each discarded attempt]).
     `dart` is (noise std in m, burst rate); its noise is drawn per slot and attempt; `options`
-    the plan's `train_scenarios` overrides (`plan_options`)."""
+    the plan's `train_scenarios` overrides (`plan_options`), `expert_options` the expert's."""
     failures = []
     noise, rate = dart
     for attempt in range(MAX_ATTEMPTS):
         sc = slot_scenario(module, planned, i, attempt, seed, options)
-        expert = module.Expert(privileged_contact=True, seed=seed * 1_000_003 + i)
+        expert = module.Expert(
+            privileged_contact=True, seed=seed * 1_000_003 + i, **(expert_options or {})
+        )
         perturb = None
         if noise > 0:
             perturb = Perturbation(np.random.default_rng([seed, i, attempt]), noise, 0.0, rate)
@@ -151,6 +169,7 @@ def _record(found: dict) -> dict:
 def _open_store(
     out: Path, task: str, size: str, seed: int, episodes: int, dart: tuple, options: dict
 ):
+    """`options`: the plan's and the expert's overrides, as the store records them."""
     record = {"task": task, "size": size, "seed": seed, "dart_noise": dart[0], "dart_rate": dart[1]}
     record.update(options)
     if out.exists():
@@ -189,11 +208,13 @@ def collect(
     dart_noise: float = 0.0,
     dart_rate: float = BURST_RATE,
     contact_fraction: float | None = None,
+    rim_dwell: int = 0,
 ) -> dict:
     """Fill `out` up to `episodes` successful demonstrations; returns a summary dict.
     `dart_noise` (m) and `dart_rate`: the noise bursts of the executed actions (module doc).
     `contact_fraction` (insertion): the share of contact-corrected scenarios in the plan, in place
-    of the paper's third; None keeps the paper's."""
+    of the paper's third; None keeps the paper's. `rim_dwell` (insertion): control steps the expert
+    holds the peg pressed on the rim before it backs off (0: it backs off at once)."""
     if episodes < 1 or workers < 1:
         raise ConfigError(f"--episodes={episodes} and --workers={workers} must be >= 1")
     if not (math.isfinite(dart_noise) and 0 <= dart_noise <= 0.05):
@@ -209,11 +230,18 @@ def collect(
         if not (math.isfinite(contact_fraction) and 0 <= contact_fraction <= 1):
             raise ConfigError(f"--contact-fraction={contact_fraction} must be in [0, 1]")
         contact_fraction = float(contact_fraction)
+    if isinstance(rim_dwell, bool) or not isinstance(rim_dwell, int) or not 0 <= rim_dwell <= 50:
+        raise ConfigError(f"--rim-dwell={rim_dwell!r} must be a whole number of steps in [0, 50]")
+    if rim_dwell and task != "insertion":
+        raise ConfigError(
+            f"--rim-dwell is an insertion option (steps pressed on the rim); task {task!r} has no rim"
+        )
     dart = (float(dart_noise), float(dart_rate))
     options = plan_options(contact_fraction)
+    expert_options = {"rim_dwell": rim_dwell} if rim_dwell else {}
     module = task_module(task)
     planned = module.train_scenarios(episodes, seed=seed, **options)
-    store = _open_store(Path(out), task, size, seed, episodes, dart, options)
+    store = _open_store(Path(out), task, size, seed, episodes, dart, {**options, **expert_options})
     try:  # the store's writer lock is held only while this call appends
         start = store.n_episodes
         todo = list(range(start, episodes))
@@ -252,14 +280,17 @@ def collect(
                 env = make_env(task, size=size)
                 try:
                     for i in todo:
-                        consume(run_slot(env, module, planned, i, seed, dart, options), pending)
+                        result = run_slot(
+                            env, module, planned, i, seed, dart, options, expert_options
+                        )
+                        consume(result, pending)
                 finally:
                     env.close()
             else:
                 _run_parallel(
                     task,
                     size,
-                    (seed, episodes, dart, options),
+                    (seed, episodes, dart, options, expert_options),
                     todo,
                     workers,
                     lambda r: consume(r, pending),
@@ -284,7 +315,7 @@ def collect(
 
 
 def _run_parallel(task, size, plan: tuple, todo, workers, consume) -> None:
-    """`plan`: (seed, episodes, dart, options) as `collect` has them."""
+    """`plan`: (seed, episodes, dart, options, expert_options) as `collect` has them."""
     ctx = mp.get_context("spawn")  # fresh interpreters: GL contexts and MuJoCo do not survive fork
     jobs, results = ctx.Queue(), ctx.Queue()
     procs = [

@@ -10,6 +10,7 @@ from gelfusion import schema
 from gelfusion.cli import main
 from gelfusion.data.episodes import EpisodeStore
 from gelfusion.errors import ConfigError, DatasetError
+from gelfusion.sim import make_env
 from gelfusion.sim.perturbation import Perturbation
 from gelfusion.sim.tasks import insertion, wipe
 
@@ -224,3 +225,39 @@ def test_collect_records_the_contact_fraction_and_refuses_it_where_it_means_noth
     with pytest.raises(ConfigError, match=r"\[0, 1\]"):
         collect_lib.collect("insertion", tmp_path / "i.zarr", 1, progress=False, contact_fraction=2)
     assert not (tmp_path / "w.zarr").exists() and not (tmp_path / "i.zarr").exists()
+
+
+def test_collect_records_the_rim_dwell_and_refuses_it_where_it_means_nothing(tmp_path, capsys):
+    out = tmp_path / "dwell.zarr"
+    argv = ["collect", "--task", "insertion", "--episodes", "1", "--out", str(out)]
+    assert main([*argv, "--contact-fraction", "1", "--rim-dwell", "3", "--no-progress"]) == 0
+    store = EpisodeStore(out)
+    assert store.root.attrs["gelfusion_collect"]["rim_dwell"] == 3
+    dwelt = store.get_episode(0)[schema.ACTION]
+    store.close()
+    # the option reaches the expert: the stored actions are those of Expert(rim_dwell=3)
+    sc = insertion.train_scenarios(1, 0, 1.0)[0]
+    env = make_env("insertion")
+    try:
+        direct, _ = collect_lib.record_episode(env, insertion.Expert(seed=0, rim_dwell=3), sc)
+    finally:
+        env.close()
+    np.testing.assert_array_equal(dwelt, direct[schema.ACTION])
+    at_once = tmp_path / "at_once.zarr"
+    collect_lib.collect("insertion", at_once, 1, progress=False, contact_fraction=1.0)
+    assert len(EpisodeStore(at_once).get_episode(0)[schema.ACTION]) != len(dwelt)
+    with pytest.raises(DatasetError, match="rim_dwell"):  # resumed with the default expert
+        collect_lib.collect("insertion", out, 2, progress=False, contact_fraction=1.0)
+    with pytest.raises(ConfigError, match="insertion option"):
+        collect_lib.collect("wipe", tmp_path / "w.zarr", 1, progress=False, rim_dwell=2)
+    for bad in (-1, 2.5, True):
+        with pytest.raises(ConfigError, match="--rim-dwell"):
+            collect_lib.collect("insertion", tmp_path / "i.zarr", 1, progress=False, rim_dwell=bad)
+    capsys.readouterr()
+    assert (
+        main(["collect", "--task", "wipe", "--out", str(tmp_path / "c.zarr"), "--rim-dwell", "4"])
+        == 2
+    )
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--rim-dwell" in err
+    assert not any((tmp_path / n).exists() for n in ("w.zarr", "i.zarr", "c.zarr"))

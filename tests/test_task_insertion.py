@@ -243,6 +243,44 @@ def test_expert_succeeds_by_vision_alone_and_by_contact_correction(env):
         assert (expert.corrections > 0) == sc.contact_corrected
 
 
+def _pressed_run(env, sc, rim_dwell: int) -> tuple[dict, list[float], list[float]]:
+    """Run the expert; (final info, peg-box force and target-below-TCP of each step before the
+    first back-off)."""
+    expert = Expert(seed=0, rim_dwell=rim_dwell)
+    obs, info = env.reset(options={"scenario": sc})
+    expert.reset(env)
+    forces, below = [], []
+    for _ in range(env.unwrapped.max_steps):
+        action = expert.act(obs, info)
+        if not expert.corrections:
+            below.append(float(env.unwrapped.tcp_pose()[0][2] - action[2]))
+        obs, _, terminated, truncated, info = env.step(action)
+        if not expert.corrections:
+            forces.append(float(info["peg_box_force"]))
+        if terminated or truncated:
+            break
+    return info, forces, below
+
+
+def test_rim_dwell_holds_a_light_press_on_the_rim_before_the_correction(env):
+    """With `rim_dwell=5` the demonstration holds the peg pressed on the rim for five more steps,
+    under the force limit, and still inserts; with 0 the expert backs off on the first touch."""
+    sc = scenarios.test_scenarios()[2]  # contact-corrected
+    at_once, f0, _ = _pressed_run(env, sc, 0)
+    dwelt, f5, below = _pressed_run(env, sc, 5)
+    assert at_once.get("success") is True and dwelt.get("success") is True, dwelt
+    pressed0 = sum(f > 0.8 for f in f0)
+    assert pressed0 <= 1 and sum(f > 0.8 for f in f5) >= pressed0 + 5
+    # after the impact of the first touch, five steps pressed under the force limit
+    assert 0.8 < min(f5[-5:]) and max(f5[-5:]) < judge.FORCE_LIMIT
+    assert max(below[-5:]) <= 0.0011  # the held target stays 1 mm below the TCP
+
+
+def test_rim_dwell_must_be_a_non_negative_number_of_steps():
+    with pytest.raises(ValueError, match="rim_dwell"):
+        Expert(rim_dwell=-1)
+
+
 def test_expert_without_touch_presses_on_the_rim_and_fails(env):
     info, _ = run_expert(env, scenarios.test_scenarios()[2], privileged=False)
     assert info.get("success") is False and info["failure_mode"] == "continuous_collision"

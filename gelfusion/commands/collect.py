@@ -63,6 +63,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="insertion: share of contact-corrected scenarios, where the expert's coarse alignment"
         " lands the peg on the rim and touch corrects it (default: the paper's 1/3)",
     )
+    p.add_argument(
+        "--rim-dwell",
+        type=non_negative_int,
+        default=0,
+        metavar="STEPS",
+        help="insertion: control steps the expert holds the peg pressed on the rim before it backs"
+        " off and shifts onto the hole (default 0: at once, on the simulator's contact force)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -84,6 +92,7 @@ def run(args) -> int:
         dart_noise=args.dart_noise,
         dart_rate=args.dart_rate,
         contact_fraction=args.contact_fraction,
+        rim_dwell=args.rim_dwell,
     )
     kept, failed = summary["kept"], summary["failed"]
     attempts = summary["attempts"]

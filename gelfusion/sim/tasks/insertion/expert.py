@@ -7,7 +7,10 @@ the rim instead of dropping in, lift off, shift onto the hole and lower again. T
 true hole pose: the offset a real GelSight reveals through the peg's tilt and shear in the grasp.
 
 The contact signal: with `privileged_contact=True` it is the simulator's peg-box force (> 0.8 N),
-so the expert backs off within one control step. With False it is what the wrist camera can see:
+so the expert backs off within one control step, or, with `rim_dwell=k`, after holding the press
+for k control steps: a demonstrator whose touch takes a few frames to register (a person reading a
+GelSight image), so the pressed peg on the rim, the state a learned policy stalls in, is in the
+data with what follows it. With False it is what the wrist camera can see:
 the peg sliding up between the fingers by 5 mm, which takes a push above the task's force limit
 for longer than it allows (`continuous_collision`), as the paper's vision-only policy did.
 """
@@ -27,6 +30,7 @@ GRASP_BELOW_TOP = 0.008  # TCP this far below the peg's top: its end lies inside
 FAST, SLOW, INSERT_STEP = 0.04, 0.02, 0.0015  # m per control step
 TOUCH_DETECT = 0.8  # N of peg-box force: the privileged contact signal
 VISIBLE_SLIP = 0.005  # m the peg must slide in the grasp before the wrist camera can tell
+RIM_PRESS = 0.001  # m the target stays below the TCP while the expert holds the peg on the rim
 HOVER = 0.04  # the peg's tip this far above the box top while carried
 RELEASE_STEPS, CLOSE_STEPS = 4, 5
 
@@ -38,8 +42,11 @@ class Expert:
     # --dart-noise`): above the peg before the close, and carrying it 4 cm above the box.
     FREE_SPACE_PHASES = frozenset({"approach", "descend", "transport"})
 
-    def __init__(self, privileged_contact: bool = True, seed: int = 0):
+    def __init__(self, privileged_contact: bool = True, seed: int = 0, rim_dwell: int = 0):
+        if rim_dwell < 0:
+            raise ValueError(f"rim_dwell={rim_dwell} must be >= 0 control steps")
         self.privileged_contact = privileged_contact
+        self.rim_dwell = int(rim_dwell)
         self.seed = seed
         self.rot6d = np.asarray(matrix_to_rot6d(DOWN), dtype=np.float64).reshape(6)
 
@@ -54,6 +61,7 @@ class Expert:
         self.width = OPEN_WIDTH
         self.phase, self.count = "approach", 0
         self.corrections = 0
+        self.pressed = 0  # control steps the peg has been held pressed on the rim
         self.tip_in_hand = None  # peg tip relative to the TCP, measured once lifted
         self.slip_ref = None
 
@@ -133,8 +141,13 @@ class Expert:
                 self.phase, self.count = "release", 0
             elif self._touching(info) and info["peg_tip"][2] > BOX_TOP - 0.004:
                 # fine alignment: the peg is on the rim, not in the hole; correct the estimate
-                self.phase, self.corrections = "back_off", self.corrections + 1
-                self.hole_estimate = self.hole.copy()
+                self.pressed += 1
+                if self.pressed > self.rim_dwell:
+                    self.phase, self.corrections = "back_off", self.corrections + 1
+                    self.hole_estimate = self.hole.copy()
+                    self.pressed = 0
+                else:  # until touch registers, a light press: the target just below the TCP
+                    self.target[2] = self.env.tcp_pose()[0][2] - RIM_PRESS
             else:  # slowly until the tip is past the rim, then faster down the hole
                 past_rim = info["peg_tip"][2] < BOX_TOP - 0.004
                 self.target = self.target - np.array([0.0, 0.0, 0.004 if past_rim else INSERT_STEP])
