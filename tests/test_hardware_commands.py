@@ -163,3 +163,27 @@ def test_deploy_runs_a_saved_policy_on_the_sim_rig_and_reports_timing(
     assert report["loop_rate_hz_median"] > 25  # 50 Hz target
     assert report["inference_latency_ms_median"] > 0 and "missed_deadlines" in report
     assert "loop_rate_hz_median" in capsys.readouterr().out
+
+
+@pytest.mark.filterwarnings("ignore::UserWarning")
+def test_deploy_temporal_ensemble_takes_eval_s_decay_and_reports_it(tmp_path, tiny_policy, capsys):
+    """`--temporal-ensemble DECAY` as in `gelfusion eval`; `--ensemble` keeps the rig's decay;
+    the two together are refused."""
+    tiny_policy.save_pretrained(tmp_path / "policy")
+    base = ["deploy", "--policy", str(tmp_path / "policy"), "--rig", "sim", "--seconds", "1"]
+    base += ["--inference-steps", "2"]
+    reports = {}
+    for name, flags in (
+        ("off", []),
+        ("decay", ["--temporal-ensemble", "0.5"]),
+        ("rig", ["--ensemble"]),
+    ):
+        out = tmp_path / f"{name}.json"
+        assert cli.main([*base, *flags, "--json", str(out)]) == 0
+        reports[name] = json.loads(out.read_text())
+    assert reports["off"]["temporal_ensemble"] is None
+    assert reports["decay"]["temporal_ensemble"] == 0.5 and reports["decay"]["stop_reason"] == ""
+    assert reports["rig"]["temporal_ensemble"] == 0.1  # the sim rig's runner default
+    capsys.readouterr()
+    assert cli.main([*base, "--ensemble", "--temporal-ensemble", "0.2"]) == 2
+    assert "not allowed with" in capsys.readouterr().err

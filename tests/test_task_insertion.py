@@ -272,7 +272,7 @@ def test_rim_dwell_holds_a_light_press_on_the_rim_before_the_correction(env):
     pressed0 = sum(f > 0.8 for f in f0)
     assert pressed0 <= 1 and sum(f > 0.8 for f in f5) >= pressed0 + 5
     # after the impact of the first touch, five steps pressed under the force limit
-    assert 0.8 < min(f5[-5:]) and max(f5[-5:]) < judge.FORCE_LIMIT
+    assert min(f5[-5:]) > 0.8 and max(f5[-5:]) < judge.FORCE_LIMIT
     assert max(below[-5:]) <= 0.0011  # the held target stays 1 mm below the TCP
 
 

@@ -6,6 +6,7 @@ import argparse
 import json
 
 from gelfusion.commands._args import (
+    non_negative_float,
     non_negative_int,
     output_path,
     positive_float,
@@ -16,7 +17,7 @@ from gelfusion.commands._args import (
 EPILOG = """\
 examples:
   gelfusion deploy --policy runs/wipe/policy --rig sim --seconds 20
-  gelfusion deploy --policy runs/wipe/policy --rig fr5_gelsight --ensemble
+  gelfusion deploy --policy runs/wipe/policy --rig fr5_gelsight --temporal-ensemble 0.1
   gelfusion deploy --policy runs/wipe/policy --rig sim --json deploy_report.json
 
 The same code path for the simulated rig and hardware: synchronised observations (rig file), the
@@ -35,7 +36,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--seconds", type=positive_float, default=10.0, help="run time (default 10)"
     )
-    parser.add_argument("--ensemble", action="store_true", help="ACT temporal ensembling of chunks")
+    ensemble = parser.add_mutually_exclusive_group()
+    ensemble.add_argument(
+        "--temporal-ensemble",
+        type=non_negative_float,
+        default=None,
+        metavar="DECAY",
+        help="ACT's temporal ensembling of the overlapping chunks, weights exp(-DECAY * k), as"
+        " `gelfusion eval --temporal-ensemble` (default: the rig's runner setting)",
+    )
+    ensemble.add_argument(
+        "--ensemble",
+        action="store_true",
+        help="temporal ensembling with the rig's runner.ensemble_decay",
+    )
     parser.add_argument(
         "--inference-steps",
         type=positive_int,
@@ -91,7 +105,9 @@ def run(args: argparse.Namespace) -> int:
     crop = saved.get("data", {}).get("crop_ratio", 0.95)
     cfg = rig_config.runner_config().with_policy(policy, crop_ratio=crop)
     cfg.obs_dt = policy.config.obs_stride / rig_config.rate_hz
-    cfg.ensemble = cfg.ensemble or args.ensemble
+    cfg.ensemble = cfg.ensemble or args.ensemble or args.temporal_ensemble is not None
+    if args.temporal_ensemble is not None:
+        cfg.ensemble_decay = args.temporal_ensemble
     runner_policy = _PolicyCall(policy, args.inference_steps, args.seed, args.device)
     with Rig(rig_config).open() as rig:
         safe = SafeRobot(rig.robot, rig_config.safety_limits())
@@ -108,6 +124,7 @@ def run(args: argparse.Namespace) -> int:
         "rig": rig_config.name,
         "policy": str(args.policy),
         "control_hz": cfg.control_hz,
+        "temporal_ensemble": cfg.ensemble_decay if cfg.ensemble else None,
         **summary,
     }
     for k, v in summary.items():
