@@ -1,10 +1,12 @@
 """Insertion on the rim: does the GelSight tell which way the hole is, and does the fusion listen?
 
     python benchmarks/insertion_touch.py --policy RUN/policy --episodes 60 --out touch.json
+    python benchmarks/insertion_touch.py --policy RUN/policy --rim-dwell 5   # a held press
 
 Runs the privileged-contact expert on contact-corrected training scenarios (scenario seed 5000 by
 default, never the test set), where its coarse alignment lands the peg's tip 2.5-5 mm off the
-hole and it must back off and shift. At every control step it records the two GelSight frames,
+hole and it must back off and shift (with `--rim-dwell N`, after holding the press for N steps, as
+`gelfusion collect --rim-dwell` demonstrates it). At every control step it records the two GelSight frames,
 the wrist frame, the expert's phase and the true offset from the peg's tip to the hole. Then:
 
 - the fusion's attention on touch, W_T^l + W_T^r of the policy at `--policy`, per phase: in the
@@ -182,6 +184,9 @@ def main() -> int:
     ap.add_argument(
         "--seed", type=int, default=5000, help="training-scenario seed (not the test set)"
     )
+    ap.add_argument(
+        "--rim-dwell", type=int, default=0, help="steps the expert holds the press on the rim"
+    )
     ap.add_argument("--out", default=None, help="write the tables as JSON here")
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -200,7 +205,9 @@ def main() -> int:
     env = make_env("insertion", size="small")
     rows, groups, successes, t0 = [], [], 0, time.time()
     for i, sc in enumerate(pool[: args.episodes]):
-        ep_rows, ok = run_episode(env, module.Expert(True, seed=i), sc, policy, keys)
+        ep_rows, ok = run_episode(
+            env, module.Expert(True, seed=i, rim_dwell=args.rim_dwell), sc, policy, keys
+        )
         successes += ok
         rows += ep_rows
         groups += [i] * len(ep_rows)
@@ -270,6 +277,7 @@ def main() -> int:
                     "probes": probes,
                     "policy": args.policy,
                     "seed": args.seed,
+                    "rim_dwell": args.rim_dwell,
                 },
                 f,
                 indent=1,
