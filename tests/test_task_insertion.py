@@ -277,8 +277,9 @@ def test_rim_dwell_holds_a_light_press_on_the_rim_before_the_correction(env):
 
 
 def test_rim_dwell_must_be_a_non_negative_number_of_steps():
-    with pytest.raises(ValueError, match="rim_dwell"):
-        Expert(rim_dwell=-1)
+    for bad in (-1, 2.5, True):
+        with pytest.raises(ValueError, match="rim_dwell"):
+            Expert(rim_dwell=bad)
 
 
 def test_expert_without_touch_presses_on_the_rim_and_fails(env):

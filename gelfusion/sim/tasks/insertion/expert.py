@@ -9,10 +9,10 @@ true hole pose: the offset a real GelSight reveals through the peg's tilt and sh
 The contact signal: with `privileged_contact=True` it is the simulator's peg-box force (> 0.8 N),
 so the expert backs off within one control step, or, with `rim_dwell=k`, after holding the press
 for k control steps: a demonstrator whose touch takes a few frames to register (a person reading a
-GelSight image), so the pressed peg on the rim, the state a learned policy stalls in, is in the
-data with what follows it. With False it is what the wrist camera can see:
-the peg sliding up between the fingers by 5 mm, which takes a push above the task's force limit
-for longer than it allows (`continuous_collision`), as the paper's vision-only policy did.
+GelSight image), so a held press on the rim is in the data with the recovery that follows it.
+With False it is what the wrist camera can see: the peg sliding up between the fingers by 5 mm,
+which takes a push above the task's force limit for longer than it allows
+(`continuous_collision`), as the paper's vision-only policy did.
 """
 
 from __future__ import annotations
@@ -43,8 +43,14 @@ class Expert:
     FREE_SPACE_PHASES = frozenset({"approach", "descend", "transport"})
 
     def __init__(self, privileged_contact: bool = True, seed: int = 0, rim_dwell: int = 0):
-        if rim_dwell < 0:
-            raise ValueError(f"rim_dwell={rim_dwell} must be >= 0 control steps")
+        if (
+            isinstance(rim_dwell, bool)
+            or not isinstance(rim_dwell, int | np.integer)
+            or rim_dwell < 0
+        ):
+            raise ValueError(
+                f"rim_dwell={rim_dwell!r} must be a whole number of control steps >= 0"
+            )
         self.privileged_contact = privileged_contact
         self.rim_dwell = int(rim_dwell)
         self.seed = seed
