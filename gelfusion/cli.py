@@ -34,6 +34,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "render": ("render", "render an expert episode of a simulated task to mp4"),
     "train": ("train", "train a policy preset on an episode store"),
     "eval": ("eval", "roll a trained policy out on a task's test scenarios"),
+    "dagger": (
+        "dagger",
+        "a policy's rollouts taken over by the expert where it goes wrong, stored",
+    ),
     "ablate": ("ablate", "the paper's ablation study on a simulated task"),
     "bench": ("bench", "inference latency: reference vs optimised predict_action"),
     "sensors": ("sensors", "open every sensor of a rig and report rate, latency, drops"),

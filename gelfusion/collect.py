@@ -79,6 +79,14 @@ def record_episode(env, expert, scenario, perturb: Perturbation | None = None) -
     expert's."""
     obs, info = env.reset(seed=scenario.seed, options={"scenario": scenario})
     expert.reset(env.unwrapped)
+    return finish_episode(env, expert, obs, info, perturb)
+
+
+def finish_episode(
+    env, expert, obs: dict, info: dict, perturb: Perturbation | None = None
+) -> tuple[dict, dict]:
+    """Run the expert from `obs` / `info` to the episode's end: (arrays in the store's layout,
+    final info). `record_episode` starts it at the reset; `gelfusion dagger` where it takes over."""
     frames: dict[str, list] = {k: [] for k in obs}
     actions = []
     while True:

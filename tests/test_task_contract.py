@@ -128,6 +128,20 @@ def test_a_policy_that_never_moves_fails_with_a_registered_failure_mode(task):
     assert info["failure_mode"] in task.failure_modes
 
 
+def test_an_episode_limit_given_to_make_env_replaces_the_tasks_own(task):
+    default = make_env(task.name, render=False).unwrapped.max_steps
+    for limit in (3, default + 50):  # longer too: gym.make alone cannot lengthen an episode
+        env = make_env(task.name, render=False, max_episode_steps=limit)
+        assert env.unwrapped.max_steps == limit
+    obs, info = env.reset(seed=0)
+    rot6d = np.asarray(matrix_to_rot6d(DOWN)).reshape(-1)
+    action = np.r_[info["target_pos"], rot6d, obs[schema.GRIPPER]].astype(np.float32)
+    env = make_env(task.name, render=False, max_episode_steps=3)
+    env.reset(seed=0)
+    truncated = [env.step(action)[3] for _ in range(3)]
+    assert truncated == [False, False, True]
+
+
 def test_reset_rejects_another_tasks_scenario(task):
     other = next(t for t in TASKS.values() if t.name != task.name).test_scenarios()[0]
     env = make_env(task.name, render=False)

@@ -80,6 +80,16 @@ class TaskSpec:
         (`<module>.labels`, see `gelfusion.sim.labels`)."""
         return _resolve(f"{self.module}.labels:labels"), _resolve(f"{self.module}.labels:SPEC")
 
+    def gates(self) -> dict[str, type]:
+        """The task's intervention gates for `gelfusion dagger` (`<module>.gates:GATES`, name ->
+        class with `reset()` and `(env, info, action) -> bool`); {} for a task without them."""
+        try:
+            return dict(_resolve(f"{self.module}.gates:GATES"))
+        except ModuleNotFoundError as err:
+            if err.name != f"{self.module}.gates":
+                raise
+            return {}
+
 
 def _task(name: str, env_id: str, env_class: str, failures, phases, trials: int) -> TaskSpec:
     module = f"gelfusion.sim.tasks.{name}"

@@ -18,6 +18,7 @@ module registers the gym ids without importing MuJoCo.
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 
 import gymnasium as gym
@@ -37,10 +38,21 @@ def register_envs() -> None:
 register_envs()
 
 
-def make_env(task: str, *, size: str = "small", **kwargs):
+def make_env(task: str, *, size: str = "small", max_episode_steps: int | None = None, **kwargs):
     """The task's gymnasium env at a preset image size (no checker wrapper); `kwargs` go to the
-    env class (e.g. `render=False`, `config=SimConfig(...)`, `max_episode_steps=...`)."""
-    return gym.make(get_task(task).env_id, size=size, disable_env_checker=True, **kwargs)
+    env class (e.g. `render=False`, `config=SimConfig(...)`). `max_episode_steps` replaces the
+    task's episode limit (`gym.make` alone would only add a TimeLimit, which cannot lengthen it)."""
+    env = gym.make(
+        get_task(task).env_id,
+        size=size,
+        disable_env_checker=True,
+        max_episode_steps=max_episode_steps,
+        **kwargs,
+    )
+    if max_episode_steps is not None:
+        inner = env.unwrapped
+        inner.config = dataclasses.replace(inner.config, max_episode_steps=max_episode_steps)
+    return env
 
 
 def task_module(name: str):

@@ -33,6 +33,7 @@ VISIBLE_SLIP = 0.005  # m the peg must slide in the grasp before the wrist camer
 RIM_PRESS = 0.001  # m the target stays below the TCP while the expert holds the peg on the rim
 HOVER = 0.04  # the peg's tip this far above the box top while carried
 RELEASE_STEPS, CLOSE_STEPS = 4, 5
+TAKEOVER_SLIDE = 0.006  # m: a taken-over grasp this close slides onto the peg at its height
 
 
 class Expert:
@@ -111,6 +112,23 @@ class Expert:
             return info["peg_box_force"] > TOUCH_DETECT
         slip = (info["peg_tip"][2] - self.env.tcp_pose()[0][2]) - self.slip_ref
         return slip > VISIBLE_SLIP
+
+    def take_over(self, env, info) -> None:
+        """Go on from whatever state a policy left the episode in (`gelfusion dagger`): the peg
+        not yet lifted -> re-open and grasp again (straight down if the TCP is within a few mm
+        of the grasp point, else from above); lifted -> back off and shift onto the true hole,
+        as after touching the rim (what the peg met is what touch tells)."""
+        self.reset(env)
+        tcp = self.env.tcp_pose()[0]
+        self.target = tcp.copy()
+        if not info["progress"]["lifted"]:
+            off = float(np.linalg.norm(tcp[:2] - self.grasp_xy))
+            self.phase = "descend" if off < TAKEOVER_SLIDE else "approach"
+            return
+        self.width = CLOSE_WIDTH
+        self._measure_grasp(info)
+        self.hole_estimate = self.hole.copy()
+        self.phase, self.corrections = "back_off", 1
 
     # --- the script
     def act(self, obs, info) -> np.ndarray:

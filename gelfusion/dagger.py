@@ -1,0 +1,224 @@
+"""Expert-gated rollouts of a trained policy into an EpisodeStore (`gelfusion dagger`, HG-DAgger).
+
+The policy acts on training scenarios as in evaluation. Before each of its actions the task's
+gates (`<task>.gates`) look at the episode, and the first that fires hands it to the scripted
+expert, which goes on from the state reached (`Expert.take_over`) to the episode's end. The
+frames from the take-over on, labelled with the expert's actions, are appended as one episode
+(source `dagger:<gate>:<slot>`) when the expert completes the task; the policy's own frames are
+never stored, so the store only ever holds expert actions, now also from the states the policy
+drifts into. A rollout in which no gate fires, or the policy fails first, adds nothing.
+
+The output store is a new one (with `base`, a copy of a demonstration store, made atomically) or
+one this function wrote before: slot i always plays the same scenario with the same policy
+noise, so a rerun resumes after the last slot that stored an episode.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import shutil
+import time
+from collections import Counter, deque
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from gelfusion import schema
+from gelfusion.collect import finish_episode, plan_options
+from gelfusion.config import DEFAULT_SIZE
+from gelfusion.data.episodes import EpisodeStore
+from gelfusion.errors import ConfigError, DatasetError
+from gelfusion.eval.agents import Agent, AgentSpec
+from gelfusion.sim.contract import get_task
+from gelfusion.sim.tasks import make_env, task_module
+
+RECORD_KEY = "gelfusion_dagger"
+SOURCE = "dagger"  # episode meta source: "dagger:<gate>:<slot>"
+log = logging.getLogger(__name__)
+
+
+def gated_episode(env, agent: Agent, expert, gates: list, scenario, policy_steps: int):
+    """Roll `agent` out on `scenario` until a gate fires, then let `expert` finish.
+
+    Returns (episode arrays or None, outcome): the outcome is the gate's name and the expert's
+    result, or why nothing was recorded ("policy success", "policy <failure mode or timeout>")."""
+    obs, info = env.reset(seed=scenario.seed, options={"scenario": scenario})
+    agent.reset()
+    for gate in gates:
+        gate.reset()
+    history = max(1, agent.history)
+    hist: deque[dict] = deque([obs] * history, maxlen=history)  # padded as the dataset pads
+    steps = 0
+    while steps < policy_steps:
+        for action in np.asarray(agent.plan(list(hist), info), dtype=np.float32):
+            fired = next((g.name for g in gates if g(env.unwrapped, info, action)), None)
+            if fired is not None:
+                expert.take_over(env.unwrapped, info)
+                episode, info = finish_episode(env, expert, obs, info)
+                ok = bool(info.get("success"))
+                return (episode if ok else None), (
+                    fired,
+                    "expert success" if ok else "expert failed",
+                )
+            obs, _, terminated, truncated, info = env.step(action)
+            steps += 1
+            hist.append(obs)
+            if terminated or truncated:
+                if info.get("success"):
+                    return None, (None, "policy success")
+                return None, (None, f"policy {info.get('failure_mode') or 'timeout'}")
+            if steps >= policy_steps:
+                break
+    return None, (None, "policy timeout")
+
+
+def _record(task, size, agent: AgentSpec, seed, gate_names, rim_steps, contact_fraction) -> dict:
+    return {
+        "task": task,
+        "size": size,
+        "agent": asdict(agent),
+        "seed": seed,
+        "gates": list(gate_names),
+        "rim_steps": rim_steps,
+        "contact_fraction": contact_fraction,
+    }
+
+
+def _store_task(store: EpisodeStore) -> tuple[str | None, str | None]:
+    """(task, size) a store was collected for, from its collect record or its episodes' meta."""
+    found = store.root.attrs.get("gelfusion_collect") or {}
+    task = found.get("task")
+    if task is None and store.n_episodes and "task" in store.meta_keys:
+        task = store.episode_meta(0)["task"]
+    return task, found.get("size")
+
+
+def _open_output(out: Path, base: Path | None, record: dict) -> EpisodeStore:
+    if out.exists():
+        store = EpisodeStore(out, mode="a")
+        found = store.root.attrs.get(RECORD_KEY)
+        if found is None:
+            store.close()
+            raise DatasetError(
+                f"{out}: not written by gelfusion dagger; give it as --base and a new --out"
+            )
+        if {k: found.get(k) for k in record} != record:
+            store.close()
+            raise DatasetError(f"{out}: written with {found}, not {record}; use another --out")
+        return store
+    if base is None:
+        return EpisodeStore.create(out, attrs={RECORD_KEY: record})
+    if not base.is_dir():
+        raise DatasetError(f"--base {base}: expected an episode store directory")
+    with EpisodeStore(base) as src:
+        task, size = _store_task(src)
+    if task not in (None, record["task"]) or size not in (None, record["size"]):
+        raise DatasetError(
+            f"--base {base}: collected for task {task!r} at size {size!r}, not "
+            f"{record['task']!r} at {record['size']!r}"
+        )
+    tmp = out.with_name(f".{out.name}.partial")
+    if tmp.exists():  # a copy that a kill interrupted
+        shutil.rmtree(tmp)
+    shutil.copytree(base, tmp)
+    with EpisodeStore(tmp, mode="a") as copy:  # opening to append trims a tail being written
+        copy.root.attrs[RECORD_KEY] = record
+    tmp.rename(out)  # atomic: the output is the whole copy or absent
+    return EpisodeStore(out, mode="a")
+
+
+def _resume_slot(store: EpisodeStore) -> int:
+    """The slot after the last one that stored an episode (0 for none)."""
+    last = -1
+    if "source" in store.meta_keys:
+        for source in store.root["meta"]["source"][: store.n_episodes]:
+            parts = str(source).split(":")
+            if len(parts) == 3 and parts[0] == SOURCE:
+                last = max(last, int(parts[2]))
+    return last + 1
+
+
+def dagger(
+    task: str,
+    agent: AgentSpec,
+    out: str | Path,
+    slots: int,
+    base: str | Path | None = None,
+    seed: int = 0,
+    size: str = DEFAULT_SIZE,
+    gates: tuple[str, ...] | None = None,
+    rim_steps: int = 2,
+    contact_fraction: float | None = None,
+    progress: bool = True,
+) -> dict:
+    """Play `slots` gated rollouts of `agent` on `train_scenarios(slots, seed)` into `out`
+    (module doc); returns a summary dict. `gates`: the task's gate names (None: all of them);
+    `rim_steps`: pressed steps before the rim gate fires; `contact_fraction`: the scenario mix as
+    in `gelfusion collect`."""
+    spec = get_task(task)
+    available = spec.gates()
+    if not available:
+        raise ConfigError(
+            f"task {task!r} has no take-over gates; gelfusion dagger supports insertion"
+        )
+    names = tuple(available) if gates is None else tuple(gates)
+    unknown = [g for g in names if g not in available]
+    if unknown or not names:
+        raise ConfigError(
+            f"--gates {','.join(names) or '(none)'}: expected some of {', '.join(available)}"
+        )
+    if slots < 1:
+        raise ConfigError(f"--slots={slots} must be >= 1")
+    if isinstance(rim_steps, bool) or not isinstance(rim_steps, int) or rim_steps < 1:
+        raise ConfigError(f"--rim-steps={rim_steps!r} must be a whole number of steps >= 1")
+    if contact_fraction is not None and not (
+        math.isfinite(contact_fraction) and 0 <= contact_fraction <= 1
+    ):
+        raise ConfigError(f"--contact-fraction={contact_fraction} must be in [0, 1]")
+    module = task_module(task)
+    planned = module.train_scenarios(slots, seed=seed, **plan_options(contact_fraction))
+    record = _record(task, size, agent, seed, names, rim_steps, contact_fraction)
+    gate_options = {"rim": {"steps": rim_steps}}
+    out = Path(out)
+    store = _open_output(out, None if base is None else Path(base), record)
+    # The expert needs room to finish after a late take-over; the policy keeps the task's limit.
+    env = make_env(task, size=size, max_episode_steps=2 * module.MAX_STEPS)
+    try:
+        policy = agent.build(task, env)
+        start = _resume_slot(store)
+        outcomes: Counter = Counter()
+        frames = 0
+        t0 = time.perf_counter()
+        for i in tqdm(
+            range(start, slots), desc=f"dagger {task}", unit="slot", disable=not progress
+        ):
+            watch = [available[n](**gate_options.get(n, {})) for n in names]
+            expert = module.Expert(privileged_contact=True, seed=seed * 1_000_003 + i)
+            episode, (gate, result) = gated_episode(
+                env, policy, expert, watch, planned[i], module.MAX_STEPS
+            )
+            outcomes[(gate, result)] += 1
+            if episode is not None:
+                meta = {
+                    "task": task,
+                    "seed": int(planned[i].seed),
+                    "success": True,
+                    "source": f"{SOURCE}:{gate}:{i}",
+                }
+                store.append_episode(episode, meta)
+                frames += len(episode[schema.ACTION])
+        return {
+            "store": str(out),
+            "episodes": store.n_episodes,
+            "slots": slots - start,
+            "resumed_at": start,
+            "frames": frames,
+            "outcomes": outcomes,
+            "seconds": time.perf_counter() - t0,
+        }
+    finally:
+        env.close()
+        store.close()

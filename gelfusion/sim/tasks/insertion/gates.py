@@ -1,0 +1,73 @@
+"""When a supervisor takes the peg insertion over from a policy (`gelfusion dagger`).
+
+Each gate watches the episode before every policy action and fires where the learned policies
+are measured to go wrong (`results/insertion/investigation.md`): closing the gripper off the peg
+or above the grasp height (most of their grasp failures), and pressing the peg on the box short
+of the hole (they stall on the rim instead of backing off). The expert's `take_over` then
+finishes the episode from that state, so the recovery is recorded from where the policy went.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gelfusion.sim.tasks.insertion.expert import (
+    CLOSE_WIDTH,
+    GRASP_BELOW_TOP,
+    OPEN_WIDTH,
+    TOUCH_DETECT,
+)
+from gelfusion.sim.tasks.insertion.scene import BOX_TOP, PEG_HALF_LENGTH
+
+GRASP_XY_TOL = 0.005  # m: a close commanded further than this from the peg's axis ...
+GRASP_Z_TOL = 0.005  # m: ... or this far above the expert's grasp height is taken over
+RIM_ZONE = 0.004  # m: the peg's tip above BOX_TOP - RIM_ZONE is on the box, not down the hole
+
+
+class OffPegClose:
+    """The policy starts to close the gripper (a close commanded after an open one) before the
+    peg is lifted, with the TCP more than `GRASP_XY_TOL` from the peg's axis or `GRASP_Z_TOL`
+    above the expert's grasp height."""
+
+    name = "grasp"
+
+    def __init__(self):
+        self.was_open = True
+
+    def reset(self) -> None:
+        self.was_open = True
+
+    def __call__(self, env, info: dict, action: np.ndarray) -> bool:
+        closing = bool(action[9] < (OPEN_WIDTH + CLOSE_WIDTH) / 2)
+        starts, self.was_open = closing and self.was_open, not closing
+        if not starts or info["progress"]["lifted"]:
+            return False
+        tcp = env.tcp_pose()[0]
+        off = float(np.linalg.norm(tcp[:2] - np.asarray(info["peg_tip"])[:2]))
+        high = tcp[2] - (2 * PEG_HALF_LENGTH - GRASP_BELOW_TOP)
+        return off > GRASP_XY_TOL or high > GRASP_Z_TOL
+
+
+class RimPress:
+    """The lifted peg has pressed on the box (its tip above the hole's rim, peg-box force above
+    the expert's contact threshold) for `steps` control steps in a row."""
+
+    name = "rim"
+
+    def __init__(self, steps: int = 2):
+        if steps < 1:
+            raise ValueError(f"steps={steps!r} must be >= 1")
+        self.steps = steps
+        self.count = 0
+
+    def reset(self) -> None:
+        self.count = 0
+
+    def __call__(self, env, info: dict, action: np.ndarray) -> bool:
+        on_box = np.asarray(info["peg_tip"])[2] > BOX_TOP - RIM_ZONE
+        pressing = info["progress"]["lifted"] and on_box and info["peg_box_force"] > TOUCH_DETECT
+        self.count = self.count + 1 if pressing else 0
+        return self.count >= self.steps
+
+
+GATES = {OffPegClose.name: OffPegClose, RimPress.name: RimPress}

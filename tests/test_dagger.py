@@ -1,0 +1,139 @@
+"""`gelfusion dagger`: a policy's rollouts taken over by the expert at the task's gates, stored."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gelfusion import collect as collect_lib
+from gelfusion import dagger as dagger_lib
+from gelfusion import schema
+from gelfusion.cli import main
+from gelfusion.data.episodes import EpisodeStore
+from gelfusion.errors import ConfigError, DatasetError
+from gelfusion.eval.agents import AgentSpec, ExpertAgent
+from gelfusion.sim import make_env
+from gelfusion.sim.tasks import insertion
+from gelfusion.sim.tasks.insertion.expert import OPEN_WIDTH
+from gelfusion.sim.tasks.insertion.gates import OffPegClose, RimPress
+
+VISION = AgentSpec(kind="expert_vision")  # presses on the rim until the slip shows: the rim gate
+
+
+class OffsetGrasp(ExpertAgent):
+    """The privileged expert with its grasp point moved off the peg: a policy that closes beside it."""
+
+    def __init__(self, env, offset):
+        super().__init__("insertion", env)
+        self.offset = np.asarray(offset, dtype=float)
+
+    def reset(self) -> None:
+        super().reset()
+        self.expert.grasp_xy = self.expert.grasp_xy + self.offset
+
+
+def _gated(agent, env, scenario, gates):
+    expert = insertion.Expert(privileged_contact=True, seed=1)
+    return dagger_lib.gated_episode(env, agent, expert, gates, scenario, insertion.MAX_STEPS)
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = make_env("insertion", max_episode_steps=2 * insertion.MAX_STEPS)
+    yield e
+    e.close()
+
+
+def test_a_close_beside_the_peg_is_taken_over_and_the_expert_grasps_again(env):
+    sc = insertion.train_scenarios(1, seed=0)[0]
+    episode, (gate, result) = _gated(
+        OffsetGrasp(env.unwrapped, [0.010, 0.0]), env, sc, [OffPegClose()]
+    )
+    assert (gate, result) == ("grasp", "expert success")
+    # the recording starts where the policy was about to close: the expert re-opens and re-grasps
+    assert episode[schema.ACTION][0, 9] == pytest.approx(OPEN_WIDTH)
+    start = episode[schema.EEF_POS][0]
+    assert start[2] < 0.09  # down at the peg, not at the start pose 30 cm up
+    widths = episode[schema.ACTION][:, 9]
+    assert (widths < OPEN_WIDTH).any() and episode[schema.EEF_POS][-1][2] > start[2]
+
+
+def test_a_close_on_the_peg_is_left_to_the_policy(env):
+    sc = insertion.train_scenarios(1, seed=0)[0]
+    episode, (gate, result) = _gated(
+        OffsetGrasp(env.unwrapped, [0.002, 0.0]), env, sc, [OffPegClose()]
+    )
+    assert episode is None and gate is None and result == "policy success"
+
+
+def test_pressing_on_the_rim_is_taken_over_with_a_back_off(env):
+    sc = insertion.train_scenarios(3, seed=0, contact_fraction=1.0)[0]
+    agent = VISION.build("insertion", env)
+    episode, (gate, result) = _gated(agent, env, sc, [OffPegClose(), RimPress(steps=2)])
+    assert (gate, result) == ("rim", "expert success")
+    z = episode[schema.ACTION][:, 2]
+    assert z[0] > episode[schema.EEF_POS][0][2]  # the first expert action lifts off the rim
+    assert len(z) < 80  # back off, shift, insert, release: not a whole demonstration
+    # Without the gate the same agent keeps pressing until the force limit fails it.
+    agent.reset()
+    episode, (gate, result) = _gated(agent, env, sc, [OffPegClose()])
+    assert episode is None and result == "policy continuous_collision"
+
+
+def test_dagger_appends_to_a_copy_of_the_base_and_resumes_after_the_last_slot(tmp_path):
+    base = tmp_path / "demos.zarr"
+    collect_lib.collect("insertion", base, episodes=1, seed=0, progress=False)
+    out = tmp_path / "aggregated.zarr"
+    kwargs = dict(base=base, seed=0, gates=("rim",), contact_fraction=1.0, progress=False)
+    s = dagger_lib.dagger("insertion", VISION, out, 2, **kwargs)
+    assert s["outcomes"] == {("rim", "expert success"): 2} and s["episodes"] == 3
+    with EpisodeStore(base) as b:
+        assert b.n_episodes == 1  # the base is never written
+    with EpisodeStore(out) as store:
+        assert [store.episode_meta(i)["source"] for i in range(3)] == [
+            "sim-expert",
+            "dagger:rim:0",
+            "dagger:rim:1",
+        ]
+        first = store.get_episode(1)[schema.ACTION]
+    again = dagger_lib.dagger("insertion", VISION, out, 3, **kwargs)
+    assert again["resumed_at"] == 2 and again["slots"] == 1 and again["episodes"] == 4
+    with EpisodeStore(out) as store:
+        np.testing.assert_array_equal(store.get_episode(1)[schema.ACTION], first)
+
+
+def test_dagger_refuses_what_it_cannot_do_in_one_line(tmp_path):
+    with pytest.raises(ConfigError, match="'wipe' has no take-over gates"):
+        dagger_lib.dagger("wipe", VISION, tmp_path / "w.zarr", 1, progress=False)
+    with pytest.raises(ConfigError, match="--gates rims: expected some of grasp, rim"):
+        dagger_lib.dagger("insertion", VISION, tmp_path / "i.zarr", 1, gates=("rims",))
+    with pytest.raises(ConfigError, match="--rim-steps=0"):
+        dagger_lib.dagger("insertion", VISION, tmp_path / "i.zarr", 1, rim_steps=0)
+    demos = tmp_path / "wipe.zarr"
+    collect_lib.collect("wipe", demos, episodes=1, seed=0, progress=False)
+    with pytest.raises(DatasetError, match="not written by gelfusion dagger; give it as --base"):
+        dagger_lib.dagger("insertion", VISION, demos, 1, progress=False)
+    with pytest.raises(DatasetError, match="collected for task 'wipe'"):
+        dagger_lib.dagger("insertion", VISION, tmp_path / "o.zarr", 1, base=demos, progress=False)
+    assert not (tmp_path / "o.zarr").exists() and not (tmp_path / "i.zarr").exists()
+    out = tmp_path / "d.zarr"
+    dagger_lib.dagger(
+        "insertion", VISION, out, 1, gates=("rim",), contact_fraction=1.0, progress=False
+    )
+    with pytest.raises(DatasetError, match="written with"):
+        dagger_lib.dagger("insertion", VISION, out, 2, gates=("rim",), seed=1, progress=False)
+
+
+def test_cli_prints_the_gates_table_and_refuses_a_task_without_gates(tmp_path, capsys):
+    out = tmp_path / "d.zarr"
+    argv = ["dagger", "--task", "insertion", "--agent", "expert_vision", "--slots", "1"]
+    rc = main([*argv, "--contact-fraction", "1.0", "--out", str(out), "--no-progress"])
+    text = capsys.readouterr().out
+    assert rc == 0 and "rim      expert success" in text and "1 episodes" in text
+    rc = main(
+        ["dagger", "--task", "wipe", "--agent", "expert_vision", "--out", str(tmp_path / "w")]
+    )
+    err = capsys.readouterr().err
+    assert rc == 2 and "has no take-over gates" in err and len(err.strip().splitlines()) == 1
+    assert main(["dagger", "--task", "insertion", "--out", str(tmp_path / "p")]) == 2
+    assert "--policy is required" in capsys.readouterr().err
