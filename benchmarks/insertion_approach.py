@@ -79,7 +79,8 @@ def at_hole(results_dir: Path) -> list[dict]:
                 "closest_mm": float(gaps.min()),
                 "steps_near": int(near.sum()),
                 "lowest_mm": float(z.min()),
-                "rising_steps": int((np.diff(z) > 1.0).sum()),
+                # steps within the zone whose previous step was in it too (a re-entry is no rise)
+                "rising_steps": int(((np.diff(path[:, 2]) > 1.0) & near[1:] & near[:-1]).sum()),
                 "failure": t["failure_mode"],
             }
         )
