@@ -17,13 +17,16 @@ from __future__ import annotations
 
 import logging
 import math
+import multiprocessing as mp
 import shutil
 import time
 from collections import Counter, deque
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
+import torch
 from tqdm import tqdm
 
 from gelfusion import schema
@@ -141,6 +144,43 @@ def _resume_slot(store: EpisodeStore) -> int:
     return last + 1
 
 
+class _Player:
+    """Plays slot i (scenario i of the plan, the agent's seeded noise): one env and one agent,
+    in this process or in a pool worker."""
+
+    def __init__(self, task, size, agent: AgentSpec, seed, slots, names, gate_options, plan):
+        self.seed, self.gate_options = seed, gate_options
+        self.gates = {n: get_task(task).gates()[n] for n in names}
+        self.module = task_module(task)
+        self.planned = self.module.train_scenarios(slots, seed=seed, **plan)
+        # The expert needs room to finish after a late take-over; the policy keeps the task's limit.
+        self.env = make_env(task, size=size, max_episode_steps=2 * self.module.MAX_STEPS)
+        self.agent = agent.build(task, self.env)
+
+    def play(self, i: int) -> tuple[int, dict | None, tuple]:
+        watch = [cls(**self.gate_options.get(n, {})) for n, cls in self.gates.items()]
+        expert = self.module.Expert(privileged_contact=True, seed=self.seed * 1_000_003 + i)
+        episode, outcome = gated_episode(
+            self.env, self.agent, expert, watch, self.planned[i], self.module.MAX_STEPS
+        )
+        return i, episode, outcome
+
+    def close(self) -> None:
+        self.env.close()
+
+
+_WORKER: dict = {}
+
+
+def _worker_init(args: tuple) -> None:
+    torch.set_num_threads(1)  # the pool's processes share the cores
+    _WORKER["player"] = _Player(*args)
+
+
+def _worker_play(i: int):
+    return _WORKER["player"].play(i)
+
+
 def dagger(
     task: str,
     agent: AgentSpec,
@@ -152,14 +192,15 @@ def dagger(
     gates: tuple[str, ...] | None = None,
     rim_steps: int = 2,
     contact_fraction: float | None = None,
+    workers: int = 1,
     progress: bool = True,
 ) -> dict:
     """Play `slots` gated rollouts of `agent` on `train_scenarios(slots, seed)` into `out`
     (module doc); returns a summary dict. `gates`: the task's gate names (None: all of them);
     `rim_steps`: pressed steps before the rim gate fires; `contact_fraction`: the scenario mix as
-    in `gelfusion collect`."""
-    spec = get_task(task)
-    available = spec.gates()
+    in `gelfusion collect`; `workers` > 1 plays slots in that many spawned processes (one torch
+    thread each) and still appends in slot order, so resuming stays exact."""
+    available = get_task(task).gates()
     if not available:
         raise ConfigError(
             f"task {task!r} has no take-over gates; gelfusion dagger supports insertion"
@@ -170,55 +211,67 @@ def dagger(
         raise ConfigError(
             f"--gates {','.join(names) or '(none)'}: expected some of {', '.join(available)}"
         )
-    if slots < 1:
-        raise ConfigError(f"--slots={slots} must be >= 1")
+    if slots < 1 or workers < 1:
+        raise ConfigError(f"--slots={slots} and --workers={workers} must be >= 1")
     if isinstance(rim_steps, bool) or not isinstance(rim_steps, int) or rim_steps < 1:
         raise ConfigError(f"--rim-steps={rim_steps!r} must be a whole number of steps >= 1")
     if contact_fraction is not None and not (
         math.isfinite(contact_fraction) and 0 <= contact_fraction <= 1
     ):
         raise ConfigError(f"--contact-fraction={contact_fraction} must be in [0, 1]")
-    module = task_module(task)
-    planned = module.train_scenarios(slots, seed=seed, **plan_options(contact_fraction))
     record = _record(task, size, agent, seed, names, rim_steps, contact_fraction)
-    gate_options = {"rim": {"steps": rim_steps}}
+    args = (task, size, agent, seed, slots, names, {"rim": {"steps": rim_steps}})
+    args += (plan_options(contact_fraction),)
     out = Path(out)
     store = _open_output(out, None if base is None else Path(base), record)
-    # The expert needs room to finish after a late take-over; the policy keeps the task's limit.
-    env = make_env(task, size=size, max_episode_steps=2 * module.MAX_STEPS)
+    seeds = [sc.seed for sc in task_module(task).train_scenarios(slots, seed=seed, **args[-1])]
     try:
-        policy = agent.build(task, env)
         start = _resume_slot(store)
         outcomes: Counter = Counter()
         frames = 0
         t0 = time.perf_counter()
-        for i in tqdm(
-            range(start, slots), desc=f"dagger {task}", unit="slot", disable=not progress
-        ):
-            watch = [available[n](**gate_options.get(n, {})) for n in names]
-            expert = module.Expert(privileged_contact=True, seed=seed * 1_000_003 + i)
-            episode, (gate, result) = gated_episode(
-                env, policy, expert, watch, planned[i], module.MAX_STEPS
-            )
-            outcomes[(gate, result)] += 1
+        bar = tqdm(total=slots - start, desc=f"dagger {task}", unit="slot", disable=not progress)
+
+        def consume(i: int, episode: dict | None, outcome: tuple) -> None:
+            nonlocal frames
+            gate, _ = outcome
+            outcomes[outcome] += 1
             if episode is not None:
                 meta = {
                     "task": task,
-                    "seed": int(planned[i].seed),
+                    "seed": int(seeds[i]),
                     "success": True,
                     "source": f"{SOURCE}:{gate}:{i}",
                 }
                 store.append_episode(episode, meta)
                 frames += len(episode[schema.ACTION])
+            bar.update()
+
+        todo = list(range(start, slots))
+        if workers == 1 or len(todo) <= 1:
+            player = _Player(*args)
+            try:
+                for i in todo:
+                    consume(*player.play(i))
+            finally:
+                player.close()
+        else:
+            ctx = mp.get_context("spawn")  # fresh interpreters: GL contexts do not survive fork
+            n = min(workers, len(todo))
+            with ProcessPoolExecutor(
+                n, mp_context=ctx, initializer=_worker_init, initargs=(args,)
+            ) as pool:
+                for future in [pool.submit(_worker_play, i) for i in todo]:  # in slot order
+                    consume(*future.result())
+        bar.close()
         return {
             "store": str(out),
             "episodes": store.n_episodes,
-            "slots": slots - start,
+            "slots": len(todo),
             "resumed_at": start,
             "frames": frames,
             "outcomes": outcomes,
             "seconds": time.perf_counter() - t0,
         }
     finally:
-        env.close()
         store.close()

@@ -102,6 +102,20 @@ def test_dagger_appends_to_a_copy_of_the_base_and_resumes_after_the_last_slot(tm
         np.testing.assert_array_equal(store.get_episode(1)[schema.ACTION], first)
 
 
+def test_two_workers_store_the_same_episodes_in_slot_order(tmp_path):
+    kwargs = dict(gates=("rim",), contact_fraction=1.0, progress=False)
+    one = dagger_lib.dagger("insertion", VISION, tmp_path / "one.zarr", 3, **kwargs)
+    two = dagger_lib.dagger("insertion", VISION, tmp_path / "two.zarr", 3, workers=2, **kwargs)
+    assert one["outcomes"] == two["outcomes"]
+    with EpisodeStore(tmp_path / "one.zarr") as a, EpisodeStore(tmp_path / "two.zarr") as b:
+        assert a.n_episodes == b.n_episodes == 3
+        for i in range(3):
+            assert a.episode_meta(i) == b.episode_meta(i)
+            np.testing.assert_array_equal(
+                a.get_episode(i)[schema.ACTION], b.get_episode(i)[schema.ACTION]
+            )
+
+
 def test_dagger_refuses_what_it_cannot_do_in_one_line(tmp_path):
     with pytest.raises(ConfigError, match="'wipe' has no take-over gates"):
         dagger_lib.dagger("wipe", VISION, tmp_path / "w.zarr", 1, progress=False)

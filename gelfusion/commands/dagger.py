@@ -73,6 +73,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         choices=["small", "paper"],
         help="simulation image size (default: the size the policy was trained at)",
     )
+    p.add_argument(
+        "--workers",
+        type=positive_int,
+        default=1,
+        help="parallel rollout processes, one torch thread each (default 1)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -105,6 +111,7 @@ def run(args) -> int:
         gates=gates,
         rim_steps=args.rim_steps,
         contact_fraction=args.contact_fraction,
+        workers=args.workers,
         progress=not args.no_progress,
     )
     print(
