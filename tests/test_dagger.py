@@ -11,11 +11,11 @@ from gelfusion import schema
 from gelfusion.cli import main
 from gelfusion.data.episodes import EpisodeStore
 from gelfusion.errors import ConfigError, DatasetError
-from gelfusion.eval.agents import AgentSpec, ExpertAgent
+from gelfusion.eval.agents import AgentSpec, ExpertAgent, hold_action
 from gelfusion.sim import make_env
 from gelfusion.sim.tasks import insertion
 from gelfusion.sim.tasks.insertion.expert import OPEN_WIDTH
-from gelfusion.sim.tasks.insertion.gates import OffPegClose, RimPress
+from gelfusion.sim.tasks.insertion.gates import OffPegClose, OpenPush, RimPress
 
 VISION = AgentSpec(kind="expert_vision")  # presses on the rim until the slip shows: the rim gate
 
@@ -64,6 +64,27 @@ def test_a_close_on_the_peg_is_left_to_the_policy(env):
         OffsetGrasp(env.unwrapped, [0.002, 0.0]), env, sc, [OffPegClose()]
     )
     assert episode is None and gate is None and result == "policy success"
+
+
+def test_a_finger_landing_on_the_peg_is_taken_over(env):
+    sc = insertion.train_scenarios(1, seed=0)[0]
+    on_top = OffsetGrasp(env.unwrapped, [0.0, 0.015])  # a finger comes down on the peg's top
+    episode, (gate, result) = _gated(on_top, env, sc, [OpenPush(), OffPegClose()])
+    assert (gate, result) == ("knock", "expert success")
+    # without that gate nothing fires: it presses on the peg until the time runs out
+    episode, (gate, result) = _gated(on_top, env, sc, [OffPegClose()])
+    assert episode is None and result == "policy timeout"
+
+
+def test_a_take_over_grasps_the_peg_where_it_stands_now(env):
+    sc = insertion.train_scenarios(1, seed=0)[0]
+    obs, info = env.reset(seed=sc.seed, options={"scenario": sc})
+    moved = np.asarray(sc.peg_xy) + [0.012, -0.008]
+    env.unwrapped.set_free_body_pose("peg", (*moved, insertion.scene.PEG_HALF_LENGTH + 1e-4))
+    obs, *_, info = env.step(hold_action(obs))
+    expert = insertion.Expert(privileged_contact=True, seed=1)
+    expert.take_over(env.unwrapped, info)
+    assert np.linalg.norm(expert.grasp_xy - moved) < 0.002 and expert.phase == "approach"
 
 
 def test_pressing_on_the_rim_is_taken_over_with_a_back_off(env):
@@ -119,7 +140,7 @@ def test_two_workers_store_the_same_episodes_in_slot_order(tmp_path):
 def test_dagger_refuses_what_it_cannot_do_in_one_line(tmp_path):
     with pytest.raises(ConfigError, match="'wipe' has no take-over gates"):
         dagger_lib.dagger("wipe", VISION, tmp_path / "w.zarr", 1, progress=False)
-    with pytest.raises(ConfigError, match="--gates rims: expected some of grasp, rim"):
+    with pytest.raises(ConfigError, match="--gates rims: expected some of grasp, knock, rim"):
         dagger_lib.dagger("insertion", VISION, tmp_path / "i.zarr", 1, gates=("rims",))
     with pytest.raises(ConfigError, match="--rim-steps=0"):
         dagger_lib.dagger("insertion", VISION, tmp_path / "i.zarr", 1, rim_steps=0)

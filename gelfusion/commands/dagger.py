@@ -30,7 +30,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--gates",
         default=None,
-        help="comma-separated gates (insertion: grasp, rim; default: all of the task's)",
+        help="comma-separated gates (insertion: grasp, knock, rim; default: all of the task's)",
     )
     p.add_argument(
         "--rim-steps",

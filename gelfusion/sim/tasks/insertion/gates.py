@@ -2,8 +2,9 @@
 
 Each gate watches the episode before every policy action and fires where the learned policies
 are measured to go wrong (`results/insertion/investigation.md`): closing the gripper off the peg
-or above the grasp height (most of their grasp failures), and pressing the peg on the box short
-of the hole (they stall on the rim instead of backing off). The expert's `take_over` then
+or above the grasp height, pushing the standing peg with the open gripper (the two end most of
+their trials, at the grasp), and pressing the peg on the box short of the hole (they stall on
+the rim instead of backing off). The expert's `take_over` then
 finishes the episode from that state, so the recovery is recorded from where the policy went.
 """
 
@@ -11,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from gelfusion.sim.tasks.insertion.env import GRIPPER_BODIES
 from gelfusion.sim.tasks.insertion.expert import (
     CLOSE_WIDTH,
     GRASP_BELOW_TOP,
@@ -22,6 +24,7 @@ from gelfusion.sim.tasks.insertion.scene import BOX_TOP, PEG_HALF_LENGTH
 GRASP_XY_TOL = 0.005  # m: a close commanded further than this from the peg's axis ...
 GRASP_Z_TOL = 0.005  # m: ... or this far above the expert's grasp height is taken over
 RIM_ZONE = 0.004  # m: the peg's tip above BOX_TOP - RIM_ZONE is on the box, not down the hole
+KNOCK_FORCE = 0.2  # N the open gripper may push on the standing peg (its weight is 0.3 N)
 
 
 class OffPegClose:
@@ -48,6 +51,21 @@ class OffPegClose:
         return off > GRASP_XY_TOL or high > GRASP_Z_TOL
 
 
+class OpenPush:
+    """The gripper, commanded open, pushes on the peg before it is lifted (more than
+    `KNOCK_FORCE`): a finger descending onto it or sweeping into it, which tips it over."""
+
+    name = "knock"
+
+    def reset(self) -> None:
+        pass
+
+    def __call__(self, env, info: dict, action: np.ndarray) -> bool:
+        if info["progress"]["lifted"] or action[9] < (OPEN_WIDTH + CLOSE_WIDTH) / 2:
+            return False
+        return sum(env.contact_force(b, "peg") for b in GRIPPER_BODIES) > KNOCK_FORCE
+
+
 class RimPress:
     """The lifted peg has pressed on the box (its tip above the hole's rim, peg-box force above
     the expert's contact threshold) for `steps` control steps in a row."""
@@ -70,4 +88,4 @@ class RimPress:
         return self.count >= self.steps
 
 
-GATES = {OffPegClose.name: OffPegClose, RimPress.name: RimPress}
+GATES = {gate.name: gate for gate in (OffPegClose, OpenPush, RimPress)}
