@@ -15,7 +15,6 @@ noise, so a rerun resumes after the last slot that stored an episode.
 
 from __future__ import annotations
 
-import logging
 import math
 import multiprocessing as mp
 import shutil
@@ -40,7 +39,6 @@ from gelfusion.sim.tasks import make_env, task_module
 
 RECORD_KEY = "gelfusion_dagger"
 SOURCE = "dagger"  # episode meta source: "dagger:<gate>:<slot>"
-log = logging.getLogger(__name__)
 
 
 def gated_episode(env, agent: Agent, expert, gates: list, scenario, policy_steps: int):

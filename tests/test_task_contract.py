@@ -97,16 +97,25 @@ def replay(task, rendered, privileged: bool) -> list[dict]:
     return rows
 
 
+def assert_same_behaviour(rows: list[dict], recorded: list[dict]) -> None:
+    """Outcomes, lengths and first observations exactly; the actions' sums to 1e-3 (module doc
+    of the fixture: contact physics differs in its last bits between CPUs)."""
+    strip = [{k: v for k, v in r.items() if k != "actions_sum"} for r in rows]
+    assert strip == [{k: v for k, v in r.items() if k != "actions_sum"} for r in recorded]
+    for r, want in zip(rows, recorded, strict=True):
+        np.testing.assert_allclose(r["actions_sum"], want["actions_sum"], rtol=0, atol=1e-3)
+
+
 def test_expert_reproduces_the_recorded_behaviour_on_every_test_scenario(task, rendered):
     rows = replay(task, rendered, privileged=True)
-    assert rows == BEHAVIOUR["tasks"][task.name]
+    assert_same_behaviour(rows, BEHAVIOUR["tasks"][task.name])
     assert all(r["success"] for r in rows)  # the documented expert success on the test sets
 
 
 @pytest.mark.slow
 def test_vision_estimate_expert_reproduces_its_recorded_failures(task, rendered):
     rows = replay(task, rendered, privileged=False)
-    assert rows == BEHAVIOUR["vision_tasks"][task.name]
+    assert_same_behaviour(rows, BEHAVIOUR["vision_tasks"][task.name])
     assert {r["failure_mode"] for r in rows} - {None} <= set(task.failure_modes)
     # each task needs touch: without it the expert succeeds clearly less often (README table)
     assert sum(r["success"] for r in rows) <= 0.8 * len(rows)

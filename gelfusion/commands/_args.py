@@ -1,5 +1,6 @@
 """argparse `type=` validators shared by the commands: a bad number is refused while the command
-line is parsed (one usage line, exit 2), before anything is collected, trained or moved.
+line is parsed (one usage line, exit 2), before anything is collected, trained or moved. Also the
+policy arguments `eval` and `dagger` share (`add_sim_size`, `policy_and_size`).
 
 Kept free of heavy imports: `gelfusion --help` builds every parser.
 """
@@ -103,3 +104,31 @@ def output_path(text: str) -> Path:
     if not os.access(place, os.W_OK | os.X_OK):
         raise argparse.ArgumentTypeError(f"{text}: {place} is not writable")
     return path
+
+
+def add_sim_size(p: argparse.ArgumentParser) -> None:
+    """`--size` of a command that rolls an exported policy out in simulation."""
+    p.add_argument(
+        "--size",
+        default=None,
+        choices=["small", "paper"],
+        help="simulation image size (default: the size the policy was trained at)",
+    )
+
+
+def policy_and_size(args) -> tuple[str | None, str]:
+    """(the exported policy's absolute path, or None for another `--agent`; the simulation size:
+    `--size`, else the size the policy was trained at, else the default). A missing `--policy`
+    or a broken export fails here, in one line."""
+    from gelfusion.config import DEFAULT_SIZE
+    from gelfusion.errors import ConfigError
+    from gelfusion.eval import exported_config
+    from gelfusion.models.policy import GelFusionPolicy
+
+    if args.agent != "policy":
+        return None, args.size or DEFAULT_SIZE
+    if not args.policy:
+        raise ConfigError("--policy is required with --agent policy")
+    policy = str(Path(args.policy).resolve())
+    GelFusionPolicy.from_pretrained(policy)
+    return policy, args.size or exported_config(policy).size

@@ -7,9 +7,15 @@ demonstrations, when given) to train on again: see `gelfusion.dagger`.
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
-from gelfusion.commands._args import EVAL_ACTION_STEPS, non_negative_int, output_path, positive_int
+from gelfusion.commands._args import (
+    EVAL_ACTION_STEPS,
+    add_sim_size,
+    non_negative_int,
+    output_path,
+    policy_and_size,
+    positive_int,
+)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -67,12 +73,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--policy-seed", type=non_negative_int, default=0, help="seed of the diffusion noise"
     )
-    p.add_argument(
-        "--size",
-        default=None,
-        choices=["small", "paper"],
-        help="simulation image size (default: the size the policy was trained at)",
-    )
+    add_sim_size(p)
     p.add_argument(
         "--workers",
         type=positive_int,
@@ -83,19 +84,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from gelfusion.config import DEFAULT_SIZE
     from gelfusion.dagger import dagger
-    from gelfusion.errors import ConfigError
-    from gelfusion.eval import AgentSpec, exported_config
-    from gelfusion.models.policy import GelFusionPolicy
+    from gelfusion.eval import AgentSpec
 
-    if args.agent == "policy" and not args.policy:
-        raise ConfigError("--policy is required with --agent policy")
-    policy = str(Path(args.policy).resolve()) if args.agent == "policy" else None
-    size = args.size or DEFAULT_SIZE
-    if policy is not None:
-        GelFusionPolicy.from_pretrained(policy)  # a broken export fails here, in one line
-        size = args.size or exported_config(policy).size
+    policy, size = policy_and_size(args)
     spec = AgentSpec(
         kind=args.agent, policy=policy, n_action_steps=args.n_action_steps, seed=args.policy_seed
     )

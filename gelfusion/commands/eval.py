@@ -7,9 +7,11 @@ from pathlib import Path
 
 from gelfusion.commands._args import (
     EVAL_ACTION_STEPS,
+    add_sim_size,
     non_negative_float,
     non_negative_int,
     output_path,
+    policy_and_size,
     positive_int,
 )
 
@@ -71,12 +73,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="what to evaluate: the policy, the scripted expert (privileged or "
         "vision-estimated contact) or a policy that never moves",
     )
-    p.add_argument(
-        "--size",
-        default=None,
-        choices=["small", "paper"],
-        help="simulation image size (default: the size the policy was trained at)",
-    )
+    add_sim_size(p)
     p.add_argument(
         "--seed", type=non_negative_int, default=0, help="seed of the policy's diffusion noise"
     )
@@ -84,18 +81,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from gelfusion.config import DEFAULT_SIZE
     from gelfusion.errors import ConfigError
-    from gelfusion.eval import AgentSpec, evaluate, exported_config, format_table
-    from gelfusion.models.policy import GelFusionPolicy
+    from gelfusion.eval import AgentSpec, evaluate, format_table
     from gelfusion.sim.tasks import get_task
 
     get_task(args.task)
     if args.workers < 1:
         raise ConfigError(f"--workers {args.workers}: expected >= 1")
-    if args.agent == "policy" and not args.policy:
-        raise ConfigError("--policy is required with --agent policy")
-    policy = str(Path(args.policy).resolve()) if args.agent == "policy" else None
     n_action_steps = args.n_action_steps
     if args.temporal_ensemble is not None:
         if n_action_steps not in (None, 1):
@@ -104,6 +96,7 @@ def run(args) -> int:
                 "executes one action per prediction (leave --n-action-steps out)"
             )
         n_action_steps = 1
+    policy, size = policy_and_size(args)
     spec = AgentSpec(
         kind=args.agent,
         policy=policy,
@@ -112,10 +105,7 @@ def run(args) -> int:
         num_inference_steps=args.inference_steps,
         seed=args.seed,
     )
-    size = args.size or DEFAULT_SIZE
     if policy is not None:
-        GelFusionPolicy.from_pretrained(policy)  # a broken export fails here, in one line
-        size = args.size or exported_config(policy).size  # the size it was trained at
         default_out = Path(policy).parent / "eval" / args.task
     else:
         default_out = Path("runs") / f"eval_{args.agent}" / args.task
