@@ -56,6 +56,20 @@ def scenario_key(sc) -> tuple:
     return (sc.category, getattr(sc, "region", None), kind)
 
 
+def check_contact_fraction(task: str, contact_fraction: float | None) -> float | None:
+    """`--contact-fraction` checked for `task` (one-line `ConfigError`s), as a float or None."""
+    if contact_fraction is None:
+        return None
+    if task != "insertion":
+        raise ConfigError(
+            f"--contact-fraction is an insertion option (the share of contact-corrected "
+            f"scenarios); task {task!r} has no contact mix"
+        )
+    if not (math.isfinite(contact_fraction) and 0 <= contact_fraction <= 1):
+        raise ConfigError(f"--contact-fraction={contact_fraction} must be in [0, 1]")
+    return float(contact_fraction)
+
+
 def plan_options(contact_fraction: float | None) -> dict:
     """The keyword arguments of the task's `train_scenarios` that a collection overrides."""
     return {} if contact_fraction is None else {"contact_fraction": contact_fraction}
@@ -229,15 +243,7 @@ def collect(
         raise ConfigError(f"--dart-noise={dart_noise} must be in [0, 0.05] m")
     if not (math.isfinite(dart_rate) and 0 < dart_rate <= 1):
         raise ConfigError(f"--dart-rate={dart_rate} must be in (0, 1]")
-    if contact_fraction is not None:
-        if task != "insertion":
-            raise ConfigError(
-                f"--contact-fraction is an insertion option (the share of contact-corrected "
-                f"scenarios); task {task!r} has no contact mix"
-            )
-        if not (math.isfinite(contact_fraction) and 0 <= contact_fraction <= 1):
-            raise ConfigError(f"--contact-fraction={contact_fraction} must be in [0, 1]")
-        contact_fraction = float(contact_fraction)
+    contact_fraction = check_contact_fraction(task, contact_fraction)
     if isinstance(rim_dwell, bool) or not isinstance(rim_dwell, int) or not 0 <= rim_dwell <= 50:
         raise ConfigError(f"--rim-dwell={rim_dwell!r} must be a whole number of steps in [0, 50]")
     if rim_dwell and task != "insertion":

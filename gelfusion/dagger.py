@@ -15,7 +15,6 @@ noise, so a rerun resumes after the last slot that stored an episode.
 
 from __future__ import annotations
 
-import math
 import multiprocessing as mp
 import shutil
 import time
@@ -29,7 +28,7 @@ import torch
 from tqdm import tqdm
 
 from gelfusion import schema
-from gelfusion.collect import finish_episode, plan_options
+from gelfusion.collect import check_contact_fraction, finish_episode, plan_options
 from gelfusion.config import DEFAULT_SIZE
 from gelfusion.data.episodes import EpisodeStore
 from gelfusion.errors import ConfigError, DatasetError
@@ -155,13 +154,14 @@ class _Player:
         self.env = make_env(task, size=size, max_episode_steps=2 * self.module.MAX_STEPS)
         self.agent = agent.build(task, self.env)
 
-    def play(self, i: int) -> tuple[int, dict | None, tuple]:
+    def play(self, i: int) -> tuple[int, int, dict | None, tuple]:
+        """(slot, scenario seed, the expert's episode or None, outcome of `gated_episode`)."""
         watch = [cls(**self.gate_options.get(n, {})) for n, cls in self.gates.items()]
         expert = self.module.Expert(privileged_contact=True, seed=self.seed * 1_000_003 + i)
         episode, outcome = gated_episode(
             self.env, self.agent, expert, watch, self.planned[i], self.module.MAX_STEPS
         )
-        return i, episode, outcome
+        return i, int(self.planned[i].seed), episode, outcome
 
     def close(self) -> None:
         self.env.close()
@@ -213,16 +213,12 @@ def dagger(
         raise ConfigError(f"--slots={slots} and --workers={workers} must be >= 1")
     if isinstance(rim_steps, bool) or not isinstance(rim_steps, int) or rim_steps < 1:
         raise ConfigError(f"--rim-steps={rim_steps!r} must be a whole number of steps >= 1")
-    if contact_fraction is not None and not (
-        math.isfinite(contact_fraction) and 0 <= contact_fraction <= 1
-    ):
-        raise ConfigError(f"--contact-fraction={contact_fraction} must be in [0, 1]")
+    contact_fraction = check_contact_fraction(task, contact_fraction)
     record = _record(task, size, agent, seed, names, rim_steps, contact_fraction)
-    args = (task, size, agent, seed, slots, names, {"rim": {"steps": rim_steps}})
-    args += (plan_options(contact_fraction),)
+    gate_options = {"rim": {"steps": rim_steps}}
+    args = (task, size, agent, seed, slots, names, gate_options, plan_options(contact_fraction))
     out = Path(out)
     store = _open_output(out, None if base is None else Path(base), record)
-    seeds = [sc.seed for sc in task_module(task).train_scenarios(slots, seed=seed, **args[-1])]
     try:
         start = _resume_slot(store)
         outcomes: Counter = Counter()
@@ -230,14 +226,14 @@ def dagger(
         t0 = time.perf_counter()
         bar = tqdm(total=slots - start, desc=f"dagger {task}", unit="slot", disable=not progress)
 
-        def consume(i: int, episode: dict | None, outcome: tuple) -> None:
+        def consume(i: int, scenario_seed: int, episode: dict | None, outcome: tuple) -> None:
             nonlocal frames
             gate, _ = outcome
             outcomes[outcome] += 1
             if episode is not None:
                 meta = {
                     "task": task,
-                    "seed": int(seeds[i]),
+                    "seed": scenario_seed,
                     "success": True,
                     "source": f"{SOURCE}:{gate}:{i}",
                 }
