@@ -32,6 +32,7 @@ from gelfusion.io import atomic_path, write_json_atomic, write_text_atomic
 from gelfusion.machine import describe
 from gelfusion.models.encoder_file import encoder_signature
 from gelfusion.pretrain import PretrainConfig, pretrain, schedule
+from gelfusion.sim.perturbation import BURST_RATE
 from gelfusion.sim.tasks import get_task
 from gelfusion.threads import single_threaded_children
 from gelfusion.train import train
@@ -80,6 +81,38 @@ def git_revision() -> str:
         return rev + ("-dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
+
+
+def store_name(task: str, demos: int, options: dict) -> str:
+    """The study's store: `<task>_<demos>demos.zarr`, with a suffix per collection option that
+    differs from collect's default, so that studies on differently collected data never share
+    (or refuse) a store."""
+    parts = [f"{task}_{demos}demos"]
+    noise = options.get("dart_noise") or 0.0
+    if noise:
+        parts.append(f"dart{noise * 1000:g}mm")
+        if options.get("dart_rate", BURST_RATE) != BURST_RATE:
+            parts.append(f"rate{options['dart_rate']:g}")
+    if options.get("contact_fraction") is not None:
+        parts.append(f"contact{options['contact_fraction'] * 100:g}")
+    if options.get("rim_dwell"):
+        parts.append(f"dwell{options['rim_dwell']}")
+    return "_".join(parts) + ".zarr"
+
+
+def describe_demonstrations(demos: int, options: dict) -> str:
+    """The report header's line on the demonstrations and how they were collected."""
+    said = []
+    if options.get("dart_noise"):
+        said.append(
+            f"DART noise bursts of {options['dart_noise']:g} m "
+            f"(rate {options.get('dart_rate', BURST_RATE):g})"
+        )
+    if options.get("contact_fraction") is not None:
+        said.append(f"contact-corrected share {options['contact_fraction']:g}")
+    if options.get("rim_dwell"):
+        said.append(f"rim dwell {options['rim_dwell']} steps")
+    return f"{demos} ({', '.join(said)})" if said else str(demos)
 
 
 def eval_dirname(n_action_steps: int) -> str:
@@ -385,11 +418,14 @@ def ablate(
     pretrain_epochs: int | None = None,
     jobs: int = 1,
     n_action_steps: int = AgentSpec.n_action_steps,
+    demo_options: dict | None = None,
 ) -> list[dict]:
     """Collect (or reuse) the store, pretrain the encoders once (`encoders="pretrained"`: every
     variant and seed trains its head on the same frozen in-domain encoders; "preset": as the
     preset says), train + evaluate each variant x seed, write the report. Each policy executes
-    `n_action_steps` actions of every predicted chunk.
+    `n_action_steps` actions of every predicted chunk. `demo_options`: `collect`'s keyword
+    arguments for the demonstrations (DART noise, insertion's contact share and rim dwell); the
+    store's name says which were given.
 
     The task's recipe (`gelfusion.config.task_recipe`) is merged under every variant; its
     `pretrain:` section gives the pretraining's episodes and epochs unless they are passed.
@@ -406,7 +442,8 @@ def ablate(
         )
     work = Path(work_dir or Path("runs") / "ablate" / f"{task}_{size}")
     out = Path(out_dir or Path("results") / task)
-    store = work / f"{task}_{demos}demos.zarr"
+    demo_options = dict(demo_options or {})
+    store = work / store_name(task, demos, demo_options)
     t_start = time.time()
     revision = git_revision()  # of the code that runs, not of the tree when the report is written
     if jobs < 1:
@@ -416,7 +453,16 @@ def ablate(
     if encoders not in ENCODER_RECIPES:
         raise ConfigError(f"encoders={encoders!r} must be one of {', '.join(ENCODER_RECIPES)}")
     pretrain_episodes, pretrain_epochs = schedule(task, size, pretrain_episodes, pretrain_epochs)
-    collect(task, store, demos, seed=collect_seed, size=size, workers=workers, progress=progress)
+    collect(
+        task,
+        store,
+        demos,
+        seed=collect_seed,
+        size=size,
+        workers=workers,
+        progress=progress,
+        **demo_options,
+    )
     files = {}
     if encoders == "pretrained":
         t0 = time.time()
@@ -470,7 +516,7 @@ def ablate(
             "command": command or f"gelfusion ablate --task {task} --size {size}",
             "git revision": revision,
             "machine": describe(),
-            "demonstrations": demos,
+            "demonstrations": describe_demonstrations(demos, demo_options),
             "seeds per variant": seeds,
             "parallel jobs": jobs,
             "actions executed per predicted chunk": n_action_steps,

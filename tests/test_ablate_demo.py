@@ -281,3 +281,38 @@ def test_ablate_all_runs_each_task_in_its_own_folders(tmp_path, monkeypatch, cap
     calls.clear()
     assert main(["ablate", "--task", "wipe"]) == 0  # one task: the defaults as before
     assert calls == [("wipe", "small", None, None, 1)]
+
+
+def test_ablate_collects_its_demonstrations_as_asked_into_a_store_named_for_it(tmp_path, capsys):
+    """`--dart-noise` / `--dart-rate` (and insertion's `--contact-fraction`, `--rim-dwell`) reach
+    the study's collection: the store is named for them (the default name is unchanged, so older
+    studies resume), records them, and the report's header says how the data were collected."""
+    from gelfusion import ablation
+    from gelfusion.data.episodes import EpisodeStore
+
+    assert ablation.store_name("insertion", 50, {}) == "insertion_50demos.zarr"
+    assert ablation.store_name("insertion", 50, {"dart_noise": 0.0, "rim_dwell": 0}) == (
+        "insertion_50demos.zarr"
+    )
+    assert (
+        ablation.store_name("insertion", 500, {"dart_noise": 0.01, "contact_fraction": 1.0})
+        == "insertion_500demos_dart10mm_contact100.zarr"
+    )
+    argv = ["ablate", "--task", "chip_pick", "--variants", "vision_only", "--encoders", "preset"]
+    argv += ["--demos", "2", "--trials", "1", "--steps", "2", "--dart-noise", "0.004"]
+    argv += ["--dart-rate", "0.5", "--work", tmp_path / "work", "--out", tmp_path / "out"]
+    argv += ["--no-progress", *TINY_TRAIN]
+    assert main([str(a) for a in argv]) == 0
+    store = tmp_path / "work" / "chip_pick_2demos_dart4mm_rate0.5.zarr"
+    with EpisodeStore(store) as s:
+        record = s.root.attrs["gelfusion_collect"]
+        assert s.n_episodes == 2
+    assert record["dart_noise"] == 0.004 and record["dart_rate"] == 0.5
+    report = (tmp_path / "out" / "ablation.md").read_text()
+    assert "demonstrations: 2 (DART noise bursts of 0.004 m (rate 0.5))" in report
+    capsys.readouterr()
+    # an option the task has not is refused in one line, before anything is collected
+    argv[argv.index("--dart-noise")] = "--contact-fraction"
+    assert main([str(a) for a in argv]) == 2
+    assert "contact" in capsys.readouterr().err
+    assert sorted(p.name for p in (tmp_path / "work").glob("*.zarr")) == [store.name]

@@ -132,3 +132,51 @@ def policy_and_size(args) -> tuple[str | None, str]:
     policy = str(Path(args.policy).resolve())
     GelFusionPolicy.from_pretrained(policy)
     return policy, args.size or exported_config(policy).size
+
+
+def add_demonstration_options(p: argparse.ArgumentParser) -> None:
+    """How the scripted expert's demonstrations are collected (`collect`, `ablate`): DART noise
+    and insertion's scenario mix and rim dwell; `gelfusion.collect.collect` checks the values."""
+    from gelfusion.sim.perturbation import BURST_RATE
+
+    p.add_argument(
+        "--dart-noise",
+        type=float,
+        default=0.0,
+        metavar="M",
+        help="std (m) of DART noise bursts on the executed TCP position in the expert's free-space"
+        " phases; the store keeps the expert's clean actions (default 0: none)",
+    )
+    p.add_argument(
+        "--dart-rate",
+        type=float,
+        default=BURST_RATE,
+        help="chance per clean free-space step that a 2-6 step noise burst starts"
+        f" (default {BURST_RATE})",
+    )
+    p.add_argument(
+        "--contact-fraction",
+        type=float,
+        default=None,
+        metavar="F",
+        help="insertion: share of contact-corrected scenarios, where the expert's coarse alignment"
+        " lands the peg on the rim and touch corrects it (default: the paper's 1/3)",
+    )
+    p.add_argument(
+        "--rim-dwell",
+        type=non_negative_int,
+        default=0,
+        metavar="STEPS",
+        help="insertion: control steps the expert holds the peg pressed on the rim before it backs"
+        " off and shifts onto the hole (default 0: at once, on the simulator's contact force)",
+    )
+
+
+def demonstration_options(args) -> dict:
+    """The keyword arguments of `gelfusion.collect.collect` that `add_demonstration_options` read."""
+    return {
+        "dart_noise": args.dart_noise,
+        "dart_rate": args.dart_rate,
+        "contact_fraction": args.contact_fraction,
+        "rim_dwell": args.rim_dwell,
+    }

@@ -7,7 +7,13 @@ import shlex
 import sys
 from pathlib import Path
 
-from gelfusion.commands._args import EVAL_ACTION_STEPS, output_path, positive_int
+from gelfusion.commands._args import (
+    EVAL_ACTION_STEPS,
+    add_demonstration_options,
+    demonstration_options,
+    output_path,
+    positive_int,
+)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -28,6 +34,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--demos", type=positive_int, default=50, help="expert demonstrations to collect/reuse"
     )
+    add_demonstration_options(p)
     p.add_argument("--seeds", type=positive_int, default=1, help="training seeds per variant")
     p.add_argument(
         "--trials", type=positive_int, default=None, help="evaluation trials (default: the paper's)"
@@ -123,6 +130,7 @@ def run(args) -> int:
             jobs=args.jobs,
             pretrain_episodes=args.pretrain_episodes,  # None: the task recipe's, else the default
             pretrain_epochs=args.pretrain_epochs,
+            demo_options=demonstration_options(args),
             command="gelfusion " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
         )
         width = max(len(r["variant"]) for r in rows)

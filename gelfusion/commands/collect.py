@@ -8,8 +8,13 @@ from __future__ import annotations
 
 import argparse
 
-from gelfusion.commands._args import non_negative_int, output_path, positive_int
-from gelfusion.sim.perturbation import BURST_RATE
+from gelfusion.commands._args import (
+    add_demonstration_options,
+    demonstration_options,
+    non_negative_int,
+    output_path,
+    positive_int,
+)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -40,37 +45,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--workers", type=positive_int, default=1, help="parallel simulation processes (default 1)"
     )
-    p.add_argument(
-        "--dart-noise",
-        type=float,
-        default=0.0,
-        metavar="M",
-        help="std (m) of DART noise bursts on the executed TCP position in the expert's free-space"
-        " phases; the store keeps the expert's clean actions (default 0: none)",
-    )
-    p.add_argument(
-        "--dart-rate",
-        type=float,
-        default=BURST_RATE,
-        help="chance per clean free-space step that a 2-6 step noise burst starts"
-        f" (default {BURST_RATE})",
-    )
-    p.add_argument(
-        "--contact-fraction",
-        type=float,
-        default=None,
-        metavar="F",
-        help="insertion: share of contact-corrected scenarios, where the expert's coarse alignment"
-        " lands the peg on the rim and touch corrects it (default: the paper's 1/3)",
-    )
-    p.add_argument(
-        "--rim-dwell",
-        type=non_negative_int,
-        default=0,
-        metavar="STEPS",
-        help="insertion: control steps the expert holds the peg pressed on the rim before it backs"
-        " off and shifts onto the hole (default 0: at once, on the simulator's contact force)",
-    )
+    add_demonstration_options(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -89,10 +64,7 @@ def run(args) -> int:
         args.size,
         args.workers,
         progress=not args.no_progress,
-        dart_noise=args.dart_noise,
-        dart_rate=args.dart_rate,
-        contact_fraction=args.contact_fraction,
-        rim_dwell=args.rim_dwell,
+        **demonstration_options(args),
     )
     kept, failed = summary["kept"], summary["failed"]
     attempts = summary["attempts"]
