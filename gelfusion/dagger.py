@@ -37,6 +37,7 @@ from gelfusion.sim.contract import get_task
 from gelfusion.sim.tasks import make_env, task_module
 
 RECORD_KEY = "gelfusion_dagger"
+BASE_KEY = "gelfusion_dagger_base"  # episodes copied from --base; this run's own come after them
 SOURCE = "dagger"  # episode meta source: "dagger:<gate>:<slot>"
 
 
@@ -126,15 +127,18 @@ def _open_output(out: Path, base: Path | None, record: dict) -> EpisodeStore:
     shutil.copytree(base, tmp)
     with EpisodeStore(tmp, mode="a") as copy:  # opening to append trims a tail being written
         copy.root.attrs[RECORD_KEY] = record
+        copy.root.attrs[BASE_KEY] = copy.n_episodes  # a base may hold another run's take-overs
     tmp.rename(out)  # atomic: the output is the whole copy or absent
     return EpisodeStore(out, mode="a")
 
 
 def _resume_slot(store: EpisodeStore) -> int:
-    """The slot after the last one that stored an episode (0 for none)."""
+    """The slot after the last one that stored an episode (0 for none). Only the episodes this
+    run appended count: a base may itself be the output of another `gelfusion dagger` run."""
     last = -1
+    first = int(store.root.attrs.get(BASE_KEY, 0))  # stores of older versions: scan them all
     if "source" in store.meta_keys:
-        for source in store.root["meta"]["source"][: store.n_episodes]:
+        for source in store.root["meta"]["source"][first : store.n_episodes]:
             parts = str(source).split(":")
             if len(parts) == 3 and parts[0] == SOURCE:
                 last = max(last, int(parts[2]))

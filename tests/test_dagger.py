@@ -121,6 +121,13 @@ def test_dagger_appends_to_a_copy_of_the_base_and_resumes_after_the_last_slot(tm
     assert again["resumed_at"] == 2 and again["slots"] == 1 and again["episodes"] == 4
     with EpisodeStore(out) as store:
         np.testing.assert_array_equal(store.get_episode(1)[schema.ACTION], first)
+    # a run on top of that output (another gate set or seed) plays its own slots from 0: the
+    # take-overs its base holds are not its own
+    chained = tmp_path / "chained.zarr"
+    s = dagger_lib.dagger("insertion", VISION, chained, 2, **{**kwargs, "base": out, "seed": 1})
+    assert s["resumed_at"] == 0 and s["slots"] == 2 and s["episodes"] == 6
+    again = dagger_lib.dagger("insertion", VISION, chained, 2, **{**kwargs, "base": out, "seed": 1})
+    assert again["resumed_at"] == 2 and again["slots"] == 0 and again["episodes"] == 6
 
 
 def test_two_workers_store_the_same_episodes_in_slot_order(tmp_path):
