@@ -121,9 +121,8 @@ class Expert:
         self.reset(env)
         tcp = self.env.tcp_pose()[0]
         self.target = tcp.copy()
-        if not info["progress"][
-            "lifted"
-        ]:  # the peg where it stands now: the policy may have pushed it
+        if not info["progress"]["lifted"]:
+            # the peg where it stands now: the policy may have pushed it
             tip, axis = np.asarray(info["peg_tip"]), np.asarray(info["peg_axis"])
             noise = self.grasp_xy - np.asarray(self.env.scenario.peg_xy)
             self.grasp_xy = (tip + axis * (2 * PEG_HALF_LENGTH - GRASP_BELOW_TOP))[:2] + noise

@@ -24,6 +24,7 @@ from gelfusion.sim.tasks.insertion.scene import BOX_TOP, PEG_HALF_LENGTH
 GRASP_XY_TOL = 0.005  # m: a close commanded further than this from the peg's axis ...
 GRASP_Z_TOL = 0.005  # m: ... or this far above the expert's grasp height is taken over
 RIM_ZONE = 0.004  # m: the peg's tip above BOX_TOP - RIM_ZONE is on the box, not down the hole
+CLOSING = (OPEN_WIDTH + CLOSE_WIDTH) / 2  # a commanded width below this closes the gripper
 KNOCK_FORCE = 0.2  # N the open gripper may push on the standing peg (its weight is 0.3 N)
 
 
@@ -41,7 +42,7 @@ class OffPegClose:
         self.was_open = True
 
     def __call__(self, env, info: dict, action: np.ndarray) -> bool:
-        closing = bool(action[9] < (OPEN_WIDTH + CLOSE_WIDTH) / 2)
+        closing = bool(action[9] < CLOSING)
         starts, self.was_open = closing and self.was_open, not closing
         if not starts or info["progress"]["lifted"]:
             return False
@@ -61,7 +62,7 @@ class OpenPush:
         pass
 
     def __call__(self, env, info: dict, action: np.ndarray) -> bool:
-        if info["progress"]["lifted"] or action[9] < (OPEN_WIDTH + CLOSE_WIDTH) / 2:
+        if info["progress"]["lifted"] or action[9] < CLOSING:
             return False
         return sum(env.contact_force(b, "peg") for b in GRIPPER_BODIES) > KNOCK_FORCE
 
