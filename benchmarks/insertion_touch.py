@@ -41,6 +41,7 @@ from gelfusion.tactile import dynamic_features
 GROUPS = {  # expert phase -> the row of the attention table
     "approach": "free space, open",
     "descend": "free space, open",
+    "settle": "free space, open",
     "close": "grasping",
     "lift": "carrying",
     "transport": "carrying",

@@ -167,6 +167,28 @@ def test_dart_noise_moves_the_arm_and_the_store_keeps_the_experts_actions(tmp_pa
         collect_lib.collect("insertion", clean, episodes=2, seed=0, progress=False, dart_noise=0.01)
 
 
+def test_insertion_noise_stops_while_the_arm_settles_before_the_close():
+    # The close waits for the arm to settle at the grasp height: a burst there would make when it
+    # comes depend on the noise, which a policy cannot see.
+    env = make_env("insertion")
+    expert = insertion.Expert()
+    noise = Perturbation(np.random.default_rng(0), 0.01, 0.0, 1.0)  # a burst wherever allowed
+    seen = []
+
+    def perturb(action, active):
+        out = noise(action, active=active)
+        seen.append((expert.phase, bool(np.any(out[:3] != action[:3]))))
+        return out
+
+    collect_lib.record_episode(env, expert, insertion.train_scenarios(1, seed=0)[0], perturb)
+    env.close()
+    phases = [p for p, _ in seen]
+    settle = [shifted for p, shifted in seen if p == "settle"]
+    assert len(settle) >= 3 and not any(settle)
+    assert any(shifted for p, shifted in seen if p == "descend")
+    assert phases[phases.index("settle") + len(settle)] == "close"  # it leads into the close
+
+
 def test_a_gated_perturbation_passes_steps_clean_and_ends_its_burst():
     action = np.array([0.1, 0.2, 0.3, 1, 0, 0, 0, 1, 0, 0.02], np.float32)
     p = Perturbation(np.random.default_rng(0), 0.01, 0.0, 1.0)

@@ -40,7 +40,11 @@ class Expert:
     """`act(obs, info) -> (10,)` absolute action; reads privileged state through `env.unwrapped`."""
 
     # Where an offset of the executed TCP cannot wreck the episode (`gelfusion collect
-    # --dart-noise`): above the peg before the close, and carrying it 4 cm above the box.
+    # --dart-noise`): above the peg while the target moves onto it, and carrying it 4 cm above the
+    # box. Not while the arm settles at the grasp height ("settle"): the close waits for it, so a
+    # burst there hides when the close comes. With bursts in the settle too, a policy's chunks put
+    # the close anywhere from the next step to beyond the chunk at every settling frame
+    # (results/insertion/investigation.md, section 13) and it closes early.
     FREE_SPACE_PHASES = frozenset({"approach", "descend", "transport"})
 
     def __init__(self, privileged_contact: bool = True, seed: int = 0, rim_dwell: int = 0):
@@ -142,9 +146,11 @@ class Expert:
         if p == "approach":
             if self._toward([*self.grasp_xy, top + 0.05], FAST):
                 self.phase = "descend"
-        elif p == "descend":
-            if self._toward([*self.grasp_xy, top - GRASP_BELOW_TOP], SLOW) and self._settled():
-                self.phase, self.count = "close", 0
+        elif p in ("descend", "settle"):
+            if self._toward([*self.grasp_xy, top - GRASP_BELOW_TOP], SLOW):
+                self.phase = "settle"  # the target at the grasp height: wait for the arm
+                if self._settled():
+                    self.phase, self.count = "close", 0
         elif p == "close":
             self.width = CLOSE_WIDTH
             if self.count >= CLOSE_STEPS:
