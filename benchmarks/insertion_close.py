@@ -1,0 +1,209 @@
+"""When a learned insertion policy closes the gripper, against when the demonstrations do.
+
+    python benchmarks/insertion_close.py store STORE
+    python benchmarks/insertion_close.py probe --policy RUN/policy --data STORE [--episodes 0 1]
+    python benchmarks/insertion_close.py trace --policy RUN/policy [--trials 0 1] [--steps 45]
+    python benchmarks/insertion_close.py evals RUN/eval_test_n3 [MORE_EVAL_DIRS ...]
+
+`store`: each demonstration's close (its first action with a width under the gates' `CLOSING`):
+the frame, and the TCP height k frames before it (median, 10th and 90th percentile over episodes).
+`probe`: on the stored frames leading up to each chosen episode's close, `--samples` chunks per
+frame: the index of the chunk's first closing width (99: none in the chunk) against the
+demonstrated one. `trace`: the expert and then the policy on chosen test trials, one line per
+control step: TCP height and xy distance to the peg, the commanded height, xy distance and width,
+the measured width (`*` marks the first action of a chunk). `evals`: in each evaluation's trials
+(`results.json`), where the gripper first closed (measured width under 40 mm): how many trials
+closed, the TCP height and its xy distance to the peg then, the step. `--privileged` (probe, trace) reads a
+policy trained by `insertion_privileged.py train`. Figures: investigation.md, section 13.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from gelfusion.data.episodes import EpisodeStore
+from gelfusion.data.transforms import stack_observations
+from gelfusion.eval.agents import ExpertAgent, PolicyAgent
+from gelfusion.eval.rollout import select_scenarios
+from gelfusion.models.policy import GelFusionPolicy
+from gelfusion.schema import ACTION, EEF_POS, GRIPPER, IMAGE_KEYS
+from gelfusion.sim.tasks import make_env
+from gelfusion.sim.tasks.insertion.gates import CLOSING
+
+BEFORE = (0, 1, 2, 4, 6, 8)  # frames before the close, as the store table reads them
+NO_CLOSE = 99
+MEASURED_CLOSED_MM = (
+    40.0  # a measured width under this: the fingers have started to close (open: 45)
+)
+
+
+def close_frame(episode: dict) -> int:
+    """The first frame whose demonstrated width closes the gripper."""
+    return int(np.argmax(episode[ACTION][:, 9] < CLOSING))
+
+
+def store_table(path: str) -> None:
+    store = EpisodeStore(path)
+    frames, heights = [], []
+    for i in range(store.n_episodes):
+        ep = store.get_episode(i)
+        c = close_frame(ep)
+        frames.append(c)
+        heights.append([ep[EEF_POS][max(c - k, 0), 2] * 1000 for k in BEFORE])
+    heights = np.asarray(heights)
+    lo, mid, hi = np.percentile(frames, [10, 50, 90])
+    print(f"{path}: {store.n_episodes} demonstrations, close at frame {mid:g} ({lo:g}-{hi:g})")
+    print("| frames before the close | " + " | ".join(str(k) for k in BEFORE) + " |")
+    print("|---" * (len(BEFORE) + 1) + "|")
+    cells = [
+        f"{np.median(h):.1f} ({np.percentile(h, 10):.1f}-{np.percentile(h, 90):.1f})"
+        for h in heights.T
+    ]
+    print("| TCP z, median (p10-p90), mm | " + " | ".join(cells) + " |")
+
+
+def close_index(widths: np.ndarray) -> np.ndarray:
+    """(N, H) commanded widths -> (N,) the index of the first closing one, NO_CLOSE if none."""
+    closing = widths < CLOSING
+    return np.where(closing.any(-1), closing.argmax(-1), NO_CLOSE)
+
+
+def probe(args) -> None:
+    policy = GelFusionPolicy.from_pretrained(args.policy).eval()
+    store = EpisodeStore(args.data)
+    scenarios = None
+    if args.privileged:
+        import insertion_privileged as priv
+
+        priv.install()
+        scenarios = priv.store_scenarios(store)
+    shapes = policy.expected_shapes()
+    sizes = {k: tuple(s[-2:]) for k, s in shapes.items() if k in IMAGE_KEYS}
+    lowdim = [k for k in shapes if k not in IMAGE_KEYS]
+    cfg = policy.config
+    for e in args.episodes:
+        ep = store.get_episode(e)
+        c = close_frame(ep)
+        if scenarios is not None:
+            policy._privileged = torch.as_tensor(priv.privileged(scenarios[e]))
+        print(f"episode {e}: the demonstration closes at frame {c}")
+        print("frame | TCP z mm | demonstrated index | predicted median (p10-p90)")
+        for t in range(max(c - 12, 1), c + 1):
+            history = [{k: ep[k][j] for k in [*sizes, *lowdim]} for j in range(t + 1)]
+            one = stack_observations(
+                history, sizes, lowdim, cfg.n_obs_steps, cfg.tactile_obs_steps, cfg.obs_stride
+            )
+            obs = {k: v.expand(args.samples, *v.shape[1:]) for k, v in one.items()}
+            chunks = policy.predict_action(obs, seed=0).numpy()  # (samples, H, 10)
+            idx = close_index(chunks[:, :, 9])
+            lo, mid, hi = np.percentile(idx, [10, 50, 90], method="nearest")
+            z = ep[EEF_POS][t, 2] * 1000
+            print(f"{t:5d} | {z:8.1f} | {c - t:18d} | {mid:g} ({lo:g}-{hi:g})")
+
+
+def trace(args) -> None:
+    if args.privileged:
+        import insertion_privileged as priv
+
+        priv.install()
+    scenarios = select_scenarios("insertion", "test")
+    env = make_env("insertion")
+    for who in ("expert", "policy"):
+        for k in args.trials:
+            sc = scenarios[k]
+            peg = np.asarray(sc.peg_xy)
+            if who == "policy":
+                agent = PolicyAgent.from_pretrained(args.policy, n_action_steps=args.n_action_steps)
+            else:
+                agent = ExpertAgent("insertion", env)
+            obs, info = env.reset(seed=sc.seed, options={"scenario": sc})
+            agent.reset()
+            history = [obs] * max(1, getattr(agent, "history", 1))
+            lines, steps, done = [], 0, False
+            while not done and steps < args.steps:
+                for j, a in enumerate(np.asarray(agent.plan(history, info))):
+                    tcp = obs[EEF_POS]
+                    lines.append(
+                        f"{steps:3d}{'*' if j == 0 else ' '} TCP z {tcp[2] * 1000:6.1f} "
+                        f"to peg {np.linalg.norm(tcp[:2] - peg) * 1000:5.1f} | target z "
+                        f"{a[2] * 1000:6.1f} to peg {np.linalg.norm(a[:2] - peg) * 1000:5.1f} "
+                        f"width {a[9] * 1000:5.1f} | width {float(obs[GRIPPER][0]) * 1000:5.1f}"
+                    )
+                    obs, _, terminated, truncated, info = env.step(a)
+                    history = [*history[1:], obs]
+                    steps += 1
+                    if terminated or truncated:
+                        done = True
+                        break
+            mode = info.get("failure_mode") or ("success" if info.get("success") else "running")
+            print(f"== {who}, test trial {k}: {mode} after {steps} steps")
+            print("\n".join(lines))
+    env.close()
+
+
+def closes_in_trials(eval_dir: str) -> None:
+    trials = json.loads((Path(eval_dir) / "results.json").read_text())["per_trial"]
+    z, off, steps = [], [], []
+    for t in trials:
+        path = np.asarray(t["tcp_path"], dtype=float)  # (T, 4): x, y, z, width in mm
+        closed = np.flatnonzero(path[1:, 3] < MEASURED_CLOSED_MM) + 1
+        if closed.size:
+            i = int(closed[0])
+            z.append(path[i, 2])
+            off.append(np.linalg.norm(path[i, :2] - np.asarray(t["scenario"]["peg_xy"]) * 1000))
+            steps.append(i)
+    if not z:
+        print(f"| {eval_dir} | 0/{len(trials)} | | | |")
+        return
+    print(
+        f"| {eval_dir} | {len(z)}/{len(trials)} | {np.median(z):.0f} ({np.percentile(z, 10):.0f}-"
+        f"{np.percentile(z, 90):.0f}) | {np.median(off):.1f} ({np.percentile(off, 90):.0f}) | "
+        f"{np.median(steps):.0f} |"
+    )
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    sub = p.add_subparsers(dest="cmd", required=True)
+    s = sub.add_parser("store", help="the demonstrations' close frame and the TCP height before it")
+    s.add_argument("store")
+    q = sub.add_parser("probe", help="the predicted close index on a demonstration's frames")
+    q.add_argument("--policy", required=True)
+    q.add_argument("--data", required=True)
+    q.add_argument("--episodes", type=int, nargs="+", default=[0, 1])
+    q.add_argument("--samples", type=int, default=32)
+    q.add_argument("--privileged", action="store_true")
+    r = sub.add_parser("trace", help="per-step expert and policy traces on test trials")
+    r.add_argument("--policy", required=True)
+    r.add_argument("--trials", type=int, nargs="+", default=[0, 1])
+    r.add_argument("--steps", type=int, default=45)
+    r.add_argument("--n-action-steps", type=int, default=3)
+    r.add_argument("--privileged", action="store_true")
+    v = sub.add_parser("evals", help="where the gripper first closed in evaluated trials")
+    v.add_argument("dirs", nargs="+")
+    args = p.parse_args()
+    torch.set_num_threads(1)
+    if args.cmd == "store":
+        store_table(args.store)
+    elif args.cmd == "probe":
+        probe(args)
+    elif args.cmd == "evals":
+        print(
+            "| eval | closed | TCP z at the close, median (p10-p90), mm | xy to the peg, median (p90), mm | step |"
+        )
+        print("|---|---|---|---|---|")
+        for d in args.dirs:
+            closes_in_trials(d)
+    else:
+        trace(args)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
