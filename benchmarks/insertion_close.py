@@ -1,15 +1,16 @@
 """When a learned insertion policy closes the gripper, against when the demonstrations do.
 
     python benchmarks/insertion_close.py store STORE
-    python benchmarks/insertion_close.py probe --policy RUN/policy --data STORE [--episodes 0 1]
+    python benchmarks/insertion_close.py probe --policy RUN/policy --data STORE [--event descend]
     python benchmarks/insertion_close.py trace --policy RUN/policy [--trials 0 1] [--steps 45]
     python benchmarks/insertion_close.py evals RUN/eval_test_n3 [MORE_EVAL_DIRS ...]
 
 `store`: each demonstration's close (its first action with a width under the gates' `CLOSING`):
 the frame, and the TCP height k frames before it (median, 10th and 90th percentile over episodes).
-`probe`: on the stored frames leading up to each chosen episode's close, `--samples` chunks per
-frame: the index of the chunk's first closing width (99: none in the chunk) against the
-demonstrated one. `trace`: the expert and then the policy on chosen test trials, one line per
+`probe`: on the stored frames leading up to an event of each chosen episode, `--samples` chunks
+per frame: the index of the chunk's first action that starts it (99: none in the chunk) against
+the demonstrated one. `--event close`: a closing width; `--event descend`: after the lift, a
+commanded TCP low enough that a nominally held peg's tip is 5 mm below the box top (the insertion). `trace`: the expert and then the policy on chosen test trials, one line per
 control step: TCP height and xy distance to the peg, the commanded height, xy distance and width,
 the measured width (`*` marks the first action of a chunk). `evals`: in each evaluation's trials
 (`results.json`), where the gripper first closed (measured width under 40 mm): how many trials
@@ -34,10 +35,15 @@ from gelfusion.eval.rollout import select_scenarios
 from gelfusion.models.policy import GelFusionPolicy
 from gelfusion.schema import ACTION, EEF_POS, GRIPPER, IMAGE_KEYS
 from gelfusion.sim.tasks import make_env
+from gelfusion.sim.tasks.insertion.expert import GRASP_BELOW_TOP
 from gelfusion.sim.tasks.insertion.gates import CLOSING
+from gelfusion.sim.tasks.insertion.scene import BOX_TOP, PEG_HALF_LENGTH
 
 BEFORE = (0, 1, 2, 4, 6, 8)  # frames before the close, as the store table reads them
-NO_CLOSE = 99
+NONE = 99
+# A commanded TCP below this puts a peg held as the expert grasps it with its tip 5 mm below the
+# box top: into the hole (the align servo's overshoot and a press on the rim stay above it).
+DESCENT_Z = BOX_TOP + 2 * PEG_HALF_LENGTH - GRASP_BELOW_TOP - 0.005
 MEASURED_CLOSED_MM = (
     40.0  # a measured width under this: the fingers have started to close (open: 45)
 )
@@ -68,10 +74,26 @@ def store_table(path: str) -> None:
     print("| TCP z, median (p10-p90), mm | " + " | ".join(cells) + " |")
 
 
-def close_index(widths: np.ndarray) -> np.ndarray:
-    """(N, H) commanded widths -> (N,) the index of the first closing one, NO_CLOSE if none."""
-    closing = widths < CLOSING
-    return np.where(closing.any(-1), closing.argmax(-1), NO_CLOSE)
+def first_index(starts: np.ndarray) -> np.ndarray:
+    """(N, H) bool -> (N,) the index of the first True per row, NONE if none."""
+    return np.where(starts.any(-1), starts.argmax(-1), NONE)
+
+
+def event_starts(actions: np.ndarray, event: str) -> np.ndarray:
+    """(..., 10) actions -> (...) bool: the action starts `event` ('close' or 'descend')."""
+    if event == "close":
+        return actions[..., 9] < CLOSING
+    return (actions[..., 2] < DESCENT_Z) & (actions[..., 9] < CLOSING)  # holding, going down
+
+
+def event_frame(episode: dict, event: str) -> tuple[int, int]:
+    """(the frame at which the demonstration starts `event`, the first frame after the one
+    before it: the reset for 'close', the lift above DESCENT_Z for 'descend')."""
+    c = close_frame(episode)
+    if event == "close":
+        return c, 0
+    lifted = c + int(np.argmax(episode[ACTION][c:, 2] > DESCENT_Z))
+    return lifted + int(np.argmax(event_starts(episode[ACTION][lifted:], event))), lifted + 1
 
 
 def probe(args) -> None:
@@ -89,19 +111,19 @@ def probe(args) -> None:
     cfg = policy.config
     for e in args.episodes:
         ep = store.get_episode(e)
-        c = close_frame(ep)
+        c, first = event_frame(ep, args.event)
         if scenarios is not None:
             policy._privileged = torch.as_tensor(priv.privileged(scenarios[e]))
-        print(f"episode {e}: the demonstration closes at frame {c}")
+        print(f"episode {e}: the demonstration starts '{args.event}' at frame {c}")
         print("frame | TCP z mm | demonstrated index | predicted median (p10-p90)")
-        for t in range(max(c - 12, 1), c + 1):
+        for t in range(max(c - 12, first, 1), c + 1):
             history = [{k: ep[k][j] for k in [*sizes, *lowdim]} for j in range(t + 1)]
             one = stack_observations(
                 history, sizes, lowdim, cfg.n_obs_steps, cfg.tactile_obs_steps, cfg.obs_stride
             )
             obs = {k: v.expand(args.samples, *v.shape[1:]) for k, v in one.items()}
             chunks = policy.predict_action(obs, seed=0).numpy()  # (samples, H, 10)
-            idx = close_index(chunks[:, :, 9])
+            idx = first_index(event_starts(chunks, args.event))
             lo, mid, hi = np.percentile(idx, [10, 50, 90], method="nearest")
             z = ep[EEF_POS][t, 2] * 1000
             print(f"{t:5d} | {z:8.1f} | {c - t:18d} | {mid:g} ({lo:g}-{hi:g})")
@@ -178,6 +200,7 @@ def main() -> int:
     q.add_argument("--data", required=True)
     q.add_argument("--episodes", type=int, nargs="+", default=[0, 1])
     q.add_argument("--samples", type=int, default=32)
+    q.add_argument("--event", choices=["close", "descend"], default="close")
     q.add_argument("--privileged", action="store_true")
     r = sub.add_parser("trace", help="per-step expert and policy traces on test trials")
     r.add_argument("--policy", required=True)
