@@ -10,12 +10,14 @@ the frame, and the TCP height k frames before it (median, 10th and 90th percenti
 `probe`: on the stored frames leading up to an event of each chosen episode, `--samples` chunks
 per frame: the index of the chunk's first action that starts it (99: none in the chunk) against
 the demonstrated one. `--event close`: a closing width; `--event descend`: after the lift, a
-commanded TCP low enough that a nominally held peg's tip is 5 mm below the box top (the insertion). `trace`: the expert and then the policy on chosen test trials, one line per
-control step: TCP height and xy distance to the peg, the commanded height, xy distance and width,
-the measured width (`*` marks the first action of a chunk). `evals`: in each evaluation's trials
+commanded TCP low enough that a nominally held peg's tip is 5 mm below the box top (the
+insertion). `trace`: the expert and then the policy on chosen test trials, one line per control
+step: TCP height and xy distance to the peg, the commanded height, xy distance and width, the
+measured width (`*` marks the first action of a chunk). `evals`: in each evaluation's trials
 (`results.json`), where the gripper first closed (measured width under 40 mm): how many trials
-closed, the TCP height and its xy distance to the peg then, the step. `--privileged` (probe, trace) reads a
-policy trained by `insertion_privileged.py train`. Figures: investigation.md, section 13.
+closed, the TCP height and its xy distance to the peg then, the step. `--privileged` (probe,
+trace) reads a policy trained by `insertion_privileged.py train`. Figures: investigation.md,
+section 13.
 """
 
 from __future__ import annotations
@@ -44,9 +46,8 @@ NONE = 99
 # A commanded TCP below this puts a peg held as the expert grasps it with its tip 5 mm below the
 # box top: into the hole (the align servo's overshoot and a press on the rim stay above it).
 DESCENT_Z = BOX_TOP + 2 * PEG_HALF_LENGTH - GRASP_BELOW_TOP - 0.005
-MEASURED_CLOSED_MM = (
-    40.0  # a measured width under this: the fingers have started to close (open: 45)
-)
+# A measured width under this (mm): the fingers have started to close (open: 45).
+MEASURED_CLOSED_MM = 40.0
 
 
 def close_frame(episode: dict) -> int:
