@@ -11,11 +11,12 @@ the frame, and the TCP height k frames before it (median, 10th and 90th percenti
 per frame: the index of the chunk's first action that starts it (99: none in the chunk) against
 the demonstrated one. `--event close`: a closing width; `--event descend`: after the lift, a
 commanded TCP low enough that a nominally held peg's tip is 5 mm below the box top (the
-insertion). `trace`: the expert and then the policy on chosen test trials, one line per control
-step: TCP height and xy distance to the peg, the commanded height, xy distance and width, the
-measured width (`*` marks the first action of a chunk). `evals`: in each evaluation's trials
-(`results.json`), where the gripper first closed (measured width under 40 mm): how many trials
-closed, the TCP height and its xy distance to the peg then, the step. `--privileged` (probe,
+insertion). `trace`: the expert and then the policy on chosen test trials (`run_trial`, cut at
+`--steps`: a cut trial reads as a timeout), one line per control step: TCP height and xy distance
+to the peg, the commanded height, xy distance and width, the measured width (`*` marks the first
+action of a chunk). `evals`: in each evaluation's trials (`results.json`), where the gripper first
+closed (measured width under 40 mm): how many trials closed, the TCP height and its xy distance to
+the peg then, the step. `--privileged` (probe,
 trace) reads a policy trained by `insertion_privileged.py train`. Figures: investigation.md,
 section 13.
 """
@@ -33,9 +34,9 @@ import torch
 from gelfusion.data.episodes import EpisodeStore
 from gelfusion.data.transforms import stack_observations
 from gelfusion.eval.agents import ExpertAgent, PolicyAgent
-from gelfusion.eval.rollout import select_scenarios
+from gelfusion.eval.rollout import run_trial, select_scenarios
 from gelfusion.models.policy import GelFusionPolicy
-from gelfusion.schema import ACTION, EEF_POS, GRIPPER, IMAGE_KEYS
+from gelfusion.schema import ACTION, EEF_POS, IMAGE_KEYS
 from gelfusion.sim.tasks import make_env
 from gelfusion.sim.tasks.insertion.expert import GRASP_BELOW_TOP
 from gelfusion.sim.tasks.insertion.gates import CLOSING
@@ -130,6 +131,23 @@ def probe(args) -> None:
             print(f"{t:5d} | {z:8.1f} | {c - t:18d} | {mid:g} ({lo:g}-{hi:g})")
 
 
+class Recording:
+    """An agent that keeps every chunk it plans (the rollout executes all of it unless the episode
+    ends), so a trace can print the commanded actions beside `run_trial`'s `tcp_path`."""
+
+    def __init__(self, agent):
+        self.agent, self.history, self.chunks = agent, getattr(agent, "history", 1), []
+
+    def reset(self) -> None:
+        self.agent.reset()
+        self.chunks = []
+
+    def plan(self, history, info):
+        chunk = np.asarray(self.agent.plan(history, info))
+        self.chunks.append(chunk)
+        return chunk
+
+
 def trace(args) -> None:
     if args.privileged:
         import insertion_privileged as priv
@@ -140,33 +158,24 @@ def trace(args) -> None:
     for who in ("expert", "policy"):
         for k in args.trials:
             sc = scenarios[k]
-            peg = np.asarray(sc.peg_xy)
+            peg = np.asarray(sc.peg_xy) * 1000
             if who == "policy":
                 agent = PolicyAgent.from_pretrained(args.policy, n_action_steps=args.n_action_steps)
             else:
                 agent = ExpertAgent("insertion", env)
-            obs, info = env.reset(seed=sc.seed, options={"scenario": sc})
-            agent.reset()
-            history = [obs] * max(1, getattr(agent, "history", 1))
-            lines, steps, done = [], 0, False
-            while not done and steps < args.steps:
-                for j, a in enumerate(np.asarray(agent.plan(history, info))):
-                    tcp = obs[EEF_POS]
-                    lines.append(
-                        f"{steps:3d}{'*' if j == 0 else ' '} TCP z {tcp[2] * 1000:6.1f} "
-                        f"to peg {np.linalg.norm(tcp[:2] - peg) * 1000:5.1f} | target z "
-                        f"{a[2] * 1000:6.1f} to peg {np.linalg.norm(a[:2] - peg) * 1000:5.1f} "
-                        f"width {a[9] * 1000:5.1f} | width {float(obs[GRIPPER][0]) * 1000:5.1f}"
-                    )
-                    obs, _, terminated, truncated, info = env.step(a)
-                    history = [*history[1:], obs]
-                    steps += 1
-                    if terminated or truncated:
-                        done = True
-                        break
-            mode = info.get("failure_mode") or ("success" if info.get("success") else "running")
-            print(f"== {who}, test trial {k}: {mode} after {steps} steps")
-            print("\n".join(lines))
+            rec = Recording(agent)
+            result = run_trial(env, rec, sc.seed, sc, max_steps=args.steps)
+            path = np.asarray(result.tcp_path)  # (steps + 1, 4): x, y, z, width in mm
+            starts = np.cumsum([0] + [len(c) for c in rec.chunks])
+            actions = np.concatenate(rec.chunks)[: result.steps] * 1000
+            mode = result.failure_mode or ("success" if result.success else "running")
+            print(f"== {who}, test trial {k}: {mode} after {result.steps} steps")
+            for t, (tcp, a) in enumerate(zip(path, actions)):
+                print(
+                    f"{t:3d}{'*' if t in starts else ' '} TCP z {tcp[2]:6.1f} "
+                    f"to peg {np.linalg.norm(tcp[:2] - peg):5.1f} | target z {a[2]:6.1f} "
+                    f"to peg {np.linalg.norm(a[:2] - peg):5.1f} width {a[9]:5.1f} | width {tcp[3]:5.1f}"
+                )
     env.close()
 
 
