@@ -50,6 +50,8 @@ from gelfusion.sim.perturbation import BURST_RATE, Perturbation
 
 PRETRAIN_SEED = 1000  # scenario seeds are PRETRAIN_SEED + --seed: never `gelfusion collect`'s 0
 IMAGE_KEYS = (schema.CAMERA, schema.GEL_LEFT, schema.GEL_RIGHT)
+NOISE_PHASES = ("all", "free_space")
+MIN_PHASE_FRAMES = 20  # validation frames a phase needs for its own row in the report
 
 
 @dataclass
@@ -69,6 +71,11 @@ class PretrainConfig:
     noise_rate: float = (
         BURST_RATE  # per clean step: the chance a noise burst starts (`Perturbation`)
     )
+    # "all": bursts in every phase (the frames cover every state, the noise stalls the experts in
+    # their fine phases); "free_space": only where `gelfusion collect --dart-noise` puts them
+    # (`Expert.FREE_SPACE_PHASES`), so the episodes run to their end
+    noise_phases: str = "all"
+    balance_phases: bool = False  # draw training frames so each expert phase weighs the same
     batch_size: int = 64
     lr: float = 1e-3
     weight_decay: float = 0.01
@@ -90,6 +97,10 @@ class PretrainConfig:
                 f"noise={self.noise} and width_noise={self.width_noise} must be in [0, 0.05] m",
             ),
             (0 <= self.noise_rate <= 1, f"noise_rate={self.noise_rate} must be in [0, 1]"),
+            (
+                self.noise_phases in NOISE_PHASES,
+                f"noise_phases={self.noise_phases!r} must be one of {', '.join(NOISE_PHASES)}",
+            ),
             (0 < self.lr <= 1.0 and math.isfinite(self.lr), f"lr={self.lr} must be in (0, 1]"),
             (0 < self.val_ratio < 1, f"val_ratio={self.val_ratio} must be in (0, 1)"),
             (self.max_steps is None or self.max_steps >= 1, f"max_steps={self.max_steps} < 1"),
@@ -106,13 +117,17 @@ class PretrainConfig:
 # ----------------------------------------------------------------------------- data
 
 
-def record_episode(env, expert, scenario, labeller, perturb: Perturbation) -> dict:
-    """Play one noisy expert episode; per step (reset included) its frames and labels."""
+def record_episode(
+    env, expert, scenario, labeller, perturb: Perturbation, free_space_only: bool = False
+) -> dict:
+    """Play one noisy expert episode; per step (reset included) its frames, labels and the
+    expert's phase when the frame was seen. `free_space_only`: noise only in the expert's
+    `FREE_SPACE_PHASES`, as `gelfusion collect --dart-noise` has it."""
     obs, info = env.reset(seed=scenario.seed, options={"scenario": scenario})
     raw = env.unwrapped
     expert.reset(raw)
     rows: dict[str, list] = {
-        k: [] for k in (*IMAGE_KEYS, "vision", "tactile_left", "tactile_right")
+        k: [] for k in (*IMAGE_KEYS, "vision", "tactile_left", "tactile_right", "expert_phase")
     }
 
     def keep(obs, info):
@@ -122,10 +137,13 @@ def record_episode(env, expert, scenario, labeller, perturb: Perturbation) -> di
         rows["vision"].append(lab.vision)
         for s in SIDES:
             rows[f"tactile_{s}"].append(lab.tactile[s])
+        rows["expert_phase"].append(expert.phase)
 
     keep(obs, info)
     while True:
-        action = perturb(expert.act(obs, info))
+        action = expert.act(obs, info)
+        active = not free_space_only or expert.phase in expert.FREE_SPACE_PHASES
+        action = perturb(action, active=active)
         obs, _, terminated, truncated, info = env.step(action)
         keep(obs, info)
         if terminated or truncated:
@@ -146,7 +164,8 @@ def _episode(env, cfg: PretrainConfig, planned: list, i: int) -> dict:
     expert = spec.expert_factory()(privileged_contact=True, seed=cfg.scenario_seed * 1_000_003 + i)
     rng = np.random.default_rng([cfg.scenario_seed, i])
     perturb = Perturbation(rng, cfg.noise, cfg.width_noise, cfg.noise_rate)
-    return record_episode(env, expert, planned[i], labeller, perturb)
+    free_space_only = cfg.noise_phases == "free_space"
+    return record_episode(env, expert, planned[i], labeller, perturb, free_space_only)
 
 
 def _make_env(cfg: PretrainConfig):
@@ -200,6 +219,7 @@ class Frames:
     gel: dict[str, np.ndarray]
     vision: np.ndarray
     tactile: dict[str, np.ndarray]
+    phase: np.ndarray  # (N,) str: the expert's phase at each frame
 
     def __len__(self) -> int:
         return len(self.vision)
@@ -212,7 +232,15 @@ class Frames:
             gel={s: resize_frames(cat(f"gel_{s}_rgb"), policy.tactile_shape) for s in SIDES},
             vision=cat("vision"),
             tactile={s: cat(f"tactile_{s}") for s in SIDES},
+            phase=cat("expert_phase"),
         )
+
+
+def phase_weights(phase: np.ndarray) -> np.ndarray:
+    """Per frame 1 / (frames of its phase), normalised: each phase draws an equal share."""
+    _, inverse, counts = np.unique(phase, return_inverse=True, return_counts=True)
+    w = 1.0 / counts[inverse]
+    return w / w.sum()
 
 
 def split_episodes(n: int, val_ratio: float, seed: int) -> tuple[list[int], list[int]]:
@@ -291,6 +319,22 @@ def regression_metrics(y: np.ndarray, pred: np.ndarray, baseline: np.ndarray) ->
     return out
 
 
+def metrics_by_phase(phase, y, pred, baseline, spec) -> dict[str, dict]:
+    """`regression_metrics` per expert phase with at least MIN_PHASE_FRAMES frames, each label
+    with the std of its values in that phase (R^2 there is against the phase's own mean)."""
+    out = {}
+    for ph in dict.fromkeys(phase):  # in the order the episodes meet them
+        m = phase == ph
+        if m.sum() < MIN_PHASE_FRAMES:
+            continue
+        rows = regression_metrics(y[m], pred[m], baseline)
+        out[str(ph)] = {"frames": int(m.sum())} | {
+            n: {"unit": u, "std": float(y[m, j].std()), **row}
+            for j, ((n, u), row) in enumerate(zip(spec, rows))
+        }
+    return out
+
+
 def format_report(report: dict) -> str:
     """The per-label validation table (R^2 and RMSE, encoder vs labels mean)."""
     lines = [
@@ -304,6 +348,18 @@ def format_report(report: dict) -> str:
                 f"{part:<8} {name:<16} {unit:<12} {fmt_r2(m['r2']):>7} {m['rmse'] * scale:>10.4g} "
                 f"{fmt_r2(m['baseline_r2']):>8} {m['baseline_rmse'] * scale:>10.4g}"
             )
+    phases = report.get("vision_by_phase", {})
+    if phases:
+        names = list(report["vision"])
+        lines.append("")
+        lines.append("vision RMSE / std of the label by expert phase (mm, or the label's unit)")
+        lines.append(f"{'phase':<12} {'frames':>6} " + " ".join(f"{n:>11}" for n in names))
+        for ph, row in phases.items():
+            cells = []
+            for n in names:
+                k = 1000.0 if row[n]["unit"] == "m" else 1.0
+                cells.append(f"{row[n]['rmse'] * k:.3g}/{row[n]['std'] * k:.3g}".rjust(11))
+            lines.append(f"{ph:<12} {row['frames']:>6} " + " ".join(cells))
     return "\n".join(lines)
 
 
@@ -355,8 +411,14 @@ def train_encoders(
     t0 = time.perf_counter()
     modules.train()
     bar = tqdm(total=total, desc=f"pretrain {cfg.task}", unit="step", disable=not progress)
+    weights = phase_weights(train.phase) if cfg.balance_phases else None
     for _ in range(cfg.epochs):
-        order = rng.permutation(len(train))
+        # an epoch is len(train) frames either way; balanced: drawn with replacement
+        order = (
+            rng.permutation(len(train))
+            if weights is None
+            else rng.choice(len(train), size=len(train), p=weights)
+        )
         for b in range(per_epoch):
             idx = np.sort(order[b * batch : (b + 1) * batch])
             cam = _images(cam_tf, train.camera[idx], True)
@@ -387,7 +449,9 @@ def train_encoders(
     v_pred, t_pred = _predict(vision, tactile, vhead, thead, val, cam_tf, gel_tf)
     v_true = val.vision
     t_true = np.concatenate([val.tactile[s] for s in SIDES])
-    vm = regression_metrics(v_true, vstd.inverse(v_pred), vstd.mean)
+    v_pred = vstd.inverse(v_pred)
+    vm = regression_metrics(v_true, v_pred, vstd.mean)
+    by_phase = metrics_by_phase(val.phase, v_true, v_pred, vstd.mean, label_spec.vision)
     tm = regression_metrics(t_true, tstd.inverse(t_pred), tstd.mean)
     k = max(1, min(10, len(losses) // 5))
     first, last = np.mean(losses[:k], axis=0), np.mean(losses[-k:], axis=0)
@@ -412,6 +476,7 @@ def train_encoders(
             "tactile_last": float(last[1]),
         },
         "vision": {n: {"unit": u, **m} for (n, u), m in zip(label_spec.vision, vm)},
+        "vision_by_phase": by_phase,
         "tactile": {n: {"unit": u, **m} for (n, u), m in zip(label_spec.tactile, tm)},
     }
     return Pretrained(vision, tactile, exp, report)

@@ -23,7 +23,10 @@ from gelfusion.pretrain import (
     PretrainConfig,
     collect_frames,
     format_report,
+    metrics_by_phase,
+    phase_weights,
     pretrain,
+    record_episode,
     regression_metrics,
     split_episodes,
     train_encoders,
@@ -159,6 +162,70 @@ def test_perturbation_moves_position_and_width_in_bursts():
     assert 0.001 < np.std(out[shifted, 0]) < 0.006
 
 
+class _Gate:
+    """A stand-in `Perturbation` that records, per step, the expert's phase and the gate."""
+
+    def __init__(self, expert):
+        self.expert, self.calls = expert, []
+
+    def __call__(self, action, active=True):
+        self.calls.append((self.expert.phase, active))
+        return action
+
+
+@pytest.mark.parametrize("free_space_only", [False, True])
+def test_free_space_noise_leaves_the_experts_fine_phases_clean(free_space_only):
+    """`noise_phases="free_space"`: the bursts' gate is open exactly in the expert's
+    FREE_SPACE_PHASES (approach, descent, carry), closed while it settles, closes and inserts;
+    "all" keeps it open. Each frame carries the phase the expert was in when it was seen."""
+    env = make_env("insertion", size="small", max_episode_steps=80)
+    try:
+        expert = get_task("insertion").expert_factory()(privileged_contact=True, seed=0)
+        gate = _Gate(expert)
+        sc = get_task("insertion").train_scenarios(1, seed=PRETRAIN_SEED)[0]
+        ep = record_episode(env, expert, sc, _labels("insertion")[0], gate, free_space_only)
+    finally:
+        env.close()
+    phases = [ph for ph, _ in gate.calls]
+    assert {"approach", "settle", "close", "lift"} <= set(phases)  # 80 steps reach the lift
+    for ph, active in gate.calls:
+        assert active == (not free_space_only or ph in expert.FREE_SPACE_PHASES), ph
+    # frame 0 is the reset (approach); frame t + 1 is seen after the expert's t-th action
+    assert list(ep["expert_phase"]) == ["approach", *phases]
+    assert len(ep["expert_phase"]) == len(ep["vision"])
+
+
+def test_balanced_phases_give_each_phase_an_equal_share():
+    phase = np.array(["approach"] * 90 + ["settle"] * 6 + ["close"] * 4)
+    w = phase_weights(phase)
+    assert w.sum() == pytest.approx(1.0)
+    for ph in ("approach", "settle", "close"):
+        assert w[phase == ph].sum() == pytest.approx(1 / 3)
+    draws = np.random.default_rng(0).choice(len(phase), size=30_000, p=w)
+    assert np.mean(phase[draws] == "close") == pytest.approx(1 / 3, abs=0.02)
+
+
+def test_per_phase_rows_score_against_the_phases_own_spread():
+    """A prediction that knows only each phase's mean has R^2 0 within the phase and the phase's
+    std as RMSE; a phase with fewer than 20 validation frames gets no row."""
+    rng = np.random.default_rng(0)
+    phase = np.array(["far"] * 50 + ["near"] * 40 + ["close"] * 5)
+    y = np.concatenate([rng.normal(0.1, 0.05, 50), rng.normal(0.0, 0.005, 40), np.zeros(5)])[
+        :, None
+    ]
+    pred = np.where(phase == "far", y[:, 0][phase == "far"].mean(), 0.0)
+    pred = np.where(phase == "near", y[:, 0][phase == "near"].mean(), pred)[:, None]
+    rows = metrics_by_phase(phase, y, pred, np.array([0.05]), (("tip_x", "m"),))
+    assert list(rows) == ["far", "near"]
+    near = rows["near"]["tip_x"]
+    assert rows["near"]["frames"] == 40 and near["r2"] == pytest.approx(0.0, abs=1e-9)
+    assert near["rmse"] == pytest.approx(near["std"]) and near["std"] < 0.01
+    report = {"vision": {"tip_x": near}, "tactile": {}, "vision_by_phase": rows}
+    table = format_report(report).splitlines()
+    assert table[-1].split()[:2] == ["near", "40"]
+    assert table[-1].split()[2] == f"{near['rmse'] * 1000:.3g}/{near['std'] * 1000:.3g}"
+
+
 def test_regression_metrics_against_the_mean():
     y = np.array([[0.0, 1.0], [1.0, 1.0], [2.0, 1.0]])
     m = regression_metrics(y, y.copy(), baseline=np.array([1.0, 1.0]))
@@ -284,6 +351,7 @@ def test_worker_processes_give_the_same_episodes():
         (["--task", "wipe", "--out", "{tmp}/e.safetensors", "--epochs", "x"], "--epochs"),
         (["--task", "wipe", "--out", "{tmp}/e.safetensors", "--preset", "nope"], "unknown preset"),
         (["--task", "wipe", "--out", "{tmp}/e.safetensors", "policy.vision.depth=-1"], "depth"),
+        (["--task", "wipe", "--noise-phases", "grasp"], "--noise-phases"),
     ],
 )
 def test_cli_bad_input_is_one_line(argv, message, tmp_path, capsys):
@@ -302,6 +370,7 @@ def test_cli_bad_input_is_one_line(argv, message, tmp_path, capsys):
         (["--task", "chip_pick"], 16),
         (["--task", "wipe"], 4),
         (["--task", "chip_pick", "--epochs", "2"], 2),
+        (["--task", "wipe", "--noise-phases", "free-space", "--balance-phases"], 4),
     ],
 )
 def test_pretrain_takes_its_default_epochs_from_the_task_recipe(
@@ -320,3 +389,6 @@ def test_pretrain_takes_its_default_epochs_from_the_task_recipe(
     monkeypatch.setattr(module, "pretrain", stop)
     assert main(["pretrain", *argv, "--out", str(tmp_path / "e.safetensors"), "--no-progress"]) == 2
     assert seen[0].epochs == epochs and seen[0].episodes == 60
+    gated = "--noise-phases" in argv
+    assert seen[0].noise_phases == ("free_space" if gated else "all")
+    assert seen[0].balance_phases == gated

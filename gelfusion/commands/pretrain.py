@@ -82,6 +82,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=0.003,
         help="std (m) of the DART noise bursts on the executed TCP position (default 0.003; 0: off)",
     )
+    p.add_argument(
+        "--noise-phases",
+        choices=["all", "free-space"],
+        default="all",
+        help="where the bursts go: every phase (default), or only the expert's free-space phases, "
+        "as `gelfusion collect --dart-noise` has them, so the episodes run to their end",
+    )
+    p.add_argument(
+        "--balance-phases",
+        action="store_true",
+        help="draw the training frames so each of the expert's phases weighs the same (short "
+        "phases, such as the descent onto an object, are otherwise a few %% of the frames)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument(
         "overrides",
@@ -120,6 +133,8 @@ def run(args) -> int:
         workers=args.workers,
         noise=args.noise,
         width_noise=args.noise / 3,
+        noise_phases=args.noise_phases.replace("-", "_"),
+        balance_phases=args.balance_phases,
         batch_size=args.batch_size,
     )
     result = pretrain(cfg, args.out, progress=not args.no_progress)
