@@ -42,6 +42,7 @@ GROUPS = {  # expert phase -> the row of the attention table
     "approach": "free space, open",
     "descend": "free space, open",
     "settle": "free space, open",
+    "centre": "free space, open",
     "close": "grasping",
     "lift": "carrying",
     "transport": "carrying",

@@ -97,6 +97,8 @@ def store_name(task: str, demos: int, options: dict) -> str:
         parts.append(f"contact{options['contact_fraction'] * 100:g}")
     if options.get("rim_dwell"):
         parts.append(f"dwell{options['rim_dwell']}")
+    if options.get("grasp_miss"):
+        parts.append(f"miss{options['grasp_miss'] * 1000:g}mm")
     return "_".join(parts) + ".zarr"
 
 
@@ -112,6 +114,8 @@ def describe_demonstrations(demos: int, options: dict) -> str:
         said.append(f"contact-corrected share {options['contact_fraction']:g}")
     if options.get("rim_dwell"):
         said.append(f"rim dwell {options['rim_dwell']} steps")
+    if options.get("grasp_miss"):
+        said.append(f"descent up to {options['grasp_miss'] * 1000:g} mm beside the peg")
     return f"{demos} ({', '.join(said)})" if said else str(demos)
 
 

@@ -13,6 +13,8 @@ the phases its script moves in free space (`Expert.FREE_SPACE_PHASES`) and recor
 clean actions: the demonstrations then show how to come back from the states a policy drifts into.
 `rim_dwell` (insertion) has the expert hold the peg pressed on the rim for that many control steps
 before it backs off, so the press a policy stalls in is demonstrated with its recovery.
+`grasp_miss` (insertion) has its descent land up to that far beside the peg and slide onto it at
+the grasp height, so the correction a policy that arrives beside the peg needs is demonstrated.
 """
 
 from __future__ import annotations
@@ -44,6 +46,7 @@ RECORD_DEFAULTS = {
     "dart_rate": BURST_RATE,
     "contact_fraction": None,
     "rim_dwell": 0,
+    "grasp_miss": 0.0,
 }
 log = logging.getLogger(__name__)
 
@@ -231,12 +234,14 @@ def collect(
     dart_rate: float = BURST_RATE,
     contact_fraction: float | None = None,
     rim_dwell: int = 0,
+    grasp_miss: float = 0.0,
 ) -> dict:
     """Fill `out` up to `episodes` successful demonstrations; returns a summary dict.
     `dart_noise` (m) and `dart_rate`: the noise bursts of the executed actions (module doc).
     `contact_fraction` (insertion): the share of contact-corrected scenarios in the plan, in place
     of the paper's third; None keeps the paper's. `rim_dwell` (insertion): control steps the expert
-    holds the peg pressed on the rim before it backs off (0: it backs off at once)."""
+    holds the peg pressed on the rim before it backs off (0: it backs off at once). `grasp_miss`
+    (insertion, m): how far beside the peg the expert's descent may land before it slides on."""
     if episodes < 1 or workers < 1:
         raise ConfigError(f"--episodes={episodes} and --workers={workers} must be >= 1")
     if not (math.isfinite(dart_noise) and 0 <= dart_noise <= 0.05):
@@ -250,9 +255,20 @@ def collect(
         raise ConfigError(
             f"--rim-dwell is an insertion option (steps pressed on the rim); task {task!r} has no rim"
         )
+    from gelfusion.sim.tasks.insertion.expert import MAX_GRASP_MISS
+
+    if not (math.isfinite(grasp_miss) and 0 <= grasp_miss <= MAX_GRASP_MISS):
+        raise ConfigError(f"--grasp-miss={grasp_miss} must be in [0, {MAX_GRASP_MISS}] m")
+    if grasp_miss and task != "insertion":
+        raise ConfigError(
+            f"--grasp-miss is an insertion option (the descent beside the peg); task {task!r} "
+            "has no peg"
+        )
     dart = (float(dart_noise), float(dart_rate))
     options = plan_options(contact_fraction)
     expert_options = {"rim_dwell": rim_dwell} if rim_dwell else {}
+    if grasp_miss:
+        expert_options["grasp_miss"] = float(grasp_miss)
     module = task_module(task)
     planned = module.train_scenarios(episodes, seed=seed, **options)
     store = _open_store(Path(out), task, size, seed, episodes, dart, {**options, **expert_options})

@@ -189,6 +189,51 @@ def test_insertion_noise_stops_while_the_arm_settles_before_the_close():
     assert phases[phases.index("settle") + len(settle)] == "close"  # it leads into the close
 
 
+def test_a_missed_descent_lands_beside_the_peg_and_slides_onto_it_before_the_close():
+    """`grasp_miss`: the descent ends beside the peg; there, with the arm settled, the expert
+    slides onto the grasp point without noise (`centre` is not a free-space phase), settles
+    again and closes on the peg; the episode still succeeds and its store records the option."""
+    env = make_env("insertion")
+    expert = insertion.Expert(grasp_miss=0.008)
+    sc = insertion.train_scenarios(1, seed=0)[0]
+    tcp_at, seen = {}, []
+
+    def watch(action, active):
+        seen.append((expert.phase, active))
+        tcp_at.setdefault(expert.phase, env.unwrapped.tcp_pose()[0].copy())
+        return action
+
+    episode, info = collect_lib.record_episode(env, expert, sc, watch)
+    env.close()
+    assert info["success"]
+    order = [p for p, _ in seen]
+    first_centre = order.index("centre")
+    assert "settle" in order[:first_centre] and order[first_centre:].index("close") > 0
+    assert all(not active for p, active in seen if p == "centre")
+    miss = np.linalg.norm(expert.descent_xy - expert.grasp_xy)
+    assert 0 < miss <= 0.008
+    # when the slide starts the arm is at the grasp height, beside the peg by the miss
+    beside = tcp_at["centre"]
+    assert np.linalg.norm(beside[:2] - expert.descent_xy) < 0.003
+    assert beside[2] == pytest.approx(episode[schema.EEF_POS][order.index("close"), 2], abs=0.003)
+    assert np.linalg.norm(episode[schema.ACTION][order.index("close"), :2] - expert.grasp_xy) < 1e-6
+    with pytest.raises(ValueError, match="grasp_miss"):
+        insertion.Expert(grasp_miss=0.05)
+
+
+def test_grasp_miss_is_recorded_and_refused_off_insertion(tmp_path, capsys):
+    out = tmp_path / "w.zarr"
+    argv = ["collect", "--task", "wipe", "--out", str(out), "--no-progress"]
+    assert main([*argv, "--grasp-miss", "0.005"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--grasp-miss" in err and not out.exists()
+    ins = ["collect", "--task", "insertion", "--out", str(out), "--no-progress"]
+    assert main([*ins, "--grasp-miss", "0.02"]) == 2
+    assert "0.02" in capsys.readouterr().err and not out.exists()
+    assert main([*ins, "--episodes", "1", "--grasp-miss", "0.006"]) == 0
+    assert EpisodeStore(out).root.attrs["gelfusion_collect"]["grasp_miss"] == 0.006
+
+
 def test_a_gated_perturbation_passes_steps_clean_and_ends_its_burst():
     action = np.array([0.1, 0.2, 0.3, 1, 0, 0, 0, 1, 0, 0.02], np.float32)
     p = Perturbation(np.random.default_rng(0), 0.01, 0.0, 1.0)

@@ -136,7 +136,7 @@ def policy_and_size(args) -> tuple[str | None, str]:
 
 def add_demonstration_options(p: argparse.ArgumentParser) -> None:
     """How the scripted expert's demonstrations are collected (`collect`, `ablate`): DART noise
-    and insertion's scenario mix and rim dwell; `gelfusion.collect.collect` checks the values."""
+    and insertion's scenario mix, rim dwell and grasp miss; `gelfusion.collect.collect` checks the values."""
     from gelfusion.sim.perturbation import BURST_RATE
 
     p.add_argument(
@@ -170,6 +170,14 @@ def add_demonstration_options(p: argparse.ArgumentParser) -> None:
         help="insertion: control steps the expert holds the peg pressed on the rim before it backs"
         " off and shifts onto the hole (default 0: at once, on the simulator's contact force)",
     )
+    p.add_argument(
+        "--grasp-miss",
+        type=float,
+        default=0.0,
+        metavar="M",
+        help="insertion: the expert's descent lands up to M (m, uniform over the disc) beside the"
+        " peg and slides onto it at the grasp height before it closes (default 0: on the peg)",
+    )
 
 
 def demonstration_options(args) -> dict:
@@ -179,4 +187,5 @@ def demonstration_options(args) -> dict:
         "dart_rate": args.dart_rate,
         "contact_fraction": args.contact_fraction,
         "rim_dwell": args.rim_dwell,
+        "grasp_miss": args.grasp_miss,
     }

@@ -10,7 +10,10 @@ The contact signal: with `privileged_contact=True` it is the simulator's peg-box
 so the expert backs off within one control step, or, with `rim_dwell=k`, after holding the press
 for k control steps: a demonstrator whose touch takes a few frames to register (a person reading a
 GelSight image), so a held press on the rim is in the data with the recovery that follows it.
-With False it is what the wrist camera can see: the peg sliding up between the fingers by 5 mm,
+With `grasp_miss=m` its descent onto the peg aims at a point up to m off it (uniform over the
+disc) and, at the grasp height, it slides onto the peg before it settles and closes: the
+correction a policy that arrives beside the peg has to make, which a demonstrator that always lands
+on the peg never shows. With False it is what the wrist camera can see: the peg sliding up between the fingers by 5 mm,
 which takes a push above the task's force limit for longer than it allows
 (`continuous_collision`), as the paper's vision-only policy did.
 """
@@ -34,6 +37,8 @@ RIM_PRESS = 0.001  # m the target stays below the TCP while the expert holds the
 HOVER = 0.04  # the peg's tip this far above the box top while carried
 RELEASE_STEPS, CLOSE_STEPS = 4, 5
 TAKEOVER_SLIDE = 0.006  # m: a taken-over grasp this close slides onto the peg at its height
+CENTRE_STEP = 0.003  # m per control step: the slide onto the peg at the grasp height
+MAX_GRASP_MISS = 0.012  # m: beyond it a finger meets the peg on the way down
 
 
 class Expert:
@@ -47,7 +52,16 @@ class Expert:
     # (results/insertion/investigation.md, section 13) and it closes early.
     FREE_SPACE_PHASES = frozenset({"approach", "descend", "transport"})
 
-    def __init__(self, privileged_contact: bool = True, seed: int = 0, rim_dwell: int = 0):
+    def __init__(
+        self,
+        privileged_contact: bool = True,
+        seed: int = 0,
+        rim_dwell: int = 0,
+        grasp_miss: float = 0.0,
+    ):
+        if not (np.isfinite(grasp_miss) and 0.0 <= grasp_miss <= MAX_GRASP_MISS):
+            raise ValueError(f"grasp_miss={grasp_miss!r} must be in [0, {MAX_GRASP_MISS}] m")
+        self.grasp_miss = float(grasp_miss)
         if (
             isinstance(rim_dwell, bool)
             or not isinstance(rim_dwell, int | np.integer)
@@ -68,6 +82,11 @@ class Expert:
         self.hole = np.asarray(self.env.target_hole, dtype=float)
         self.hole_estimate = self.hole + np.asarray(sc.align_error)
         self.grasp_xy = np.asarray(sc.peg_xy) + rng.normal(0.0, 0.0005, 2)  # visual, ~0.5 mm
+        self.descent_xy = self.grasp_xy.copy()  # where the descent aims (grasp_miss: beside it)
+        if self.grasp_miss > 0:
+            r, a = self.grasp_miss * np.sqrt(rng.uniform()), rng.uniform(0, 2 * np.pi)
+            self.descent_xy = self.grasp_xy + r * np.array([np.cos(a), np.sin(a)])
+        self.centred = self.grasp_miss == 0  # the descent's target is the grasp point
         self.target = self.env.data.mocap_pos[self.env.mocap_id].copy()
         self.width = OPEN_WIDTH
         self.phase, self.count = "approach", 0
@@ -130,6 +149,7 @@ class Expert:
             tip, axis = np.asarray(info["peg_tip"]), np.asarray(info["peg_axis"])
             noise = self.grasp_xy - np.asarray(self.env.scenario.peg_xy)
             self.grasp_xy = (tip + axis * (2 * PEG_HALF_LENGTH - GRASP_BELOW_TOP))[:2] + noise
+            self.descent_xy, self.centred = self.grasp_xy.copy(), True
             off = float(np.linalg.norm(tcp[:2] - self.grasp_xy))
             self.phase = "descend" if off < TAKEOVER_SLIDE else "approach"
             return
@@ -144,13 +164,18 @@ class Expert:
         p = self.phase
         top = 2 * PEG_HALF_LENGTH
         if p == "approach":
-            if self._toward([*self.grasp_xy, top + 0.05], FAST):
+            if self._toward([*self.descent_xy, top + 0.05], FAST):
                 self.phase = "descend"
         elif p in ("descend", "settle"):
-            if self._toward([*self.grasp_xy, top - GRASP_BELOW_TOP], SLOW):
+            goal_xy = self.grasp_xy if self.centred else self.descent_xy
+            if self._toward([*goal_xy, top - GRASP_BELOW_TOP], SLOW):
                 self.phase = "settle"  # the target at the grasp height: wait for the arm
                 if self._settled():
-                    self.phase, self.count = "close", 0
+                    # beside the peg (grasp_miss): slide onto it first
+                    self.phase, self.count = ("close", 0) if self.centred else ("centre", 0)
+        elif p == "centre":
+            if self._toward([*self.grasp_xy, top - GRASP_BELOW_TOP], CENTRE_STEP):
+                self.centred, self.phase = True, "settle"
         elif p == "close":
             self.width = CLOSE_WIDTH
             if self.count >= CLOSE_STEPS:
