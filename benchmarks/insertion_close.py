@@ -4,6 +4,7 @@
     python benchmarks/insertion_close.py probe --policy RUN/policy --data STORE [--event descend]
     python benchmarks/insertion_close.py trace --policy RUN/policy [--trials 0 1] [--steps 45]
     python benchmarks/insertion_close.py evals RUN/eval_test_n3 [MORE_EVAL_DIRS ...]
+    python benchmarks/insertion_close.py servo --policy RUN/policy [--trials 0 4 8]
 
 `store`: each demonstration's close (its first action with a width under the gates' `CLOSING`):
 the frame, and the TCP height k frames before it (median, 10th and 90th percentile over episodes).
@@ -16,9 +17,11 @@ insertion). `trace`: the expert and then the policy on chosen test trials (`run_
 to the peg, the commanded height, xy distance and width, the measured width (`*` marks the first
 action of a chunk). `evals`: in each evaluation's trials (`results.json`), where the gripper first
 closed (measured width under 40 mm): how many trials closed, the TCP height and its xy distance to
-the peg then, the step. `--privileged` (probe,
+the peg then, the step. `servo`: the open gripper set down and settled at the grasp height 5 or
+10 mm beside the peg; how the first chunk's target follows the offset (slope 0: onto the peg,
+1: it stays). `--privileged` (probe,
 trace) reads a policy trained by `insertion_privileged.py train`. Figures: investigation.md,
-section 13.
+sections 13-14.
 """
 
 from __future__ import annotations
@@ -35,10 +38,12 @@ from gelfusion.data.episodes import EpisodeStore
 from gelfusion.data.transforms import stack_observations
 from gelfusion.eval.agents import ExpertAgent, PolicyAgent
 from gelfusion.eval.rollout import run_trial, select_scenarios
+from gelfusion.geometry import matrix_to_rot6d
 from gelfusion.models.policy import GelFusionPolicy
 from gelfusion.schema import ACTION, EEF_POS, IMAGE_KEYS
+from gelfusion.sim.env import DOWN
 from gelfusion.sim.tasks import make_env
-from gelfusion.sim.tasks.insertion.expert import GRASP_BELOW_TOP
+from gelfusion.sim.tasks.insertion.expert import GRASP_BELOW_TOP, OPEN_WIDTH
 from gelfusion.sim.tasks.insertion.gates import CLOSING
 from gelfusion.sim.tasks.insertion.scene import BOX_TOP, PEG_HALF_LENGTH
 
@@ -179,6 +184,54 @@ def trace(args) -> None:
     env.close()
 
 
+SERVO_OFFSETS_MM = ((0, 0), (5, 0), (-5, 0), (0, 5), (0, -5), (10, 0), (-10, 0), (0, 10), (0, -10))
+
+
+def servo(args) -> None:
+    """Set the open gripper down beside the peg at the grasp height (above the point, then
+    straight down, as the expert comes), let it settle, and read where the policy's first chunk
+    sends it: `target - peg = slope * (TCP - peg) + bias` per axis. A policy that reads the peg
+    from the image has slope 0; one that holds where it is, slope 1."""
+    scenarios = select_scenarios("insertion", "test")
+    env = make_env("insertion")
+    agent = PolicyAgent.from_pretrained(args.policy, n_action_steps=3)
+    rot6d = np.asarray(matrix_to_rot6d(DOWN), dtype=np.float32).reshape(6)
+    grasp_z = 2 * PEG_HALF_LENGTH - GRASP_BELOW_TOP
+    rows, blocked = [], 0
+    for k in args.trials:
+        sc = scenarios[k]
+        peg = np.asarray(sc.peg_xy)
+        for off in SERVO_OFFSETS_MM:
+            goal = peg + np.asarray(off) / 1000
+            obs, info = env.reset(seed=sc.seed, options={"scenario": sc})
+            history = [obs]
+            waypoints = [*np.linspace([0, 0, 0.3], [*goal, grasp_z + 0.05], 8), [*goal, grasp_z]]
+            for t in range(40):
+                target = waypoints[min(t, len(waypoints) - 1)]
+                action = np.concatenate([target, rot6d, [OPEN_WIDTH]]).astype(np.float32)
+                obs, _, _, _, info = env.step(action)
+                history.append(obs)
+            tcp = np.asarray(obs[EEF_POS][:2])
+            if np.linalg.norm(tcp - goal) > 0.001:  # a finger met the peg on the way down
+                blocked += 1
+                continue
+            agent.reset()
+            chunk = np.asarray(agent.plan(history, info))[:3]
+            rows.append([*(tcp - peg), *(chunk[:, :2].mean(0) - peg)])
+    env.close()
+    r = np.asarray(rows) * 1000
+    print(
+        f"{args.policy}: {len(r)} settled placements on test trials {args.trials} ({blocked} blocked)"
+    )
+    print("| axis | slope | bias, mm | residual, mm |")
+    print("|---|---|---|---|")
+    for ax, name in ((0, "x"), (1, "y")):
+        a = np.c_[r[:, ax], np.ones(len(r))]
+        (slope, bias), *_ = np.linalg.lstsq(a, r[:, 2 + ax], rcond=None)
+        resid = np.std(r[:, 2 + ax] - a @ [slope, bias])
+        print(f"| {name} | {slope:.2f} | {bias:.1f} | {resid:.1f} |")
+
+
 def closes_in_trials(eval_dir: str) -> None:
     trials = json.loads((Path(eval_dir) / "results.json").read_text())["per_trial"]
     z, off, steps = [], [], []
@@ -218,6 +271,11 @@ def main() -> int:
     r.add_argument("--steps", type=int, default=45)
     r.add_argument("--n-action-steps", type=int, default=3)
     r.add_argument("--privileged", action="store_true")
+    w = sub.add_parser(
+        "servo", help="where the first chunk sends a gripper set down beside the peg"
+    )
+    w.add_argument("--policy", required=True)
+    w.add_argument("--trials", type=int, nargs="+", default=[0, 4, 8, 12, 14, 17])
     v = sub.add_parser("evals", help="where the gripper first closed in evaluated trials")
     v.add_argument("dirs", nargs="+")
     args = p.parse_args()
@@ -226,6 +284,8 @@ def main() -> int:
         store_table(args.store)
     elif args.cmd == "probe":
         probe(args)
+    elif args.cmd == "servo":
+        servo(args)
     elif args.cmd == "evals":
         print(
             "| eval | closed | TCP z at the close, median (p10-p90), mm | xy to the peg, median (p90), mm | step |"
