@@ -30,6 +30,7 @@ class OffsetGrasp(ExpertAgent):
     def reset(self) -> None:
         super().reset()
         self.expert.grasp_xy = self.expert.grasp_xy + self.offset
+        self.expert.descent_xy = self.expert.grasp_xy.copy()  # it comes down there, too
 
 
 def _gated(agent, env, scenario, gates):
