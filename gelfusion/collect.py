@@ -38,6 +38,7 @@ from gelfusion.geometry import matrix_to_axis_angle, pose10_to_matrix
 from gelfusion.sim import make_env
 from gelfusion.sim.perturbation import BURST_RATE, Perturbation
 from gelfusion.sim.tasks import task_module
+from gelfusion.sim.tasks.insertion.expert import MAX_GRASP_MISS
 
 MAX_ATTEMPTS = 10  # per slot: a task whose expert fails this often is broken, not unlucky
 # Of stores that predate them. `contact_fraction` None: the task's own (the paper's) scenario mix.
@@ -255,8 +256,6 @@ def collect(
         raise ConfigError(
             f"--rim-dwell is an insertion option (steps pressed on the rim); task {task!r} has no rim"
         )
-    from gelfusion.sim.tasks.insertion.expert import MAX_GRASP_MISS
-
     if not (math.isfinite(grasp_miss) and 0 <= grasp_miss <= MAX_GRASP_MISS):
         raise ConfigError(f"--grasp-miss={grasp_miss} must be in [0, {MAX_GRASP_MISS}] m")
     if grasp_miss and task != "insertion":

@@ -10,12 +10,14 @@ The contact signal: with `privileged_contact=True` it is the simulator's peg-box
 so the expert backs off within one control step, or, with `rim_dwell=k`, after holding the press
 for k control steps: a demonstrator whose touch takes a few frames to register (a person reading a
 GelSight image), so a held press on the rim is in the data with the recovery that follows it.
-With `grasp_miss=m` its descent onto the peg aims at a point up to m off it (uniform over the
-disc) and, at the grasp height, it slides onto the peg before it settles and closes: the
-correction a policy that arrives beside the peg has to make, which a demonstrator that always lands
-on the peg never shows. With False it is what the wrist camera can see: the peg sliding up between the fingers by 5 mm,
+With False it is what the wrist camera can see: the peg sliding up between the fingers by 5 mm,
 which takes a push above the task's force limit for longer than it allows
 (`continuous_collision`), as the paper's vision-only policy did.
+
+With `grasp_miss=m` its descent onto the peg aims at a point up to m beside it (uniform over the
+disc); settled there at the grasp height, it slides onto the peg, settles again and closes: the
+correction a policy that sets down beside the peg has to make, which a demonstrator that always
+lands on the peg never shows.
 """
 
 from __future__ import annotations
@@ -38,7 +40,9 @@ HOVER = 0.04  # the peg's tip this far above the box top while carried
 RELEASE_STEPS, CLOSE_STEPS = 4, 5
 TAKEOVER_SLIDE = 0.006  # m: a taken-over grasp this close slides onto the peg at its height
 CENTRE_STEP = 0.003  # m per control step: the slide onto the peg at the grasp height
-MAX_GRASP_MISS = 0.012  # m: beyond it a finger meets the peg on the way down
+# m: inside the open fingers' clearance on either side of the peg (OPEN_WIDTH / 2 - PEG_RADIUS =
+# 12.5 mm); at 12 mm the expert still succeeds on 16 of 16 training scenarios
+MAX_GRASP_MISS = 0.012
 
 
 class Expert:
