@@ -31,7 +31,7 @@ from gelfusion.eval import AgentSpec, evaluate, wilson_interval
 from gelfusion.io import atomic_path, write_json_atomic, write_text_atomic
 from gelfusion.machine import describe
 from gelfusion.models.encoder_file import encoder_signature
-from gelfusion.pretrain import PretrainConfig, pretrain, schedule
+from gelfusion.pretrain import PretrainConfig, noise_recipe, pretrain, schedule
 from gelfusion.sim.perturbation import BURST_RATE
 from gelfusion.sim.tasks import get_task
 from gelfusion.threads import single_threaded_children
@@ -314,17 +314,21 @@ def pretrained_encoders(
     """variant -> its `gelfusion pretrain` file: one pretraining per distinct encoder architecture
     (the six paper variants share one; each tactile backbone gets its own), reused by every
     seed and skipped when the file exists (written atomically, so it is whole). The file is
-    named after the architecture and what it was trained on (the task's labels, the episodes
-    and epochs), so separate invocations on one work directory (one variant each, as parallel
-    processes) share it too, and another schedule or label set never reuses a stale file."""
+    named after the architecture and what it was trained on (the task's labels, the episodes,
+    epochs and the recipe's noise), so separate invocations on one work directory (one variant
+    each, as parallel processes) share it too, and another schedule or label set never reuses a
+    stale file."""
     files: dict[str, Path] = {}
     by_architecture: dict[str, Path] = {}
     _, spec = get_task(task).labels()
+    noise = noise_recipe(task, size)
     trained_on = {
         "task": task,
         "episodes": episodes,
         "epochs": epochs,
         "labels": [spec.vision_names, spec.tactile_names],
+        # a recipe's own noise only, so that files pretrained on the defaults keep their names
+        **{k: v for k, v in noise.items() if v != getattr(PretrainConfig, k)},
     }
     for variant in variants:
         policy = load_preset(variant, size, overrides, task=task).policy
@@ -341,6 +345,7 @@ def pretrained_encoders(
                     episodes=episodes,
                     epochs=epochs,
                     workers=workers,
+                    **noise,
                 )
                 path.parent.mkdir(parents=True, exist_ok=True)
                 pretrain(cfg, path, progress=progress)

@@ -414,7 +414,22 @@ def available_presets() -> list[str]:
     return sorted(p.stem for p in PRESET_DIR.glob("*.yaml") if not p.stem.startswith("base_"))
 
 
-PRETRAIN_RECIPE_FIELDS = ("episodes", "epochs")  # what a recipe's `pretrain:` may set
+# What a recipe's `pretrain:` may set, and the check of each value (`gelfusion pretrain`'s).
+PRETRAIN_RECIPE_FIELDS = {
+    "episodes": ("a positive integer", lambda v: _is_int(v) and v >= 1),
+    "epochs": ("a positive integer", lambda v: _is_int(v) and v >= 1),
+    "noise": ("a std in [0, 0.05] m", lambda v: _is_real(v) and 0 <= v <= 0.05),
+    "noise_phases": ("all or free_space", lambda v: v in ("all", "free_space")),
+    "balance_phases": ("true or false", lambda v: isinstance(v, bool)),
+}
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_real(v) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
 
 
 def task_recipe(task: str, size: str) -> tuple[Path | None, dict[str, Any]]:
@@ -436,14 +451,12 @@ def task_recipe(task: str, size: str) -> tuple[Path | None, dict[str, Any]]:
         f"{path}: pretrain must be a mapping of {', '.join(PRETRAIN_RECIPE_FIELDS)}",
     )
     for key, value in pretrain.items():
-        _check(
-            isinstance(value, int) and not isinstance(value, bool) and value >= 1,
-            f"{path}: pretrain.{key}={value!r} must be a positive integer",
-        )
+        expected, ok = PRETRAIN_RECIPE_FIELDS[key]
+        _check(ok(value), f"{path}: pretrain.{key}={value!r} must be {expected}")
     return path, recipe
 
 
-def recipe_pretrain(task: str, size: str) -> dict[str, int]:
+def recipe_pretrain(task: str, size: str) -> dict[str, Any]:
     """The task recipe's `gelfusion pretrain` defaults ({} for none)."""
     return dict(task_recipe(task, size)[1].get("pretrain", {}))
 

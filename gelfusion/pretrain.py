@@ -510,6 +510,20 @@ def schedule(
     )
 
 
+NOISE_FIELDS = ("noise", "noise_phases", "balance_phases")
+
+
+def noise_recipe(task: str, size: str, **given) -> dict[str, Any]:
+    """The pretraining's noise (`NOISE_FIELDS`, with `width_noise` a third of `noise`): each one
+    given (not None), else the task recipe's, else PretrainConfig's default."""
+    recipe = recipe_pretrain(task, size)
+    out = {}
+    for name in NOISE_FIELDS:
+        value = given.get(name)
+        out[name] = value if value is not None else recipe.get(name, getattr(PretrainConfig, name))
+    return {**out, "width_noise": out["noise"] / 3}
+
+
 def pretrain(cfg: PretrainConfig, out: str | Path, progress: bool = True) -> Pretrained:
     """Collect, train and write `out` (a `gelfusion-encoders/1` file); returns what was saved."""
     # a bad preset fails before the simulation

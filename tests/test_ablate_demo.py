@@ -104,6 +104,28 @@ def test_ablate_killed_and_rerun_skips_finished_variants(tmp_path):
     assert "| gelfusion |" in (out / "ablation.md").read_text()
 
 
+def test_the_study_pretrains_with_the_task_recipes_noise(tmp_path, monkeypatch):
+    """Insertion's recipe pretrains with 1 cm bursts in free space, phases balanced; chip picking
+    keeps the defaults, and its file keeps the name it had before recipes could set noise."""
+    import gelfusion.ablation as ablation
+
+    seen = []
+    monkeypatch.setattr(ablation, "pretrain", lambda cfg, path, progress: seen.append((cfg, path)))
+    for task in ("insertion", "chip_pick"):
+        ablation.pretrained_encoders(
+            task, "small", ("vision_only",), tmp_path, TINY_TRAIN, 2, 1, 1, False
+        )
+    (ins, _), (chip, chip_path) = seen
+    assert (ins.noise, ins.noise_phases, ins.balance_phases) == (0.01, "free_space", True)
+    assert ins.width_noise == pytest.approx(0.01 / 3)
+    assert (chip.noise, chip.noise_phases, chip.balance_phases) == (0.003, "all", False)
+    monkeypatch.setattr(ablation, "noise_recipe", lambda task, size: {})  # as before recipes
+    ablation.pretrained_encoders(
+        "chip_pick", "small", ("vision_only",), tmp_path, TINY_TRAIN, 2, 1, 1, False
+    )
+    assert seen[-1][1] == chip_path
+
+
 def test_ablate_rejects_unknown_variant(tmp_path, capsys):
     code = main(["ablate", "--task", "wipe", "--variants", "gelfusoin", "--work", str(tmp_path)])
     assert code == 2

@@ -190,7 +190,12 @@ def test_task_recipe_pretraining_defaults_and_errors(tmp_path, monkeypatch):
     import gelfusion.config as config
 
     assert config.recipe_pretrain("chip_pick", "small") == {"epochs": 16}
-    assert config.recipe_pretrain("insertion", "small") == {"epochs": 16}
+    assert config.recipe_pretrain("insertion", "small") == {
+        "epochs": 16,
+        "noise": 0.01,
+        "noise_phases": "free_space",
+        "balance_phases": True,
+    }
     assert config.recipe_pretrain("wipe", "small") == {}
     with pytest.raises(ConfigError, match="task='peeling'"):
         load_preset("gelfusion", "small", task="peeling")
@@ -202,6 +207,14 @@ def test_task_recipe_pretraining_defaults_and_errors(tmp_path, monkeypatch):
     bad.write_text("pretrain:\n  epochs: 0\n")
     with pytest.raises(ConfigError, match=r"wipe_small.yaml: pretrain.epochs=0"):
         config.recipe_pretrain("wipe", "small")
+    for line, expected in (
+        ("noise: 0.5", r"pretrain.noise=0.5 must be a std in \[0, 0.05\] m"),
+        ("noise_phases: grasp", "pretrain.noise_phases='grasp' must be all or free_space"),
+        ("balance_phases: 1", "pretrain.balance_phases=1 must be true or false"),
+    ):
+        bad.write_text(f"pretrain:\n  {line}\n")
+        with pytest.raises(ConfigError, match=expected):
+            config.recipe_pretrain("wipe", "small")
     bad.write_text("pretrain:\n  lr: 0.1\n")
     with pytest.raises(ConfigError, match=r"wipe_small.yaml: pretrain must be a mapping of"):
         config.recipe_pretrain("wipe", "small")

@@ -371,6 +371,8 @@ def test_cli_bad_input_is_one_line(argv, message, tmp_path, capsys):
         (["--task", "wipe"], 4),
         (["--task", "chip_pick", "--epochs", "2"], 2),
         (["--task", "wipe", "--noise-phases", "free-space", "--balance-phases"], 4),
+        (["--task", "insertion"], 16),
+        (["--task", "insertion", "--noise-phases", "all", "--no-balance-phases"], 16),
     ],
 )
 def test_pretrain_takes_its_default_epochs_from_the_task_recipe(
@@ -389,6 +391,9 @@ def test_pretrain_takes_its_default_epochs_from_the_task_recipe(
     monkeypatch.setattr(module, "pretrain", stop)
     assert main(["pretrain", *argv, "--out", str(tmp_path / "e.safetensors"), "--no-progress"]) == 2
     assert seen[0].epochs == epochs and seen[0].episodes == 60
-    gated = "--noise-phases" in argv
+    # the noise: the flags', else the recipe's (insertion: free space, 1 cm, balanced), else all
+    gated = "free-space" in argv or argv == ["--task", "insertion"]
     assert seen[0].noise_phases == ("free_space" if gated else "all")
     assert seen[0].balance_phases == gated
+    assert seen[0].noise == (0.01 if "insertion" in argv else 0.003)  # no --noise given
+    assert seen[0].width_noise == pytest.approx(seen[0].noise / 3)

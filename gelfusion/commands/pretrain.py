@@ -79,21 +79,25 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--noise",
         type=noise_metres,
-        default=0.003,
-        help="std (m) of the DART noise bursts on the executed TCP position (default 0.003; 0: off)",
+        default=None,
+        help="std (m) of the DART noise bursts on the executed TCP position (default: the task "
+        "recipe's, else 0.003; 0: off)",
     )
     p.add_argument(
         "--noise-phases",
         choices=["all", "free-space"],
-        default="all",
-        help="where the bursts go: every phase (default), or only the expert's free-space phases, "
-        "as `gelfusion collect --dart-noise` has them, so the episodes run to their end",
+        default=None,
+        help="where the bursts go: every phase, or only the expert's free-space phases, as "
+        "`gelfusion collect --dart-noise` has them, so the episodes run to their end (default: "
+        "the task recipe's, else all)",
     )
     p.add_argument(
         "--balance-phases",
-        action="store_true",
+        action=argparse.BooleanOptionalAction,
+        default=None,
         help="draw the training frames so each of the expert's phases weighs the same (short "
-        "phases, such as the descent onto an object, are otherwise a few %% of the frames)",
+        "phases, such as the descent onto an object, are otherwise a few %% of the frames; "
+        "default: the task recipe's, else not)",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument(
@@ -118,7 +122,7 @@ def check_writable(out: Path) -> None:
 
 
 def run(args) -> int:
-    from gelfusion.pretrain import PretrainConfig, format_report, pretrain, schedule
+    from gelfusion.pretrain import PretrainConfig, format_report, noise_recipe, pretrain, schedule
 
     check_writable(Path(args.out))
     episodes, epochs = schedule(args.task, args.size, args.episodes, args.epochs)
@@ -131,10 +135,13 @@ def run(args) -> int:
         epochs=epochs,
         seed=args.seed,
         workers=args.workers,
-        noise=args.noise,
-        width_noise=args.noise / 3,
-        noise_phases=args.noise_phases.replace("-", "_"),
-        balance_phases=args.balance_phases,
+        **noise_recipe(
+            args.task,
+            args.size,
+            noise=args.noise,
+            noise_phases=args.noise_phases and args.noise_phases.replace("-", "_"),
+            balance_phases=args.balance_phases,
+        ),
         batch_size=args.batch_size,
     )
     result = pretrain(cfg, args.out, progress=not args.no_progress)

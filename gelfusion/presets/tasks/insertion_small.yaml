@@ -22,3 +22,13 @@ pretrain:
   # 0.81 / 0.51 (x / y), target hole 0.41 / 0.59. At the 90-degree lens the peg's R2 was still
   # rising between 4 and 8 epochs (investigation.md, section 5), so the default 4 is short.
   epochs: 16
+  # Noise only in the expert's free-space phases (1 cm bursts, as `collect --dart-noise`), so the
+  # noisy episodes run to their end (72 % against 25 % at 3 mm in every phase), and every phase
+  # weighed alike. On the same 60 scenarios and 16 epochs (678 s of training against 1036), the
+  # frozen features tell the grasp point's offset to 5-8 mm between 1 and 5 cm from it, where the
+  # old ones were no better than the offsets' spread, and the image policies of section 13's recipe
+  # grasp and carry the peg in 18 of 20 test trials at 6 actions per chunk (3 and 7 before;
+  # results/insertion/investigation.md, section 14).
+  noise: 0.01
+  noise_phases: free_space
+  balance_phases: true
