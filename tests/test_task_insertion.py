@@ -243,6 +243,39 @@ def test_expert_succeeds_by_vision_alone_and_by_contact_correction(env):
         assert (expert.corrections > 0) == sc.contact_corrected
 
 
+def test_expert_lowers_onto_the_hole_without_hovering(env):
+    """From the carry to the rim the target only waits while the arm is still coming over the
+    estimate: once the arm is within ALIGN_TOL of it, every step lowers it (by INSERT_STEP), and
+    the tip passes the rim 16 steps after the carry's end. (The earlier align waited on a 0.5 mm
+    tip error and a settled arm: 23 steps of hover whose end no image shows, 27 to the rim.)"""
+    from gelfusion.sim.tasks.insertion import expert as ex
+
+    sc = scenarios.test_scenarios()[0]  # visual alignment: straight in
+    expert = Expert(seed=0)
+    obs, info = env.reset(options={"scenario": sc})
+    expert.reset(env)
+    lowering, waits, over = 0, 0, []
+    for _ in range(env.unwrapped.max_steps):
+        z_before, phase = expert.target[2], expert.phase
+        action = expert.act(obs, info)
+        if expert.phase in ("align", "insert") and phase in ("lower", "align", "insert"):
+            lowering += 1
+            goal = expert._tcp_for_tip(expert.hole_estimate, scene.BOX_TOP + 0.004)
+            arm_over = np.linalg.norm(env.unwrapped.tcp_pose()[0][:2] - goal[:2]) < ex.ALIGN_TOL
+            if arm_over:
+                over.append(z_before - action[2])
+            else:
+                waits += 1
+        obs, _, terminated, truncated, info = env.step(action)
+        if lowering and info["peg_tip"][2] < scene.BOX_TOP or terminated or truncated:
+            break
+    assert lowering and info["peg_tip"][2] < scene.BOX_TOP, "the tip never passed the rim"
+    assert lowering <= 18 and waits <= 6, (lowering, waits)
+    # every step over the estimate goes down (the last of align stops on the goal's height)
+    assert len(over) >= 8 and min(over) > 0.0004, over
+    assert np.median(over) == pytest.approx(ex.INSERT_STEP, abs=1e-6), over
+
+
 def _pressed_run(env, sc, rim_dwell: int) -> tuple[dict, list[float], list[float]]:
     """Run the expert; (final info, peg-box force and target-below-TCP of each step before the
     first back-off)."""

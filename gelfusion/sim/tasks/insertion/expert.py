@@ -1,9 +1,9 @@
 """Scripted insertion demonstrator: visual coarse alignment, then contact-triggered fine alignment.
 
 It plays the paper's strategy (Appendix C.2): grasp the peg, carry it over the round hole where
-a camera would place it (the scenario's `align_error` is the visual estimate's error), servo the
-peg's tip onto that estimate while both are still in view, lower slowly and, if the peg lands on
-the rim instead of dropping in, lift off, shift onto the hole and lower again. The shift uses the
+a camera would place it (the scenario's `align_error` is the visual estimate's error), bring the
+peg's tip over that estimate and lower it slowly without stopping once the arm is over it, and, if
+the peg lands on the rim instead of dropping in, lift off, shift onto the hole and lower again. The shift uses the
 true hole pose: the offset a real GelSight reveals through the peg's tilt and shear in the grasp.
 
 The contact signal: with `privileged_contact=True` it is the simulator's peg-box force (> 0.8 N),
@@ -33,6 +33,7 @@ OPEN_WIDTH = 0.045
 CLOSE_WIDTH = 0.0175  # a light grip (~1.5 N per pad): pushed on the rim, the peg slides in the gel
 GRASP_BELOW_TOP = 0.008  # TCP this far below the peg's top: its end lies inside the pads' view
 FAST, SLOW, INSERT_STEP = 0.04, 0.02, 0.0015  # m per control step
+ALIGN_TOL = 0.001  # m: the tip this close over the hole estimate is lowered (the clearance is 1.5)
 TOUCH_DETECT = 0.8  # N of peg-box force: the privileged contact signal
 VISIBLE_SLIP = 0.005  # m the peg must slide in the grasp before the wrist camera can tell
 RIM_PRESS = 0.001  # m the target stays below the TCP while the expert holds the peg on the rim
@@ -118,14 +119,18 @@ class Expert:
         self.tip_in_hand = np.asarray(info["peg_tip"]) - self.target
         self.slip_ref = info["peg_tip"][2] - self.env.tcp_pose()[0][2]
 
-    def _servo_tip(self, info, goal_xy, tip_z: float) -> bool:
-        """One step of moving the target so the peg's tip goes to (goal_xy, tip_z); True once there."""
-        tip = np.asarray(info["peg_tip"])
-        err = np.array([*(np.asarray(goal_xy) - tip[:2]), tip_z - tip[2]])
-        step = 0.5 * err
-        n = float(np.linalg.norm(step))
-        self.target = self.target + (step if n < 0.003 else step * 0.003 / n)
-        return bool(np.linalg.norm(err) < 0.0005 and self._settled())
+    def _descend_onto(self, tip_xy, tip_z: float) -> bool:
+        """One step of lowering the peg's tip onto (tip_xy, tip_z): the target straight over it,
+        down by INSERT_STEP while the arm is within ALIGN_TOL of it in xy (it lags by cm after
+        the carry). True once the target is there. No step waits on anything but the arm's own
+        position, which the policy sees."""
+        goal = self._tcp_for_tip(tip_xy, tip_z)
+        self.target[:2] = goal[:2]
+        tcp = self.env.tcp_pose()[0]
+        over = bool(np.linalg.norm(tcp[:2] - goal[:2]) < ALIGN_TOL)
+        if over:
+            self.target[2] -= float(np.clip(self.target[2] - goal[2], 0.0, INSERT_STEP))
+        return over and self.target[2] <= goal[2] + 1e-9
 
     def _action(self) -> np.ndarray:
         return np.concatenate([self.target, self.rot6d, [self.width]]).astype(np.float32)
@@ -196,8 +201,10 @@ class Expert:
             if self._toward(self._tcp_for_tip(self.hole_estimate, BOX_TOP + 0.012), SLOW):
                 self.phase = "align"
         elif p == "align":
-            # servo the peg's tip (as the camera sees it before it hides the hole) onto the estimate
-            if self._servo_tip(info, self.hole_estimate, BOX_TOP + 0.004):
+            # the peg's tip over the estimate (the hand-eye offset measured once lifted), lowered
+            # as soon as the arm is over it: no hover that ends on a cue no image shows (a 0.5 mm
+            # tip error and a settled arm, which every policy waited on above the hole)
+            if self._descend_onto(self.hole_estimate, BOX_TOP + 0.004):
                 self.phase = "insert"
         elif p == "insert":
             if info["peg_tip"][2] < BOX_TOP - INSERT_DEPTH - 0.004:
