@@ -5,6 +5,7 @@
     python benchmarks/insertion_close.py trace --policy RUN/policy [--trials 0 1] [--steps 45]
     python benchmarks/insertion_close.py evals RUN/eval_test_n3 [MORE_EVAL_DIRS ...]
     python benchmarks/insertion_close.py servo --policy RUN/policy [--trials 0 4 8]
+    python benchmarks/insertion_close.py rim expert RUN/policy [--trials 0 1] [--after 3]
 
 `store`: each demonstration's close (its first action with a width under the gates' `CLOSING`):
 the frame, and the TCP height k frames before it (median, 10th and 90th percentile over episodes).
@@ -19,7 +20,9 @@ action of a chunk). `evals`: in each evaluation's trials (`results.json`), where
 closed (measured width under 40 mm): how many trials closed, the TCP height and its xy distance to
 the peg then, the step. `servo`: the open gripper set down and settled at the grasp height 5 or
 10 mm beside the peg; how the first chunk's target follows the offset (slope 0: onto the peg,
-1: it stays). `--privileged` (probe,
+1: it stays). `rim`: the carried peg's tip offset from the TCP, its distance to the hole's
+centre at the first touch, and the commanded height against the TCP's on the steps after it.
+`--privileged` (probe,
 trace) reads a policy trained by `insertion_privileged.py train`. Figures: investigation.md,
 sections 13-14.
 """
@@ -232,6 +235,60 @@ def servo(args) -> None:
         print(f"| {name} | {slope:.2f} | {bias:.1f} | {resid:.1f} |")
 
 
+def rim(args) -> None:
+    """Where the carried peg sits in the hand and where it meets the box: per test trial, the
+    peg tip's xy offset from the TCP once carried (the hand-eye offset the expert measures and
+    corrects for; the policy sees only its tactile and wrist images of it), the tip's xy distance
+    to the hole's centre at the first peg-box touch (> TOUCH_DETECT), and whether the next
+    `--after` commanded targets lift off (the expert's correction) or press on."""
+    scenarios = select_scenarios("insertion", "test")
+    env = make_env("insertion")
+    print(
+        f"| agent | trial | tip from TCP once carried, mm | tip to hole at first touch, mm | "
+        f"target - TCP z, next {args.after} steps, mm | outcome |"
+    )
+    print("|---|---|---|---|---|---|")
+    for who in args.agents:
+        agent = (
+            ExpertAgent("insertion", env)
+            if who == "expert"
+            else PolicyAgent.from_pretrained(who, n_action_steps=args.n_action_steps)
+        )
+        for k in args.trials:
+            sc = scenarios[k]
+            obs, info = env.reset(seed=sc.seed, options={"scenario": sc})
+            agent.reset()
+            hist = [obs] * max(1, getattr(agent, "history", 1))
+            in_hand = touch = None
+            after: list[float] = []
+            done, steps = False, 0
+            while not done and steps < env.unwrapped.max_steps:
+                for action in np.asarray(agent.plan(hist, info), dtype=np.float32):
+                    tcp = env.unwrapped.tcp_pose()[0]
+                    if touch is not None and len(after) < args.after:
+                        after.append((action[2] - tcp[2]) * 1000)
+                    obs, _, terminated, truncated, info = env.step(action)
+                    hist = [*hist[1:], obs]
+                    steps += 1
+                    tip = np.asarray(info["peg_tip"])
+                    tcp = env.unwrapped.tcp_pose()[0]
+                    carried = info["progress"]["lifted"] and tip[2] > BOX_TOP + 0.02
+                    if carried and in_hand is None:
+                        in_hand = (tip[:2] - tcp[:2]) * 1000
+                    if touch is None and in_hand is not None and info["peg_box_force"] > 0.8:
+                        touch = float(np.linalg.norm(tip[:2] - env.unwrapped.target_hole)) * 1000
+                    done = terminated or truncated
+                    if done:
+                        break
+            mode = info.get("failure_mode") or ("success" if info.get("success") else "timeout")
+            hand = "-" if in_hand is None else f"{in_hand[0]:+.1f}, {in_hand[1]:+.1f}"
+            met = "-" if touch is None else f"{touch:.1f}"
+            nxt = " ".join(f"{v:+.1f}" for v in after) or "-"
+            name = "expert" if who == "expert" else Path(who).parent.name
+            print(f"| {name} | {k} | {hand} | {met} | {nxt} | {mode} |")
+    env.close()
+
+
 def closes_in_trials(eval_dir: str) -> None:
     trials = json.loads((Path(eval_dir) / "results.json").read_text())["per_trial"]
     z, off, steps = [], [], []
@@ -276,6 +333,11 @@ def main() -> int:
     )
     w.add_argument("--policy", required=True)
     w.add_argument("--trials", type=int, nargs="+", default=[0, 4, 8, 12, 14, 17])
+    m = sub.add_parser("rim", help="the peg in the hand, and where and how it meets the box")
+    m.add_argument("agents", nargs="+", help="'expert' or RUN/policy directories")
+    m.add_argument("--trials", type=int, nargs="+", default=list(range(12)))
+    m.add_argument("--after", type=int, default=3)
+    m.add_argument("--n-action-steps", type=int, default=6)
     v = sub.add_parser("evals", help="where the gripper first closed in evaluated trials")
     v.add_argument("dirs", nargs="+")
     args = p.parse_args()
@@ -286,6 +348,8 @@ def main() -> int:
         probe(args)
     elif args.cmd == "servo":
         servo(args)
+    elif args.cmd == "rim":
+        rim(args)
     elif args.cmd == "evals":
         print(
             "| eval | closed | TCP z at the close, median (p10-p90), mm | xy to the peg, median (p90), mm | step |"

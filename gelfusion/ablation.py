@@ -99,6 +99,8 @@ def store_name(task: str, demos: int, options: dict) -> str:
         parts.append(f"dwell{options['rim_dwell']}")
     if options.get("grasp_miss"):
         parts.append(f"miss{options['grasp_miss'] * 1000:g}mm")
+    if options.get("grasp_offset"):
+        parts.append(f"offset{options['grasp_offset'] * 1000:g}mm")
     return "_".join(parts) + ".zarr"
 
 
@@ -116,6 +118,8 @@ def describe_demonstrations(demos: int, options: dict) -> str:
         said.append(f"rim dwell {options['rim_dwell']} steps")
     if options.get("grasp_miss"):
         said.append(f"descent up to {options['grasp_miss'] * 1000:g} mm beside the peg")
+    if options.get("grasp_offset"):
+        said.append(f"close up to {options['grasp_offset'] * 1000:g} mm off the peg's centre")
     return f"{demos} ({', '.join(said)})" if said else str(demos)
 
 

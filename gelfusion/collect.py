@@ -15,6 +15,8 @@ clean actions: the demonstrations then show how to come back from the states a p
 before it backs off, so the press a policy stalls in is demonstrated with its recovery.
 `grasp_miss` (insertion) has its descent land up to that far beside the peg and slide onto it at
 the grasp height, so the correction a policy that arrives beside the peg needs is demonstrated.
+`grasp_offset` (insertion) has it close up to that far beside the peg's centre, so the carried
+peg sits off the TCP, as in a policy's grasps, and the demonstrations bring its tip over the hole.
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ from gelfusion.geometry import matrix_to_axis_angle, pose10_to_matrix
 from gelfusion.sim import make_env
 from gelfusion.sim.perturbation import BURST_RATE, Perturbation
 from gelfusion.sim.tasks import task_module
-from gelfusion.sim.tasks.insertion.expert import MAX_GRASP_MISS
+from gelfusion.sim.tasks.insertion.expert import MAX_GRASP_MISS, MAX_GRASP_OFFSET
 
 MAX_ATTEMPTS = 10  # per slot: a task whose expert fails this often is broken, not unlucky
 # Of stores that predate them. `contact_fraction` None: the task's own (the paper's) scenario mix.
@@ -48,6 +50,7 @@ RECORD_DEFAULTS = {
     "contact_fraction": None,
     "rim_dwell": 0,
     "grasp_miss": 0.0,
+    "grasp_offset": 0.0,
 }
 log = logging.getLogger(__name__)
 
@@ -236,13 +239,16 @@ def collect(
     contact_fraction: float | None = None,
     rim_dwell: int = 0,
     grasp_miss: float = 0.0,
+    grasp_offset: float = 0.0,
 ) -> dict:
     """Fill `out` up to `episodes` successful demonstrations; returns a summary dict.
     `dart_noise` (m) and `dart_rate`: the noise bursts of the executed actions (module doc).
     `contact_fraction` (insertion): the share of contact-corrected scenarios in the plan, in place
     of the paper's third; None keeps the paper's. `rim_dwell` (insertion): control steps the expert
     holds the peg pressed on the rim before it backs off (0: it backs off at once). `grasp_miss`
-    (insertion, m): how far beside the peg the expert's descent may land before it slides on."""
+    (insertion, m): how far beside the peg the expert's descent may land before it slides on.
+    `grasp_offset` (insertion, m): how far beside the peg's centre the expert may close (the peg
+    then sits off-centre along the pads)."""
     if episodes < 1 or workers < 1:
         raise ConfigError(f"--episodes={episodes} and --workers={workers} must be >= 1")
     if not (math.isfinite(dart_noise) and 0 <= dart_noise <= 0.05):
@@ -263,11 +269,20 @@ def collect(
             f"--grasp-miss is an insertion option (the descent beside the peg); task {task!r} "
             "has no peg"
         )
+    if not (math.isfinite(grasp_offset) and 0 <= grasp_offset <= MAX_GRASP_OFFSET):
+        raise ConfigError(f"--grasp-offset={grasp_offset} must be in [0, {MAX_GRASP_OFFSET}] m")
+    if grasp_offset and task != "insertion":
+        raise ConfigError(
+            f"--grasp-offset is an insertion option (the close beside the peg's centre); task "
+            f"{task!r} has no peg"
+        )
     dart = (float(dart_noise), float(dart_rate))
     options = plan_options(contact_fraction)
     expert_options = {"rim_dwell": rim_dwell} if rim_dwell else {}
     if grasp_miss:
         expert_options["grasp_miss"] = float(grasp_miss)
+    if grasp_offset:
+        expert_options["grasp_offset"] = float(grasp_offset)
     module = task_module(task)
     planned = module.train_scenarios(episodes, seed=seed, **options)
     store = _open_store(Path(out), task, size, seed, episodes, dart, {**options, **expert_options})

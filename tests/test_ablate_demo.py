@@ -320,6 +320,12 @@ def test_ablate_collects_its_demonstrations_as_asked_into_a_store_named_for_it(t
         ablation.store_name("insertion", 500, {"dart_noise": 0.01, "contact_fraction": 1.0})
         == "insertion_500demos_dart10mm_contact100.zarr"
     )
+    assert (
+        ablation.store_name("insertion", 500, {"dart_noise": 0.01, "grasp_offset": 0.006})
+        == "insertion_500demos_dart10mm_offset6mm.zarr"
+    )
+    said = ablation.describe_demonstrations(500, {"grasp_offset": 0.006})
+    assert said == "500 (close up to 6 mm off the peg's centre)"
     argv = ["ablate", "--task", "chip_pick", "--variants", "vision_only", "--encoders", "preset"]
     argv += ["--demos", "2", "--trials", "1", "--steps", "2", "--dart-noise", "0.004"]
     argv += ["--dart-rate", "0.5", "--work", tmp_path / "work", "--out", tmp_path / "out"]

@@ -234,6 +234,56 @@ def test_grasp_miss_is_recorded_and_refused_off_insertion(tmp_path, capsys):
     assert EpisodeStore(out).root.attrs["gelfusion_collect"]["grasp_miss"] == 0.006
 
 
+def test_an_offset_close_carries_the_peg_off_the_tcp_and_still_inserts():
+    """`grasp_offset`: the expert closes beside the peg's centre; the fingers centre it across
+    the pads (y) but not along them (x), so the carried tip sits off the TCP by the offset's x,
+    and the hand-eye offset measured once lifted still brings it into the hole. The clean expert
+    (0) closes on the peg, and the draw comes after `grasp_miss`'s, whose descents are unchanged."""
+    env = make_env("insertion")
+    scs = insertion.train_scenarios(3, seed=0)
+    rows = []
+    for sc in scs:
+        expert = insertion.Expert(grasp_offset=0.006)
+        _, info = collect_lib.record_episode(env, expert, sc)
+        offset = expert.grasp_xy - np.asarray(sc.peg_xy)
+        rows.append((info["success"], offset, expert.tip_in_hand[:2]))
+    clean = insertion.Expert()
+    collect_lib.record_episode(env, clean, scs[0])
+    missed = [insertion.Expert(grasp_miss=0.008, grasp_offset=g) for g in (0.0, 0.006)]
+    for e in missed:
+        env.reset(seed=scs[0].seed, options={"scenario": scs[0]})
+        e.reset(env)
+    env.close()
+    assert all(ok for ok, _, _ in rows)
+    offsets = np.array([o for _, o, _ in rows])
+    in_hand = np.array([h for _, _, h in rows])
+    assert np.linalg.norm(offsets, axis=1).max() <= 0.006 + 0.002  # the visual 0.5 mm noise
+    assert np.abs(offsets[:, 0]).max() > 0.002  # the draws do move the close along the pads
+    # along the pads the peg stays where the close put it (the tip hangs opposite the TCP's
+    # shift); across them the fingers centre it
+    np.testing.assert_allclose(in_hand[:, 0], -offsets[:, 0], atol=0.0012)
+    assert np.abs(in_hand[:, 1]).max() < 0.0012
+    assert np.linalg.norm(clean.tip_in_hand[:2]) < 0.0012
+    np.testing.assert_allclose(
+        missed[0].descent_xy - missed[0].grasp_xy, missed[1].descent_xy - missed[1].grasp_xy
+    )
+    with pytest.raises(ValueError, match="grasp_offset"):
+        insertion.Expert(grasp_offset=0.01)
+
+
+def test_grasp_offset_is_recorded_and_refused_off_insertion(tmp_path, capsys):
+    out = tmp_path / "w.zarr"
+    argv = ["collect", "--task", "chip_pick", "--out", str(out), "--no-progress"]
+    assert main([*argv, "--grasp-offset", "0.003"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--grasp-offset" in err and not out.exists()
+    ins = ["collect", "--task", "insertion", "--out", str(out), "--no-progress"]
+    assert main([*ins, "--grasp-offset", "0.01"]) == 2
+    assert "0.01" in capsys.readouterr().err and not out.exists()
+    assert main([*ins, "--episodes", "1", "--grasp-offset", "0.004"]) == 0
+    assert EpisodeStore(out).root.attrs["gelfusion_collect"]["grasp_offset"] == 0.004
+
+
 def test_a_gated_perturbation_passes_steps_clean_and_ends_its_burst():
     action = np.array([0.1, 0.2, 0.3, 1, 0, 0, 0, 1, 0, 0.02], np.float32)
     p = Perturbation(np.random.default_rng(0), 0.01, 0.0, 1.0)

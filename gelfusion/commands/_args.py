@@ -136,7 +136,7 @@ def policy_and_size(args) -> tuple[str | None, str]:
 
 def add_demonstration_options(p: argparse.ArgumentParser) -> None:
     """How the scripted expert's demonstrations are collected (`collect`, `ablate`): DART noise
-    and insertion's scenario mix, rim dwell and grasp miss; `gelfusion.collect.collect` checks
+    and insertion's scenario mix, rim dwell, grasp miss and grasp offset; `gelfusion.collect.collect` checks
     the values."""
     from gelfusion.sim.perturbation import BURST_RATE
 
@@ -179,6 +179,14 @@ def add_demonstration_options(p: argparse.ArgumentParser) -> None:
         help="insertion: the expert's descent lands up to M (m, uniform over the disc) beside the"
         " peg and slides onto it at the grasp height before it closes (default 0: on the peg)",
     )
+    p.add_argument(
+        "--grasp-offset",
+        type=float,
+        default=0.0,
+        metavar="M",
+        help="insertion: the expert closes up to M (m, uniform over the disc) beside the peg's"
+        " centre, so the carried peg sits off-centre along the pads (default 0: centred)",
+    )
 
 
 def demonstration_options(args) -> dict:
@@ -189,4 +197,5 @@ def demonstration_options(args) -> dict:
         "contact_fraction": args.contact_fraction,
         "rim_dwell": args.rim_dwell,
         "grasp_miss": args.grasp_miss,
+        "grasp_offset": args.grasp_offset,
     }

@@ -18,6 +18,12 @@ With `grasp_miss=m` its descent onto the peg aims at a point up to m beside it (
 disc); settled there at the grasp height, it slides onto the peg, settles again and closes: the
 correction a policy that sets down beside the peg has to make, which a demonstrator that always
 lands on the peg never shows.
+
+With `grasp_offset=m` it closes up to m beside the peg's centre (uniform over the disc): the
+fingers centre the peg across the pads but not along them, so the carried peg sits up to m off
+the TCP, as in a learned policy's grasps, and the expert's hand-eye offset (measured once lifted)
+brings its tip over the hole all the same. A policy has to read that offset from the gel images
+(where the peg presses the pads) or the wrist camera.
 """
 
 from __future__ import annotations
@@ -44,6 +50,15 @@ CENTRE_STEP = 0.003  # m per control step: the slide onto the peg at the grasp h
 # m: inside the open fingers' clearance on either side of the peg (OPEN_WIDTH / 2 - PEG_RADIUS =
 # 12.5 mm); at 12 mm the expert still succeeds on 16 of 16 training scenarios
 MAX_GRASP_MISS = 0.012
+# m: closed this far along the pads from the peg's centre, the expert inserts 16 of 16 training
+# scenarios, the carried tip up to 6.5 mm off the TCP
+MAX_GRASP_OFFSET = 0.006
+
+
+def _in_disc(rng: np.random.Generator, radius: float) -> np.ndarray:
+    """A point uniform over the disc of `radius` around the origin: (2,)."""
+    r, a = radius * np.sqrt(rng.uniform()), rng.uniform(0, 2 * np.pi)
+    return r * np.array([np.cos(a), np.sin(a)])
 
 
 class Expert:
@@ -63,10 +78,14 @@ class Expert:
         seed: int = 0,
         rim_dwell: int = 0,
         grasp_miss: float = 0.0,
+        grasp_offset: float = 0.0,
     ):
         if not (np.isfinite(grasp_miss) and 0.0 <= grasp_miss <= MAX_GRASP_MISS):
             raise ValueError(f"grasp_miss={grasp_miss!r} must be in [0, {MAX_GRASP_MISS}] m")
+        if not (np.isfinite(grasp_offset) and 0.0 <= grasp_offset <= MAX_GRASP_OFFSET):
+            raise ValueError(f"grasp_offset={grasp_offset!r} must be in [0, {MAX_GRASP_OFFSET}] m")
         self.grasp_miss = float(grasp_miss)
+        self.grasp_offset = float(grasp_offset)
         if (
             isinstance(rim_dwell, bool)
             or not isinstance(rim_dwell, int | np.integer)
@@ -87,10 +106,12 @@ class Expert:
         self.hole = np.asarray(self.env.target_hole, dtype=float)
         self.hole_estimate = self.hole + np.asarray(sc.align_error)
         self.grasp_xy = np.asarray(sc.peg_xy) + rng.normal(0.0, 0.0005, 2)  # visual, ~0.5 mm
-        self.descent_xy = self.grasp_xy.copy()  # where the descent aims (grasp_miss: beside it)
-        if self.grasp_miss > 0:
-            r, a = self.grasp_miss * np.sqrt(rng.uniform()), rng.uniform(0, 2 * np.pi)
-            self.descent_xy = self.grasp_xy + r * np.array([np.cos(a), np.sin(a)])
+        # the descent's aim, beside the close by up to grasp_miss; the close's point, beside the
+        # peg by up to grasp_offset (drawn second, so grasp_miss stores replay unchanged)
+        miss = _in_disc(rng, self.grasp_miss) if self.grasp_miss > 0 else np.zeros(2)
+        if self.grasp_offset > 0:
+            self.grasp_xy = self.grasp_xy + _in_disc(rng, self.grasp_offset)
+        self.descent_xy = self.grasp_xy + miss
         self.centred = self.grasp_miss == 0  # the descent's target is the grasp point
         self.target = self.env.data.mocap_pos[self.env.mocap_id].copy()
         self.width = OPEN_WIDTH
