@@ -136,8 +136,8 @@ def policy_and_size(args) -> tuple[str | None, str]:
 
 def add_demonstration_options(p: argparse.ArgumentParser) -> None:
     """How the scripted expert's demonstrations are collected (`collect`, `ablate`): DART noise
-    and insertion's scenario mix, rim dwell, grasp miss and grasp offset; `gelfusion.collect.collect` checks
-    the values."""
+    and insertion's scenario mix, rim dwell, grasp miss and grasp offset;
+    `gelfusion.collect.collect` checks the values."""
     from gelfusion.sim.perturbation import BURST_RATE
 
     p.add_argument(

@@ -2,9 +2,10 @@
 
 It plays the paper's strategy (Appendix C.2): grasp the peg, carry it over the round hole where
 a camera would place it (the scenario's `align_error` is the visual estimate's error), bring the
-peg's tip over that estimate and lower it slowly without stopping once the arm is over it, and, if
-the peg lands on the rim instead of dropping in, lift off, shift onto the hole and lower again. The shift uses the
-true hole pose: the offset a real GelSight reveals through the peg's tilt and shear in the grasp.
+peg's tip over that estimate, lower it slowly without stopping once the arm is over it and, if the
+peg lands on the rim instead of dropping in, lift off, shift onto the hole and lower again. The
+shift uses the true hole pose: the offset a real GelSight reveals through the peg's tilt and
+shear in the grasp.
 
 The contact signal: with `privileged_contact=True` it is the simulator's peg-box force (> 0.8 N),
 so the expert backs off within one control step, or, with `rim_dwell=k`, after holding the press
@@ -39,7 +40,7 @@ OPEN_WIDTH = 0.045
 CLOSE_WIDTH = 0.0175  # a light grip (~1.5 N per pad): pushed on the rim, the peg slides in the gel
 GRASP_BELOW_TOP = 0.008  # TCP this far below the peg's top: its end lies inside the pads' view
 FAST, SLOW, INSERT_STEP = 0.04, 0.02, 0.0015  # m per control step
-ALIGN_TOL = 0.001  # m: the tip this close over the hole estimate is lowered (the clearance is 1.5)
+ALIGN_TOL = 0.001  # m: the arm this close (xy) to its target over the hole estimate comes down
 TOUCH_DETECT = 0.8  # N of peg-box force: the privileged contact signal
 VISIBLE_SLIP = 0.005  # m the peg must slide in the grasp before the wrist camera can tell
 RIM_PRESS = 0.001  # m the target stays below the TCP while the expert holds the peg on the rim
