@@ -221,19 +221,6 @@ def test_a_missed_descent_lands_beside_the_peg_and_slides_onto_it_before_the_clo
         insertion.Expert(grasp_miss=0.05)
 
 
-def test_grasp_miss_is_recorded_and_refused_off_insertion(tmp_path, capsys):
-    out = tmp_path / "w.zarr"
-    argv = ["collect", "--task", "wipe", "--out", str(out), "--no-progress"]
-    assert main([*argv, "--grasp-miss", "0.005"]) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "--grasp-miss" in err and not out.exists()
-    ins = ["collect", "--task", "insertion", "--out", str(out), "--no-progress"]
-    assert main([*ins, "--grasp-miss", "0.02"]) == 2
-    assert "0.02" in capsys.readouterr().err and not out.exists()
-    assert main([*ins, "--episodes", "1", "--grasp-miss", "0.006"]) == 0
-    assert EpisodeStore(out).root.attrs["gelfusion_collect"]["grasp_miss"] == 0.006
-
-
 def test_an_offset_close_carries_the_peg_off_the_tcp_and_still_inserts():
     """`grasp_offset`: the expert closes beside the peg's centre; the fingers centre it across
     the pads (y) but not along them (x), so the carried tip sits off the TCP by the offset's x,
@@ -271,17 +258,26 @@ def test_an_offset_close_carries_the_peg_off_the_tcp_and_still_inserts():
         insertion.Expert(grasp_offset=0.01)
 
 
-def test_grasp_offset_is_recorded_and_refused_off_insertion(tmp_path, capsys):
+@pytest.mark.parametrize(
+    ("flag", "other_task", "too_far", "value"),
+    [("--grasp-miss", "wipe", "0.02", 0.006), ("--grasp-offset", "chip_pick", "0.01", 0.004)],
+)
+def test_grasp_options_are_recorded_and_refused_off_insertion(
+    tmp_path, capsys, flag, other_task, too_far, value
+):
+    """`--grasp-miss` / `--grasp-offset`: refused in one line on a task without a peg and beyond
+    their bound, leaving no store; recorded in the store's collect attributes."""
     out = tmp_path / "w.zarr"
-    argv = ["collect", "--task", "chip_pick", "--out", str(out), "--no-progress"]
-    assert main([*argv, "--grasp-offset", "0.003"]) == 2
+    argv = ["collect", "--task", other_task, "--out", str(out), "--no-progress"]
+    assert main([*argv, flag, "0.003"]) == 2
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "--grasp-offset" in err and not out.exists()
+    assert len(err.splitlines()) == 1 and flag in err and not out.exists()
     ins = ["collect", "--task", "insertion", "--out", str(out), "--no-progress"]
-    assert main([*ins, "--grasp-offset", "0.01"]) == 2
-    assert "0.01" in capsys.readouterr().err and not out.exists()
-    assert main([*ins, "--episodes", "1", "--grasp-offset", "0.004"]) == 0
-    assert EpisodeStore(out).root.attrs["gelfusion_collect"]["grasp_offset"] == 0.004
+    assert main([*ins, flag, too_far]) == 2
+    assert too_far in capsys.readouterr().err and not out.exists()
+    assert main([*ins, "--episodes", "1", flag, str(value)]) == 0
+    key = flag[2:].replace("-", "_")
+    assert EpisodeStore(out).root.attrs["gelfusion_collect"][key] == value
 
 
 def test_a_gated_perturbation_passes_steps_clean_and_ends_its_burst():
