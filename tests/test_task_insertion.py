@@ -11,6 +11,7 @@ from gelfusion.geometry import matrix_to_rot6d
 from gelfusion.sim import Outcome, SimConfig
 from gelfusion.sim.env import DOWN
 from gelfusion.sim.tasks.insertion import InsertionEnv, judge, scenarios, scene
+from gelfusion.sim.tasks.insertion import expert as ex
 from gelfusion.sim.tasks.insertion.expert import Expert
 from gelfusion.sim.tasks.insertion.judge import InsertionProgress, PegState
 
@@ -247,9 +248,7 @@ def test_expert_lowers_onto_the_hole_without_hovering(env):
     """From the carry to the rim the target only waits while the arm is still coming over the
     estimate: once the arm is within ALIGN_TOL of it, every step lowers it (by INSERT_STEP), and
     the tip passes the rim 16 steps after the carry's end. (The earlier align waited on a 0.5 mm
-    tip error and a settled arm: 23 steps of hover whose end no image shows, 27 to the rim.)"""
-    from gelfusion.sim.tasks.insertion import expert as ex
-
+    tip error and a settled arm: 23 steps of hover whose end no image shows, 29 to the rim.)"""
     sc = scenarios.test_scenarios()[0]  # visual alignment: straight in
     expert = Expert(seed=0)
     obs, info = env.reset(options={"scenario": sc})
