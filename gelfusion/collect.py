@@ -52,6 +52,12 @@ RECORD_DEFAULTS = {
     "grasp_miss": 0.0,
     "grasp_offset": 0.0,
 }
+# What each insertion-only option is, for the one-line refusal on another task.
+INSERTION_OPTIONS = {
+    "rim_dwell": "steps pressed on the rim",
+    "grasp_miss": "the descent beside the peg",
+    "grasp_offset": "the close beside the peg's centre",
+}
 log = logging.getLogger(__name__)
 
 
@@ -136,7 +142,7 @@ def finish_episode(
 
 
 def _worker(
-    task: str, size: str, seed: int, n: int, dart: tuple, options, expert_options, jobs, results
+    task: str, size: str, seed: int, n: int, dart: tuple, options, expert_kwargs, jobs, results
 ) -> None:
     """Worker process: build one env, run slots from `jobs` until a None arrives."""
     module = task_module(task)
@@ -144,7 +150,7 @@ def _worker(
     env = make_env(task, size=size)
     try:
         for i in iter(jobs.get, None):
-            results.put(run_slot(env, module, planned, i, seed, dart, options, expert_options))
+            results.put(run_slot(env, module, planned, i, seed, dart, options, expert_kwargs))
     finally:
         env.close()
 
@@ -157,17 +163,17 @@ def run_slot(
     seed: int,
     dart: tuple = (0.0, BURST_RATE),
     options=None,
-    expert_options=None,
+    expert_kwargs=None,
 ):
     """(slot, episode or None, meta, [(scenario key, failure mode) of each discarded attempt]).
     `dart` is (noise std in m, burst rate); its noise is drawn per slot and attempt; `options`
-    the plan's `train_scenarios` overrides (`plan_options`), `expert_options` the expert's."""
+    the plan's `train_scenarios` overrides (`plan_options`), `expert_kwargs` the expert's."""
     failures = []
     noise, rate = dart
     for attempt in range(MAX_ATTEMPTS):
         sc = slot_scenario(module, planned, i, attempt, seed, options)
         expert = module.Expert(
-            privileged_contact=True, seed=seed * 1_000_003 + i, **(expert_options or {})
+            privileged_contact=True, seed=seed * 1_000_003 + i, **(expert_kwargs or {})
         )
         perturb = None
         if noise > 0:
@@ -226,6 +232,30 @@ def _open_store(
     return store
 
 
+def expert_options(
+    task: str, rim_dwell: int = 0, grasp_miss: float = 0.0, grasp_offset: float = 0.0
+) -> dict:
+    """The scripted expert's keyword arguments for insertion's demonstration options (module
+    doc), checked; only those that differ from the default. Another task refuses them."""
+    if isinstance(rim_dwell, bool) or not isinstance(rim_dwell, int) or not 0 <= rim_dwell <= 50:
+        raise ConfigError(f"--rim-dwell={rim_dwell!r} must be a whole number of steps in [0, 50]")
+    for flag, value, limit in (
+        ("--grasp-miss", grasp_miss, MAX_GRASP_MISS),
+        ("--grasp-offset", grasp_offset, MAX_GRASP_OFFSET),
+    ):
+        if not (math.isfinite(value) and 0 <= value <= limit):
+            raise ConfigError(f"{flag}={value} must be in [0, {limit}] m")
+    given = {"rim_dwell": rim_dwell, "grasp_miss": grasp_miss, "grasp_offset": grasp_offset}
+    given = {k: v if k == "rim_dwell" else float(v) for k, v in given.items() if v}
+    if given and task != "insertion":
+        name = next(iter(given))
+        raise ConfigError(
+            f"--{name.replace('_', '-')} is an insertion option ({INSERTION_OPTIONS[name]}); "
+            f"task {task!r} has no {'rim' if name == 'rim_dwell' else 'peg'}"
+        )
+    return given
+
+
 def collect(
     task: str,
     out: Path,
@@ -256,36 +286,12 @@ def collect(
     if not (math.isfinite(dart_rate) and 0 < dart_rate <= 1):
         raise ConfigError(f"--dart-rate={dart_rate} must be in (0, 1]")
     contact_fraction = check_contact_fraction(task, contact_fraction)
-    if isinstance(rim_dwell, bool) or not isinstance(rim_dwell, int) or not 0 <= rim_dwell <= 50:
-        raise ConfigError(f"--rim-dwell={rim_dwell!r} must be a whole number of steps in [0, 50]")
-    if rim_dwell and task != "insertion":
-        raise ConfigError(
-            f"--rim-dwell is an insertion option (steps pressed on the rim); task {task!r} has no rim"
-        )
-    if not (math.isfinite(grasp_miss) and 0 <= grasp_miss <= MAX_GRASP_MISS):
-        raise ConfigError(f"--grasp-miss={grasp_miss} must be in [0, {MAX_GRASP_MISS}] m")
-    if grasp_miss and task != "insertion":
-        raise ConfigError(
-            f"--grasp-miss is an insertion option (the descent beside the peg); task {task!r} "
-            "has no peg"
-        )
-    if not (math.isfinite(grasp_offset) and 0 <= grasp_offset <= MAX_GRASP_OFFSET):
-        raise ConfigError(f"--grasp-offset={grasp_offset} must be in [0, {MAX_GRASP_OFFSET}] m")
-    if grasp_offset and task != "insertion":
-        raise ConfigError(
-            f"--grasp-offset is an insertion option (the close beside the peg's centre); task "
-            f"{task!r} has no peg"
-        )
+    expert_kwargs = expert_options(task, rim_dwell, grasp_miss, grasp_offset)
     dart = (float(dart_noise), float(dart_rate))
     options = plan_options(contact_fraction)
-    expert_options = {"rim_dwell": rim_dwell} if rim_dwell else {}
-    if grasp_miss:
-        expert_options["grasp_miss"] = float(grasp_miss)
-    if grasp_offset:
-        expert_options["grasp_offset"] = float(grasp_offset)
     module = task_module(task)
     planned = module.train_scenarios(episodes, seed=seed, **options)
-    store = _open_store(Path(out), task, size, seed, episodes, dart, {**options, **expert_options})
+    store = _open_store(Path(out), task, size, seed, episodes, dart, {**options, **expert_kwargs})
     try:  # the store's writer lock is held only while this call appends
         start = store.n_episodes
         todo = list(range(start, episodes))
@@ -325,7 +331,7 @@ def collect(
                 try:
                     for i in todo:
                         result = run_slot(
-                            env, module, planned, i, seed, dart, options, expert_options
+                            env, module, planned, i, seed, dart, options, expert_kwargs
                         )
                         consume(result, pending)
                 finally:
@@ -334,7 +340,7 @@ def collect(
                 _run_parallel(
                     task,
                     size,
-                    (seed, episodes, dart, options, expert_options),
+                    (seed, episodes, dart, options, expert_kwargs),
                     todo,
                     workers,
                     lambda r: consume(r, pending),
@@ -359,7 +365,7 @@ def collect(
 
 
 def _run_parallel(task, size, plan: tuple, todo, workers, consume) -> None:
-    """`plan`: (seed, episodes, dart, options, expert_options) as `collect` has them."""
+    """`plan`: (seed, episodes, dart, options, expert_kwargs) as `collect` has them."""
     ctx = mp.get_context("spawn")  # fresh interpreters: GL contexts and MuJoCo do not survive fork
     jobs, results = ctx.Queue(), ctx.Queue()
     procs = [

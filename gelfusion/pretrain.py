@@ -10,6 +10,8 @@ Data: the task's scripted expert on `train_scenarios(n, PRETRAIN_SEED + seed)` (
 scenarios, never the default demonstrations' seed), with DART-style Gaussian noise on the executed
 TCP position and gripper width (the expert keeps its own plan), so frames cover the neighbourhood
 of the demonstrations a learned policy visits; failed episodes are kept (their labels are valid).
+On insertion, `grasp_miss` / `grasp_offset` have the expert land beside the peg or close off its
+centre (as `gelfusion collect` can), so the frames hold pegs carried off the TCP.
 Training: the vision encoder + an MLP head regresses the standardised vision labels from one wrist
 frame; one tactile trunk + head regresses a pad's labels from that pad's frame (per frame one pad
 drawn at random, left or right, each with its own labels; validation scores both). Images go through the dataset's `ImageTransform` (train=True while
@@ -32,6 +34,7 @@ from torch import nn
 from tqdm import tqdm
 
 from gelfusion import schema
+from gelfusion.collect import expert_options
 from gelfusion.config import (
     DEFAULT_SIZE,
     ExperimentConfig,
@@ -76,6 +79,11 @@ class PretrainConfig:
     # (`Expert.FREE_SPACE_PHASES`), so the episodes run to their end
     noise_phases: str = "all"
     balance_phases: bool = False  # draw training frames so each expert phase weighs the same
+    # insertion (m): the expert's descent lands up to this far beside the peg / it closes up to
+    # this far off the peg's centre (`gelfusion collect --grasp-miss / --grasp-offset`), so the
+    # frames show the peg beside the open fingers and carried off the TCP
+    grasp_miss: float = 0.0
+    grasp_offset: float = 0.0
     batch_size: int = 64
     lr: float = 1e-3
     weight_decay: float = 0.01
@@ -108,6 +116,7 @@ class PretrainConfig:
         for ok, message in checks:
             if not ok:
                 raise ConfigError(f"pretrain: {message}")
+        expert_options(self.task, grasp_miss=self.grasp_miss, grasp_offset=self.grasp_offset)
 
     @property
     def scenario_seed(self) -> int:
@@ -161,7 +170,10 @@ def _plan(cfg: PretrainConfig) -> list:
 def _episode(env, cfg: PretrainConfig, planned: list, i: int) -> dict:
     spec = get_task(cfg.task)
     labeller, _ = spec.labels()
-    expert = spec.expert_factory()(privileged_contact=True, seed=cfg.scenario_seed * 1_000_003 + i)
+    options = expert_options(cfg.task, grasp_miss=cfg.grasp_miss, grasp_offset=cfg.grasp_offset)
+    expert = spec.expert_factory()(
+        privileged_contact=True, seed=cfg.scenario_seed * 1_000_003 + i, **options
+    )
     rng = np.random.default_rng([cfg.scenario_seed, i])
     perturb = Perturbation(rng, cfg.noise, cfg.width_noise, cfg.noise_rate)
     free_space_only = cfg.noise_phases == "free_space"

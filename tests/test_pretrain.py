@@ -21,6 +21,7 @@ from gelfusion.models.policy import GelFusionPolicy
 from gelfusion.pretrain import (
     PRETRAIN_SEED,
     PretrainConfig,
+    _episode,
     collect_frames,
     format_report,
     metrics_by_phase,
@@ -195,6 +196,33 @@ def test_free_space_noise_leaves_the_experts_fine_phases_clean(free_space_only):
     assert len(ep["expert_phase"]) == len(ep["vision"])
 
 
+def test_offset_grasps_put_the_carried_peg_off_the_tcp_in_the_labels():
+    """`grasp_offset`: the pretraining expert closes beside the peg's centre, so in the frames
+    where it carries the peg the wrist label of the tip (in the TCP frame) sits off the TCP along
+    the pads, by the close's offset; the clean expert's stays within 1.2 mm of it."""
+    x = get_task("insertion").labels()[1].vision_names.index("peg_tip_x")
+
+    def carried_x(**options):
+        cfg = PretrainConfig(task="insertion", episodes=3, noise=0.0, width_noise=0.0, **options)
+        env = make_env("insertion", size="small")
+        try:
+            planned = get_task("insertion").train_scenarios(3, seed=cfg.scenario_seed)
+            eps = [_episode(env, cfg, planned, i) for i in range(3)]
+        finally:
+            env.close()
+        assert all(ep["success"] for ep in eps)
+        return [
+            np.median(ep["vision"][np.isin(ep["expert_phase"], ["transport", "lower"]), x])
+            for ep in eps
+        ]
+
+    clean, offset = carried_x(), carried_x(grasp_offset=0.006)
+    assert np.abs(clean).max() < 0.0012
+    assert 0.002 < np.abs(offset).max() < 0.006 + 0.0012
+    with pytest.raises(ConfigError, match="has no peg"):
+        PretrainConfig(task="wipe", grasp_miss=0.004)
+
+
 def test_balanced_phases_give_each_phase_an_equal_share():
     phase = np.array(["approach"] * 90 + ["settle"] * 6 + ["close"] * 4)
     w = phase_weights(phase)
@@ -352,6 +380,8 @@ def test_worker_processes_give_the_same_episodes():
         (["--task", "wipe", "--out", "{tmp}/e.safetensors", "--preset", "nope"], "unknown preset"),
         (["--task", "wipe", "--out", "{tmp}/e.safetensors", "policy.vision.depth=-1"], "depth"),
         (["--task", "wipe", "--noise-phases", "grasp"], "--noise-phases"),
+        (["--task", "wipe", "--grasp-offset", "0.003"], "has no peg"),
+        (["--task", "insertion", "--grasp-miss", "0.05"], "--grasp-miss=0.05"),
     ],
 )
 def test_cli_bad_input_is_one_line(argv, message, tmp_path, capsys):

@@ -171,6 +171,11 @@ def add_demonstration_options(p: argparse.ArgumentParser) -> None:
         help="insertion: control steps the expert holds the peg pressed on the rim before it backs"
         " off and shifts onto the hole (default 0: at once, on the simulator's contact force)",
     )
+    add_grasp_options(p)
+
+
+def add_grasp_options(p: argparse.ArgumentParser) -> None:
+    """Insertion's off-centre grasps (`collect`, `ablate`, `pretrain`)."""
     p.add_argument(
         "--grasp-miss",
         type=float,

@@ -13,7 +13,12 @@ import math
 import tempfile
 from pathlib import Path
 
-from gelfusion.commands._args import non_negative_int, output_path, positive_int
+from gelfusion.commands._args import (
+    add_grasp_options,
+    non_negative_int,
+    output_path,
+    positive_int,
+)
 
 EPILOG = """\
 examples:
@@ -99,6 +104,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "phases, such as the descent onto an object, are otherwise a few %% of the frames; "
         "default: the task recipe's, else not)",
     )
+    add_grasp_options(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument(
         "overrides",
@@ -143,6 +149,8 @@ def run(args) -> int:
             balance_phases=args.balance_phases,
         ),
         batch_size=args.batch_size,
+        grasp_miss=args.grasp_miss,
+        grasp_offset=args.grasp_offset,
     )
     result = pretrain(cfg, args.out, progress=not args.no_progress)
     r = result.report
