@@ -24,7 +24,7 @@ from matplotlib import colormaps
 from matplotlib.figure import Figure
 from matplotlib.ticker import EngFormatter, FormatStrFormatter
 
-from gelfusion.collect import collect
+from gelfusion.collect import RECORD_DEFAULTS, collect
 from gelfusion.config import DEFAULT_SIZE, available_presets, load_preset
 from gelfusion.errors import ConfigError
 from gelfusion.eval import AgentSpec, evaluate, wilson_interval
@@ -83,43 +83,56 @@ def git_revision() -> str:
         return "unknown"
 
 
+# Each collection option a study can set: its suffix of the store's name and its phrase in the
+# report's header (DART's rate is said only beside its noise).
+DEMONSTRATION_OPTIONS = {
+    "dart_noise": (
+        lambda v, o: f"dart{v * 1000:g}mm",
+        lambda v, o: f"DART noise bursts of {v:g} m (rate {o.get('dart_rate', BURST_RATE):g})",
+    ),
+    "dart_rate": (lambda v, o: f"rate{v:g}", None),
+    "contact_fraction": (
+        lambda v, o: f"contact{v * 100:g}",
+        lambda v, o: f"contact-corrected share {v:g}",
+    ),
+    "rim_dwell": (lambda v, o: f"dwell{v}", lambda v, o: f"rim dwell {v} steps"),
+    "grasp_miss": (
+        lambda v, o: f"miss{v * 1000:g}mm",
+        lambda v, o: f"descent up to {v * 1000:g} mm beside the peg",
+    ),
+    "grasp_offset": (
+        lambda v, o: f"offset{v * 1000:g}mm",
+        lambda v, o: f"close up to {v * 1000:g} mm off the peg's centre",
+    ),
+}
+
+
+def _set_options(options: dict) -> dict:
+    """The options that differ from collect's defaults (`RECORD_DEFAULTS`), in the table's order;
+    a DART rate without DART noise changes nothing and is left out."""
+    set_ = {
+        k: options[k]
+        for k in DEMONSTRATION_OPTIONS
+        if options.get(k, RECORD_DEFAULTS[k]) != RECORD_DEFAULTS[k]
+    }
+    if not set_.get("dart_noise"):
+        set_.pop("dart_rate", None)
+    return set_
+
+
 def store_name(task: str, demos: int, options: dict) -> str:
     """The study's store: `<task>_<demos>demos.zarr`, with a suffix per collection option that
     differs from collect's default, so that studies on differently collected data never share
     (or refuse) a store."""
-    parts = [f"{task}_{demos}demos"]
-    noise = options.get("dart_noise") or 0.0
-    if noise:
-        parts.append(f"dart{noise * 1000:g}mm")
-        if options.get("dart_rate", BURST_RATE) != BURST_RATE:
-            parts.append(f"rate{options['dart_rate']:g}")
-    if options.get("contact_fraction") is not None:
-        parts.append(f"contact{options['contact_fraction'] * 100:g}")
-    if options.get("rim_dwell"):
-        parts.append(f"dwell{options['rim_dwell']}")
-    if options.get("grasp_miss"):
-        parts.append(f"miss{options['grasp_miss'] * 1000:g}mm")
-    if options.get("grasp_offset"):
-        parts.append(f"offset{options['grasp_offset'] * 1000:g}mm")
-    return "_".join(parts) + ".zarr"
+    set_ = _set_options(options)
+    suffixes = [DEMONSTRATION_OPTIONS[k][0](v, options) for k, v in set_.items()]
+    return "_".join([f"{task}_{demos}demos", *suffixes]) + ".zarr"
 
 
 def describe_demonstrations(demos: int, options: dict) -> str:
     """The report header's line on the demonstrations and how they were collected."""
-    said = []
-    if options.get("dart_noise"):
-        said.append(
-            f"DART noise bursts of {options['dart_noise']:g} m "
-            f"(rate {options.get('dart_rate', BURST_RATE):g})"
-        )
-    if options.get("contact_fraction") is not None:
-        said.append(f"contact-corrected share {options['contact_fraction']:g}")
-    if options.get("rim_dwell"):
-        said.append(f"rim dwell {options['rim_dwell']} steps")
-    if options.get("grasp_miss"):
-        said.append(f"descent up to {options['grasp_miss'] * 1000:g} mm beside the peg")
-    if options.get("grasp_offset"):
-        said.append(f"close up to {options['grasp_offset'] * 1000:g} mm off the peg's centre")
+    set_ = _set_options(options)
+    said = [DEMONSTRATION_OPTIONS[k][1](v, options) for k, v in set_.items() if k != "dart_rate"]
     return f"{demos} ({', '.join(said)})" if said else str(demos)
 
 
