@@ -52,11 +52,11 @@ RECORD_DEFAULTS = {
     "grasp_miss": 0.0,
     "grasp_offset": 0.0,
 }
-# What each insertion-only option is, for the one-line refusal on another task.
+# What each insertion-only option is and what another task lacks for it (the one-line refusal).
 INSERTION_OPTIONS = {
-    "rim_dwell": "steps pressed on the rim",
-    "grasp_miss": "the descent beside the peg",
-    "grasp_offset": "the close beside the peg's centre",
+    "rim_dwell": ("steps pressed on the rim", "rim"),
+    "grasp_miss": ("the descent beside the peg", "peg"),
+    "grasp_offset": ("the close beside the peg's centre", "peg"),
 }
 log = logging.getLogger(__name__)
 
@@ -249,9 +249,10 @@ def expert_options(
     given = {k: v if k == "rim_dwell" else float(v) for k, v in given.items() if v}
     if given and task != "insertion":
         name = next(iter(given))
+        what, lacks = INSERTION_OPTIONS[name]
         raise ConfigError(
-            f"--{name.replace('_', '-')} is an insertion option ({INSERTION_OPTIONS[name]}); "
-            f"task {task!r} has no {'rim' if name == 'rim_dwell' else 'peg'}"
+            f"--{name.replace('_', '-')} is an insertion option ({what}); task {task!r} has no "
+            f"{lacks}"
         )
     return given
 
