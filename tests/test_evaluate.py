@@ -168,13 +168,13 @@ def _counting_agent(tiny_policy, monkeypatch, decay):
     calls = []
     rot6d = torch.as_tensor(axis_angle_to_rot6d(np.zeros(3)), dtype=torch.float32)
 
-    def predict_action(obs, **kwargs):
+    def sample_actions(obs, num_samples, **kwargs):
         k = float(len(calls))
         calls.append(k)
         a = torch.cat([torch.tensor([k, 0.0, 0.0]), rot6d, torch.tensor([k / 1000])])
-        return a.expand(1, 16, 10)
+        return a.expand(1, num_samples, 16, 10)
 
-    monkeypatch.setattr(tiny_policy, "predict_action", predict_action)
+    monkeypatch.setattr(tiny_policy, "sample_actions", sample_actions)
     agent = agents.PolicyAgent(tiny_policy, n_action_steps=1, temporal_ensemble=decay)
     agent.reset()
     return agent
@@ -219,3 +219,55 @@ def test_temporal_ensembling_is_refused_with_more_than_one_action_per_chunk(
     assert main([*args, "--temporal-ensemble", "-1"]) == 2
     assert "must be a finite number >= 0" in capsys.readouterr().err
     assert not out.exists()  # refused before anything was rolled out or written
+
+
+def test_drawn_chunks_the_agent_executes_the_one_the_others_and_its_last_plan_agree_with(
+    tiny_policy, monkeypatch
+):
+    """Four candidates per prediction: at the first, three near x = 0 and one far; then two
+    modes of two chunks each, one of them the continuation of what the agent had planned."""
+    import torch
+
+    from gelfusion.eval import agents
+    from gelfusion.geometry import axis_angle_to_rot6d
+
+    monkeypatch.setattr(agents, "stack_observations", lambda *a, **k: {})
+    rot6d = torch.as_tensor(axis_angle_to_rot6d(np.zeros(3)), dtype=torch.float32)
+
+    def chunk(x):  # (16, 10): x (m) at every step, then the planned x + step * 1 mm
+        pos = torch.zeros(16, 3)
+        pos[:, 0] = x + torch.arange(16) * 1e-3
+        return torch.cat([pos, rot6d.expand(16, 6), torch.full((16, 1), 0.02)], -1)
+
+    draws = iter(
+        [
+            [chunk(0.05), chunk(0.0), chunk(0.001), chunk(-0.001)],  # outlier first
+            [chunk(0.030), chunk(0.031), chunk(0.004), chunk(0.0045)],  # 0.004: the plan goes on
+        ]
+    )
+    monkeypatch.setattr(
+        tiny_policy, "sample_actions", lambda obs, k, **kw: torch.stack(next(draws))[None]
+    )
+    agent = agents.PolicyAgent(tiny_policy, n_action_steps=4, samples=4)
+    agent.reset()
+    first = agent.plan([], {})
+    assert first.shape == (4, 10)
+    np.testing.assert_allclose(first[:, 0], [0.0, 0.001, 0.002, 0.003], atol=1e-6)  # the medoid
+    second = agent.plan([], {})
+    # the modes are equally dense; the one continuing the plan (x = 4 mm from here) is chosen
+    np.testing.assert_allclose(second[0, 0], 0.004, atol=1e-6)
+    with pytest.raises(ConfigError, match="samples=2 with temporal_ensemble"):
+        agents.PolicyAgent(tiny_policy, n_action_steps=1, temporal_ensemble=0.1, samples=2)
+    with pytest.raises(ConfigError, match="samples=0"):
+        agents.PolicyAgent(tiny_policy, samples=0)
+
+
+def test_eval_refuses_drawn_chunks_with_temporal_ensembling(tmp_path, capsys):
+    from gelfusion.cli import main
+
+    out = tmp_path / "eval"
+    args = ["eval", "--agent", "expert", "--task", "wipe", "--out", str(out)]
+    assert main([*args, "--temporal-ensemble", "0.1", "--samples", "4"]) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--samples 4 with --temporal-ensemble" in err[0]
+    assert not out.exists()

@@ -66,6 +66,26 @@ def test_same_seed_same_actions_different_seed_different_actions():
     assert not torch.allclose(a, policy.predict_action(obs, seed=8, num_inference_steps=4))
 
 
+def test_drawn_chunks_share_one_encoding_and_one_draw_is_predict_actions():
+    policy = make_policy("gelfusion", "small", TINY)
+    obs = synthetic_batch(policy.config, 2)["obs"]
+    one = policy.sample_actions(obs, 1, seed=7, num_inference_steps=4)
+    assert one.shape == (2, 1, 16, 10)
+    assert torch.equal(one[:, 0], policy.predict_action(obs, seed=7, num_inference_steps=4))
+    many = policy.sample_actions(obs, 5, seed=7, num_inference_steps=4)
+    assert many.shape == (2, 5, 16, 10)
+    assert not torch.allclose(many[0, 0], many[0, 1])  # each draw its own noise
+    # the first observation alone draws the same first 5 noises: its chunks are the batch's
+    # first 5, so no chunk of the batch was conditioned on (or relative to) the other observation
+    alone = policy.sample_actions(
+        {k: v[:1] for k, v in obs.items()}, 5, seed=7, num_inference_steps=4
+    )
+    torch.testing.assert_close(alone[0], many[0], atol=1e-5, rtol=1e-4)
+    assert not torch.allclose(many[0], many[1], atol=1e-3)
+    with pytest.raises(ConfigError, match="num_samples=0"):
+        policy.sample_actions(obs, 0)
+
+
 def test_ddpm_scheduler_is_selectable_and_seeded():
     policy = make_policy("gelfusion", "small", [*TINY, "policy.diffusion.scheduler=ddpm"])
     obs = synthetic_batch(policy.config, 1)["obs"]

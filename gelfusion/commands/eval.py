@@ -61,6 +61,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "the overlapping chunks' actions, weights exp(-DECAY * k), oldest first (0: equal)",
     )
     p.add_argument(
+        "--samples",
+        type=positive_int,
+        default=1,
+        metavar="K",
+        help="chunks drawn per prediction; the one nearest the others and the previous chunk's "
+        "remaining plan is executed (bidirectional decoding; default 1: the single draw)",
+    )
+    p.add_argument(
         "--inference-steps",
         type=positive_int,
         default=None,
@@ -96,12 +104,18 @@ def run(args) -> int:
                 "executes one action per prediction (leave --n-action-steps out)"
             )
         n_action_steps = 1
+        if args.samples != 1:
+            raise ConfigError(
+                f"--samples {args.samples} with --temporal-ensemble: the ensemble averages every "
+                "chunk it predicts, there is none to choose (leave --samples out)"
+            )
     policy, size = policy_and_size(args)
     spec = AgentSpec(
         kind=args.agent,
         policy=policy,
         n_action_steps=n_action_steps or EVAL_ACTION_STEPS,
         temporal_ensemble=args.temporal_ensemble,
+        samples=args.samples,
         num_inference_steps=args.inference_steps,
         seed=args.seed,
     )

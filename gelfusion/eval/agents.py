@@ -21,6 +21,7 @@ from gelfusion.data.transforms import stack_observations
 from gelfusion.errors import ConfigError
 from gelfusion.geometry import axis_angle_to_rot6d
 from gelfusion.hardware.schedule import ActionSchedule
+from gelfusion.models.chunk_selection import select_chunk
 from gelfusion.models.policy import CONFIG_FILE, GelFusionPolicy
 from gelfusion.sim.tasks import expert_class
 from gelfusion.structured import Source, build, read_yaml
@@ -85,6 +86,9 @@ class PolicyAgent:
     every step and executes one action: the weighted mean of what every chunk still covering
     this step predicted for it, weights exp(-decay * k), k = 0 for the oldest. It is the robot
     loop's `ActionSchedule` run on the control steps, so sim and robot execute chunks alike.
+
+    With `samples` K > 1 it draws K chunks per prediction and executes the one nearest the others
+    and the previous chunk's remaining plan (`chunk_selection.select_chunk`).
     """
 
     def __init__(
@@ -95,8 +99,10 @@ class PolicyAgent:
         crop_ratio: float = 0.95,
         num_inference_steps: int | None = None,
         temporal_ensemble: float | None = None,
+        samples: int = 1,
     ):
         self.policy = policy.eval()
+        self.samples = samples
         self.n_action_steps = n_action_steps
         self.temporal_ensemble = temporal_ensemble
         self.seed = seed
@@ -111,7 +117,14 @@ class PolicyAgent:
             raise ConfigError(
                 f"n_action_steps={n_action_steps} must be in [1, {cfg.action_horizon}]"
             )
+        if samples < 1:
+            raise ConfigError(f"samples={samples}: expected >= 1 chunks per prediction")
         if temporal_ensemble is not None:
+            if samples != 1:
+                raise ConfigError(
+                    f"samples={samples} with temporal_ensemble: the ensemble averages every "
+                    "chunk it predicts, there is none to choose (expected samples=1)"
+                )
             if not (math.isfinite(temporal_ensemble) and temporal_ensemble >= 0):
                 raise ConfigError(f"temporal_ensemble={temporal_ensemble}: expected a decay >= 0")
             if n_action_steps != 1:
@@ -123,6 +136,7 @@ class PolicyAgent:
         self._step = 0
         self._generator = torch.Generator().manual_seed(seed)
         self.last_attention = None
+        self._planned: np.ndarray | None = None  # the chosen chunk's steps not executed yet
 
     @classmethod
     def from_pretrained(cls, path, **kwargs) -> PolicyAgent:
@@ -134,6 +148,7 @@ class PolicyAgent:
         self.policy.reset()
         self._generator = torch.Generator().manual_seed(self.seed)
         self.last_attention = None
+        self._planned = None
         self._step = 0
         if self.temporal_ensemble is not None:  # one time unit per control step
             self._schedule = ActionSchedule(
@@ -151,13 +166,18 @@ class PolicyAgent:
             obs_stride=cfg.obs_stride,
             crop_ratio=self.crop_ratio,
         )
-        actions = self.policy.predict_action(
-            obs, generator=self._generator, num_inference_steps=self.num_inference_steps
+        actions = self.policy.sample_actions(
+            obs,
+            self.samples,
+            generator=self._generator,
+            num_inference_steps=self.num_inference_steps,
         )
         w = self.policy.last_attention_weights
         self.last_attention = None if w is None else w[0].float().cpu().numpy()
-        chunk = actions[0].float().cpu().numpy()  # (H, 10)
+        candidates = actions[0].float().cpu().numpy()  # (K, H, 10)
+        chunk = candidates[select_chunk(candidates, self._planned)]  # (H, 10)
         if self._schedule is None:
+            self._planned = chunk[self.n_action_steps :]
             return chunk[: self.n_action_steps]
         now = float(self._step)
         self._step += 1
@@ -184,6 +204,7 @@ class AgentSpec:
     n_action_steps: int = 6  # actions executed per predicted chunk (kind 'policy')
     num_inference_steps: int | None = None  # DDIM steps; None = the policy's (kind 'policy')
     temporal_ensemble: float | None = None  # ACT's decay; None = receding horizon (kind 'policy')
+    samples: int = 1  # chunks drawn per prediction, the agreed one executed (kind 'policy')
     seed: int = 0  # diffusion noise (policy) or the expert's randomness
 
     def __post_init__(self):
@@ -203,6 +224,7 @@ class AgentSpec:
                 seed=self.seed,
                 num_inference_steps=self.num_inference_steps,
                 temporal_ensemble=self.temporal_ensemble,
+                samples=self.samples,
             )
         if self.kind == "hold":
             return HoldAgent()

@@ -19,7 +19,7 @@ from torch import nn
 
 from gelfusion import geometry
 from gelfusion.config import PolicyConfig, policy_config_from_dict, to_dict
-from gelfusion.errors import CheckpointError, ObservationError
+from gelfusion.errors import CheckpointError, ConfigError, ObservationError
 from gelfusion.models.fusion import build_fusion
 from gelfusion.models.normalizer import Normalizer, symexp, symlog
 from gelfusion.models.tactile_encoder import TactileEncoder
@@ -364,6 +364,21 @@ class GelFusionPolicy(nn.Module):
 
         The same `seed` (or an equally seeded `generator`) gives the same actions.
         """
+        return self.sample_actions(obs, 1, generator, seed, num_inference_steps)[:, 0]
+
+    @torch.no_grad()
+    def sample_actions(
+        self,
+        obs: dict[str, torch.Tensor],
+        num_samples: int,
+        generator: torch.Generator | None = None,
+        seed: int | None = None,
+        num_inference_steps: int | None = None,
+    ) -> torch.Tensor:
+        """(B, T, ...) -> (B, K, 16, 10): K chunks for each observation, encoded once, denoised
+        from K draws of the noise in one batch. K = 1 is `predict_action`'s draw."""
+        if num_samples < 1:
+            raise ConfigError(f"num_samples={num_samples}: expected >= 1")
         self.normalizer.check_fitted()
         device = next(self.parameters()).device
         keys = self.expected_shapes()
@@ -373,9 +388,14 @@ class GelFusionPolicy(nn.Module):
             generator = self.make_generator(seed, device)
         cond, reference, weights = self.encode_observation(obs)
         self.last_attention_weights = weights.float() if weights is not None else None
+        B, K = cond.shape[0], num_samples
+        if K > 1:  # (B, D) -> (B*K, D), each observation's K rows together
+            cond = cond.repeat_interleave(K, 0)
+            reference = ActionReference(*(r.repeat_interleave(K, 0) for r in reference))
         sample = self.denoise(cond, generator, num_inference_steps)
         action = self.normalizer.unnormalize(ACTION, sample)
-        return self._actions_from_model(action, reference)
+        action = self._actions_from_model(action, reference)  # (B*K, H, 10)
+        return action.reshape(B, K, *action.shape[1:])
 
     # ------------------------------------------------------------------ checkpoints
 
