@@ -26,7 +26,7 @@ from gelfusion.errors import ConfigError
 from gelfusion.io import write_text_atomic
 from gelfusion.schema import CAMERA, GEL_LEFT, GEL_RIGHT
 from gelfusion.structured import Source, build, override_sources, read_yaml
-from gelfusion.tactile import DEFAULT_DIFF_THRESHOLD
+from gelfusion.tactile import DEFAULT_DIFF_THRESHOLD, DEFAULT_RESIDUAL_THRESHOLD
 
 PRESET_DIR = Path(__file__).parent / "presets"
 
@@ -211,6 +211,11 @@ class PolicyConfig:
     fusion: FusionConfig = field(default_factory=FusionConfig)  # 'none' = vision only
     use_dynamic: bool = True  # append the dynamic channel F_dyn to the condition
     dynamic_threshold: float = DEFAULT_DIFF_THRESHOLD  # binarization threshold in [0, 1] grey units
+    # Append the contact channel F_con (beyond the paper): per GelSight frame, the area and centroid
+    # of its difference from the no-contact gel (`gelfusion.tactile.contact_geometry`), against a
+    # background fitted on the training episodes' first frames and saved with the policy.
+    use_contact: bool = False
+    contact_threshold: float = DEFAULT_RESIDUAL_THRESHOLD  # residual threshold in [0, 1] units
     unet: UnetConfig = field(default_factory=UnetConfig)  # diffusion head
     diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)  # noise scheduler
     encoders: str = ""  # `gelfusion pretrain` file loaded into the wrist and GelSight encoders
@@ -253,6 +258,10 @@ class PolicyConfig:
             0.0 < self.dynamic_threshold < 1.0,
             f"dynamic_threshold={self.dynamic_threshold!r} must be in (0, 1) grey units",
         )
+        _check(
+            0.0 < self.contact_threshold < 1.0,
+            f"contact_threshold={self.contact_threshold!r} must be in (0, 1) intensity units",
+        )
         downsamplings = len(self.unet.down_dims) - 1
         _check(
             self.action_horizon % (2**downsamplings) == 0,
@@ -263,7 +272,7 @@ class PolicyConfig:
     @property
     def uses_tactile_images(self) -> bool:
         """Whether the policy reads the GelSight images (geometric or dynamic channel)."""
-        return self.fusion.type != "none" or self.use_dynamic
+        return self.fusion.type != "none" or self.use_dynamic or self.use_contact
 
     @property
     def image_shapes(self) -> dict[str, tuple[int, int]]:

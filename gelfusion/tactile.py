@@ -3,7 +3,8 @@
 Shared by the policy (dynamic features F_dyn), the simulated GelSight and the real sensor path:
 grey-level differences between consecutive frames binarized at a threshold (Fig. 2c), their
 spatial mean and variance (Fig. 2d), and the background residual used as a force proxy and
-contact mask (the chip task's relative force, Appendix C.3).
+contact mask (the chip task's relative force, Appendix C.3) and, summarised as area and centroid,
+as the contact channel F_con (where a grasped object sits along the pads).
 
 Images are torch tensors (..., 3, H, W) float in [0, 1] or numpy arrays (..., H, W, 3) uint8 /
 float in [0, 1]; outputs follow the input's library.
@@ -98,6 +99,32 @@ def force_proxy(frame, background, threshold: float = DEFAULT_RESIDUAL_THRESHOLD
     if isinstance(m, torch.Tensor):
         return m.flatten(-2).mean(-1)
     return m.reshape(*m.shape[:-2], -1).mean(-1)
+
+
+def contact_geometry(frames, background, threshold: float = DEFAULT_RESIDUAL_THRESHOLD):
+    """Where the gel is pressed, as numbers: (area, u, v) per frame, the F_con of a GelSight.
+
+    torch (..., 3, H, W) or numpy (..., H, W, 3), with a background of the same image shape.
+    `area` is the fraction of pixels whose residual exceeds `threshold`, (u, v) their mean
+    position in [-1, 1] (u along the image width, v down its height; 0 when nothing is pressed).
+    On a parallel gripper u reads where a grasped object sits along the pad: the in-hand offset
+    that the wrist camera cannot see once the fingers close. -> (..., 3)
+    """
+    m = binarized_residual(frames, background, threshold)  # (..., H, W)
+    h, w = m.shape[-2:]
+    if isinstance(m, torch.Tensor):
+        us = torch.linspace(-1.0, 1.0, w, device=m.device) if w > 1 else m.new_zeros(1)
+        vs = torch.linspace(-1.0, 1.0, h, device=m.device) if h > 1 else m.new_zeros(1)
+        total = m.sum((-2, -1))
+        u = (m.sum(-2) * us).sum(-1) / total.clamp_min(1.0)
+        v = (m.sum(-1) * vs).sum(-1) / total.clamp_min(1.0)
+        return torch.stack([total / (h * w), u, v], dim=-1)
+    us = np.linspace(-1.0, 1.0, w) if w > 1 else np.zeros(1)
+    vs = np.linspace(-1.0, 1.0, h) if h > 1 else np.zeros(1)
+    total = m.sum((-2, -1))
+    u = (m.sum(-2) * us).sum(-1) / np.maximum(total, 1.0)
+    v = (m.sum(-1) * vs).sum(-1) / np.maximum(total, 1.0)
+    return np.stack([total / (h * w), u, v], axis=-1).astype(np.float32)
 
 
 def _to_float_hwc(x) -> np.ndarray:

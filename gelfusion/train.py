@@ -32,7 +32,7 @@ from torch.utils.data import DataLoader
 
 from gelfusion.config import ExperimentConfig, to_dict
 from gelfusion.errors import CheckpointError, GelfusionError, TrainingError
-from gelfusion.schema import ACTION
+from gelfusion.schema import ACTION, TACTILE_KEYS
 from gelfusion.threads import ThreadGovernor
 from gelfusion.training import checkpoint as ckpt
 from gelfusion.training.ema import EMA
@@ -374,11 +374,16 @@ class Trainer:
         return send_to_device(batch, self.acc.device, non_blocking=True)
 
     def _fit_normalizer(self) -> None:
-        """Fit on the main process's view of the training episodes, then share every buffer."""
+        """Fit on the main process's view of the training episodes (the normaliser's ranges, and
+        the no-contact gel of the contact channel), then share every buffer."""
         from accelerate.utils import broadcast_object_list
 
         if self.acc.is_main_process:
             self.policy.fit_normalizer(self.train_ds.get_lowdim_batch())
+            if self.cfg.policy.use_contact:  # the episodes start with the gripper open
+                self.policy.fit_contact_background(
+                    *(self.train_ds.first_frames(key) for key in TACTILE_KEYS)
+                )
         if self.acc.num_processes > 1:
             buffers = [{k: v.cpu() for k, v in self.policy.named_buffers()}]
             broadcast_object_list(buffers)

@@ -11,7 +11,7 @@ from test_train import TINY, make_store
 from gelfusion.config import load_preset
 from gelfusion.errors import CheckpointError, ConfigError
 from gelfusion.models.encoder_file import read_encoders, save_encoders
-from gelfusion.models.policy import DYNAMIC, FEATURES, GelFusionPolicy
+from gelfusion.models.policy import CONTACT, DYNAMIC, FEATURES, GelFusionPolicy
 from gelfusion.schema import CAMERA, GEL_LEFT, GEL_RIGHT
 
 
@@ -83,8 +83,7 @@ def test_freezing_needs_a_file():
         tiny_config(extra=["policy.freeze_encoders=true"])
 
 
-@pytest.fixture
-def frozen_trainer(tmp_path):
+def make_frozen_trainer(tmp_path, extra=()):
     from gelfusion.train import Trainer
 
     path, _ = encoder_file(tmp_path)
@@ -96,24 +95,65 @@ def frozen_trainer(tmp_path):
             "train.batch_size=4",
             "train.max_steps=3",
             "data.augment=false",
+            *extra,
         ]
     )
-    trainer = Trainer(cfg, store, tmp_path / "run", progress=False)
+    return Trainer(cfg, store, tmp_path / "run", progress=False)
+
+
+@pytest.fixture
+def frozen_trainer(tmp_path):
+    trainer = make_frozen_trainer(tmp_path)
+    yield trainer
+    trainer.close()
+
+
+@pytest.fixture
+def contact_trainer(tmp_path):
+    trainer = make_frozen_trainer(tmp_path, ["policy.use_contact=true"])
     yield trainer
     trainer.close()
 
 
 def test_cached_features_give_the_loss_of_the_images(frozen_trainer):
     """The same windows through the cache and through the encoders: the same condition and loss."""
-    ds = frozen_trainer.train_ds
+    assert_cache_matches_images(frozen_trainer)
+    # the window at an episode's first frame: both F_dyn pairs compare a frame with itself
+    first = frozen_trainer.train_ds[0]["obs"]
+    assert torch.count_nonzero(first[GEL_LEFT + DYNAMIC]) == 0
+
+
+def test_cached_contact_channel_is_the_images_against_the_fitted_gel(contact_trainer):
+    """F_con is cached like F_dyn, against the median of the training episodes' first frames."""
+    policy, ds = contact_trainer.policy, contact_trainer.train_ds
+    assert policy.cond_dim == GelFusionPolicy(tiny_config().policy).cond_dim + 2 * 3 * 2
+    for i, key in enumerate((GEL_LEFT, GEL_RIGHT)):
+        firsts = ds.first_frames(key)  # (n_episodes, 3, h, w)
+        assert len(firsts) == len(ds.episodes)
+        torch.testing.assert_close(policy.contact_background[i], firsts.median(0).values)
+    assert_cache_matches_images(contact_trainer, {GEL_LEFT + CONTACT, GEL_RIGHT + CONTACT})
+    exported = GelFusionPolicy.from_pretrained(contact_trainer.fit().policy_dir)
+    torch.testing.assert_close(exported.contact_background, policy.contact_background)
+    obs = synthetic_batch(exported.config, 2)["obs"]
+    assert torch.isfinite(exported.predict_action(obs, seed=0)).all()
+    with pytest.raises(ConfigError, match="background is not fitted"):
+        GelFusionPolicy(tiny_config(extra=["policy.use_contact=true"]).policy).encode_observation(
+            obs
+        )
+
+
+def assert_cache_matches_images(trainer, keys=frozenset()):
+    ds = trainer.train_ds
     cached = torch.utils.data.default_collate([ds[i] for i in (0, 5, 9)])
     assert CAMERA not in cached["obs"] and GEL_LEFT not in cached["obs"]  # no images per sample
-    assert {CAMERA + FEATURES, GEL_LEFT + DYNAMIC, GEL_RIGHT + FEATURES} <= set(cached["obs"])
+    assert {CAMERA + FEATURES, GEL_LEFT + DYNAMIC, GEL_RIGHT + FEATURES, *keys} <= set(
+        cached["obs"]
+    )
     ds.image_keys, features = list(ds.image_sizes), ds.features
     ds.features = {}
     images = torch.utils.data.default_collate([ds[i] for i in (0, 5, 9)])
     ds.features = features
-    policy = frozen_trainer.policy.eval()
+    policy = trainer.policy.eval()
     cond_cached, _, _ = policy.encode_observation(cached["obs"])
     cond_images, _, _ = policy.encode_observation(images["obs"])
     torch.testing.assert_close(cond_cached, cond_images, rtol=1e-5, atol=1e-5)
@@ -122,9 +162,6 @@ def test_cached_features_give_the_loss_of_the_images(frozen_trainer):
         torch.manual_seed(0)
         losses.append(policy.compute_loss(batch)[0])
     torch.testing.assert_close(losses[0], losses[1], rtol=1e-5, atol=1e-6)
-    # the window at an episode's first frame: both F_dyn pairs compare a frame with itself
-    first = ds[0]["obs"]
-    assert torch.count_nonzero(first[GEL_LEFT + DYNAMIC]) == 0
 
 
 def test_frozen_encoders_stay_fixed_while_the_head_trains(frozen_trainer):

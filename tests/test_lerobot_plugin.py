@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 from lerobot_support import make_store, require
 
@@ -95,3 +96,9 @@ def test_lerobot_train_runs_and_the_checkpoint_loads_back(tmp_path):
     for a, b in zip(again.state_dict().values(), model.state_dict().values(), strict=True):
         assert torch.equal(a, b)
     assert np.isfinite(via_lerobot.numpy()).all()
+
+
+def test_the_contact_channel_is_refused_in_one_line():
+    """Its no-contact gel is fitted by `gelfusion train`; LeRobot's stats cannot fit it."""
+    with pytest.raises(ValueError, match="policy.use_contact is not trained through LeRobot"):
+        plugin.GelFusionConfig(overrides=["policy.use_contact=true"])

@@ -106,3 +106,27 @@ def test_contact_mask_accepts_torch_frames(real):
     np.testing.assert_array_equal(
         tactile.contact_mask(t(frame), t(bg)), tactile.contact_mask(frame, bg)
     )
+
+
+def test_contact_geometry_locates_each_annotated_press(real):
+    """F_con's centroid lands on the press (within the halo) and is 0 for the untouched gel."""
+    meta, bg, presses, _ = real
+    h, w = bg.shape[:2]
+    for frame, p in presses:
+        area, u, v = tactile.contact_geometry(frame, bg)
+        cx, cy = p["center_xy_px"]
+        assert abs(u - (2 * cx / (w - 1) - 1)) < 0.1 and abs(v - (2 * cy / (h - 1) - 1)) < 0.1
+        disc = np.pi * p["radius_px"] ** 2 / (h * w)
+        assert disc < area < 3 * disc  # the press and its shading halo, not the whole pad
+    np.testing.assert_array_equal(tactile.contact_geometry(bg, bg), np.zeros(3, np.float32))
+
+
+def test_contact_geometry_tells_left_from_right_in_torch_too(real):
+    _, bg, presses, _ = real
+    t = lambda x: torch.from_numpy(x).permute(2, 0, 1).float() / 255  # noqa: E731
+    batch = torch.stack([t(f) for f, _ in presses])  # (N, 3, H, W)
+    out = tactile.contact_geometry(batch, t(bg))
+    expected = np.stack([tactile.contact_geometry(f, bg) for f, _ in presses])
+    np.testing.assert_allclose(out.numpy(), expected, atol=0.01)  # boundary pixels round apart
+    mirrored = tactile.contact_geometry(batch.flip(-1), t(bg).flip(-1))
+    torch.testing.assert_close(mirrored[:, 1], -out[:, 1], atol=1e-5, rtol=0)

@@ -42,8 +42,12 @@ def summarize(policy) -> dict:
         "modules": modules,
         "cond_dim": policy.cond_dim,
         "cond_parts": {
-            "fusion": policy.cond_dim - policy.dynamic_dim - policy.proprio_dim,
+            "fusion": policy.cond_dim
+            - policy.dynamic_dim
+            - policy.contact_dim
+            - policy.proprio_dim,
             "dynamic": policy.dynamic_dim,
+            "contact": policy.contact_dim,
             "proprio": policy.proprio_dim,
         },
         "visual_feature_dim": policy.feature_dim,

@@ -235,8 +235,17 @@ class SequenceDataset(Dataset):
         )
         return np.maximum(np.arange(len(starts)) - self.obs_stride, starts)
 
+    def first_frames(self, key: str, max_episodes: int = 64) -> torch.Tensor:
+        """(n, 3, h, w) float: the first frame of up to `max_episodes` of this split's episodes,
+        evenly spaced, as the policy sees it at deployment (evaluation transform)."""
+        starts = np.concatenate([[0], self.episode_ends[:-1]])[self.episodes]
+        pick = np.unique(
+            np.linspace(0, len(starts) - 1, min(max_episodes, len(starts))).astype(int)
+        )
+        return self.transforms[key](self._frames(key, starts[pick]), train=False)
+
     def attach_features(self, tables: Mapping[str, torch.Tensor]) -> None:
-        """Serve windows of per-frame tables (`key:features`, `key:dynamic`, from frozen encoders)
+        """Serve windows of per-frame tables (`key:features`, `key:dynamic`, `key:contact`)
         instead of frames: a window of `key:dynamic` is its T-1 consecutive pairs. The image keys
         that have a table are no longer loaded per sample."""
         self.features = dict(tables)

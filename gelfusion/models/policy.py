@@ -1,8 +1,9 @@
 """GelFusionPolicy: observations -> condition (Fig. 3) -> DDIM denoising of a 16-step action chunk.
 
-Condition = concat(F_fusion, F_dyn, proprioception): F_v from the wrist ViT (CLS per frame),
-F_T^l / F_T^r from the GelSight encoders, fused by the configured fusion; F_dyn from
-`gelfusion.tactile.dynamic_features`. Pre/post-processing (UMI-relative poses, 6D rotations,
+Condition = concat(F_fusion, F_dyn, [F_con,] proprioception): F_v from the wrist ViT (CLS per
+frame), F_T^l / F_T^r from the GelSight encoders, fused by the configured fusion; F_dyn from
+`gelfusion.tactile.dynamic_features`; the optional contact channel F_con (beyond the paper) from
+`gelfusion.tactile.contact_geometry` against a no-contact gel fitted on the training data. Pre/post-processing (UMI-relative poses, 6D rotations,
 normalisation) happens inside, so `predict_action` takes and returns real units, LeRobot style.
 """
 
@@ -35,11 +36,12 @@ from gelfusion.schema import (
     GEL_RIGHT,
     GRIPPER,
 )
-from gelfusion.tactile import dynamic_features
+from gelfusion.tactile import contact_geometry, dynamic_features
 
 WEIGHTS_FILE = "model.safetensors"
 FEATURES = ":features"  # obs[key + FEATURES]: (B, T, frame_dim) precomputed by frozen encoders
 DYNAMIC = ":dynamic"  # obs[key + DYNAMIC]: (B, T_t - 1, 2) precomputed F_dyn of a GelSight
+CONTACT = ":contact"  # obs[key + CONTACT]: (B, T_t, 3) precomputed F_con of a GelSight
 CONFIG_FILE = "config.json"
 ROT6D = slice(3, 9)  # the 6D rotation inside a 10D pose: normalised as identity
 
@@ -96,8 +98,12 @@ class GelFusionPolicy(nn.Module):
             self.tactile_left, self.tactile_right = tactile(), tactile()
         fused_dim = self.fusion.out_dim if self.fusion is not None else feature_dim
         self.dynamic_dim = 2 * 2 * (c.tactile_obs_steps - 1) if c.use_dynamic else 0
+        self.contact_dim = 2 * 3 * c.tactile_obs_steps if c.use_contact else 0
+        if c.use_contact:  # the no-contact gel of each sensor (3, H, W) in [0, 1]; fitted on data
+            self.register_buffer("contact_background", torch.zeros(2, 3, *c.tactile_shape))
+            self.register_buffer("contact_fitted", torch.zeros(1))
         self.proprio_dim = c.n_obs_steps * ACTION_DIM  # pose 10D per observed step
-        self.cond_dim = fused_dim + self.dynamic_dim + self.proprio_dim
+        self.cond_dim = fused_dim + self.dynamic_dim + self.contact_dim + self.proprio_dim
         u = c.unet
         self.unet = ConditionalUnet1D(
             ACTION_DIM, self.cond_dim, u.down_dims, u.kernel_size, u.n_groups, u.step_embed_dim
@@ -248,11 +254,48 @@ class GelFusionPolicy(nn.Module):
                         parts.append(obs[key + DYNAMIC].float().flatten(1))
                     else:
                         parts.append(dynamic_features(obs[key].float(), threshold).flatten(1))
+            if self.config.use_contact:
+                parts += self.contact_features(obs)
             proprio, reference = self._poses(obs)
             parts.append(self.normalizer.normalize("proprio", proprio).flatten(1))
         return torch.cat([p.float() for p in parts], dim=-1), reference, weights
 
+    def contact_features(self, obs) -> list[torch.Tensor]:
+        """F_con of both GelSights, each (B, T_t * 3): cached by the training loop or computed."""
+        out = []
+        for i, key in enumerate((GEL_LEFT, GEL_RIGHT)):
+            if key + CONTACT in obs:
+                out.append(obs[key + CONTACT].float().flatten(1))
+                continue
+            if not bool(self.contact_fitted):
+                raise ConfigError(
+                    "policy.use_contact: the no-contact GelSight background is not fitted "
+                    "(fit_contact_background before training or inference)"
+                )
+            frames = obs[key].float()  # (B, T_t, 3, H, W)
+            geometry = contact_geometry(
+                frames, self.contact_background[i], self.config.contact_threshold
+            )
+            out.append(geometry.flatten(1))  # (B, T_t * 3)
+        return out
+
     # ------------------------------------------------------------------ training
+
+    @torch.no_grad()
+    def fit_contact_background(self, left: torch.Tensor, right: torch.Tensor) -> None:
+        """The no-contact gel of each sensor: the per-pixel median of frames (N, 3, H, W) in [0, 1]
+        that touch nothing (the training episodes' first frames, the gripper open)."""
+        if not self.config.use_contact:
+            return
+        for i, frames in enumerate((left, right)):
+            expected = (3, *self.config.tactile_shape)
+            if frames.ndim != 4 or tuple(frames.shape[1:]) != expected or len(frames) == 0:
+                raise ConfigError(
+                    f"fit_contact_background: frames of shape {tuple(frames.shape)}, expected "
+                    f"(N >= 1, {', '.join(map(str, expected))})"
+                )
+            self.contact_background[i] = frames.float().median(dim=0).values
+        self.contact_fitted.fill_(1.0)
 
     @torch.no_grad()
     def fit_normalizer(self, lowdim_batch: dict) -> None:

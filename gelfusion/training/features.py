@@ -2,7 +2,7 @@
 
 With `policy.freeze_encoders` the wrist and GelSight encoders never change, so every stored frame
 is encoded once (evaluation-mode transform: the same centre crop the policy sees at deployment),
-and so is each frame's F_dyn pair (F_dyn is a fixed function of two frames). Training windows
+and so is each frame's F_dyn pair and F_con (fixed functions of the frames). Training windows
 gather rows of these tables and carry no images: a step costs the fusion and the UNet only.
 """
 
@@ -12,9 +12,9 @@ import numpy as np
 import torch
 
 from gelfusion.errors import ConfigError
-from gelfusion.models.policy import DYNAMIC, FEATURES
-from gelfusion.schema import CAMERA, TACTILE_KEYS
-from gelfusion.tactile import dynamic_features
+from gelfusion.models.policy import CONTACT, DYNAMIC, FEATURES
+from gelfusion.schema import CAMERA, GEL_LEFT, TACTILE_KEYS
+from gelfusion.tactile import contact_geometry, dynamic_features
 
 BATCH = 256  # frames per encoder call while caching
 
@@ -23,7 +23,8 @@ BATCH = 256  # frames per encoder call while caching
 def frame_feature_tables(policy, dataset, device: torch.device) -> dict[str, torch.Tensor]:
     """Per stored frame: `key + FEATURES` (n_frames, frame_dim) for each image the policy encodes
     (the wrist camera; both GelSights when it fuses touch) and `key + DYNAMIC` (n_frames, 2), the
-    F_dyn pair ending at that frame, for each GelSight when it uses the dynamic channel."""
+    F_dyn pair ending at that frame, for each GelSight when it uses the dynamic channel, and
+    `key + CONTACT` (n_frames, 3), its F_con, when it uses the contact channel."""
     if dataset._frame_source != "cache":
         raise ConfigError(
             "policy.freeze_encoders caches features from frames held in memory: set "
@@ -33,14 +34,18 @@ def frame_feature_tables(policy, dataset, device: torch.device) -> dict[str, tor
     for key in dataset.image_sizes:
         encode = key == CAMERA or policy.fusion is not None
         dynamic = key in TACTILE_KEYS and policy.config.use_dynamic
-        if not (encode or dynamic):
+        contact = key in TACTILE_KEYS and policy.config.use_contact
+        if not (encode or dynamic or contact):
             continue
-        encoder = policy.frame_encoder(key)
-        was_training = encoder.training
-        encoder.eval()
+        encoder = policy.frame_encoder(key) if encode else None  # vision-only has no gel encoder
+        was_training = encoder is not None and encoder.training
+        if encoder is not None:
+            encoder.eval()
         frames = dataset.images[key]  # (N, h, w, 3) uint8, resized once on load
         previous = dataset.previous_frames()  # (N,) the frame each one's F_dyn compares with
-        feats, dyn = [], []
+        feats, dyn, con = [], [], []
+        if contact:
+            background = policy.contact_background[0 if key == GEL_LEFT else 1].cpu()
         for start in range(0, len(frames), BATCH):
             rows = slice(start, start + BATCH)
             x = dataset.transforms[key](np.asarray(frames[rows]), train=False)  # (n, 3, h, w)
@@ -50,9 +55,14 @@ def frame_feature_tables(policy, dataset, device: torch.device) -> dict[str, tor
                 prev = dataset.transforms[key](np.asarray(frames[previous[rows]]), train=False)
                 pair = torch.stack([prev, x], dim=1)  # (n, 2, 3, h, w)
                 dyn.append(dynamic_features(pair, policy.config.dynamic_threshold)[:, 0])
-        encoder.train(was_training)
+            if contact:
+                con.append(contact_geometry(x, background, policy.config.contact_threshold))
+        if encoder is not None:
+            encoder.train(was_training)
         if encode:
             tables[key + FEATURES] = torch.cat(feats)  # (N, frame_dim)
         if dynamic:
             tables[key + DYNAMIC] = torch.cat(dyn)  # (N, 2)
+        if contact:
+            tables[key + CONTACT] = torch.cat(con)  # (N, 3)
     return tables

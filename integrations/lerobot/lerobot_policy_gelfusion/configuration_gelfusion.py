@@ -37,6 +37,11 @@ class GelFusionConfig(PreTrainedConfig):
     def __post_init__(self):
         super().__post_init__()
         policy = self.experiment().policy  # validates preset, size and overrides
+        if policy.use_contact:
+            raise ValueError(
+                "policy.use_contact is not trained through LeRobot (its no-contact GelSight "
+                "background is fitted by `gelfusion train`): drop the override"
+            )
         self.n_obs_steps = policy.n_obs_steps
         if not 1 <= self.n_action_steps <= policy.action_horizon:
             raise ValueError(
