@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import time
 from pathlib import Path
 
@@ -27,6 +26,7 @@ import torch
 
 from gelfusion.data.episodes import EpisodeStore
 from gelfusion.data.transforms import Augmentation, ImageTransform, resize_frames
+from gelfusion.machine import describe
 from gelfusion.models.policy import GelFusionPolicy
 from gelfusion.schema import EEF_POS, GEL_LEFT, GEL_RIGHT
 from gelfusion.sim.tasks.insertion.scenarios import train_scenarios
@@ -91,7 +91,7 @@ def main() -> None:
     print(
         f"{args.data}: {len(a)} of {len(range(0, store.n_episodes, args.every))} episodes "
         f"(grasp offset {collect.get('grasp_offset', 0)} m), fit on {half}, scored on "
-        f"{len(a) - half}; {platform.processor() or platform.machine()}, "
+        f"{len(a) - half}; {describe()}, "
         f"{time.perf_counter() - t0:.0f} s\n"
     )
     print("| in-hand offset | fit | r (scored) | RMSE (scored) | spread (scored) |")

@@ -14,7 +14,8 @@ the wrist frame, the expert's phase and the true offset from the peg's tip to th
 - linear probes (ridge, cross-validated by episode) of the offset to the hole from what each input
   holds at the rim frames (peg-box force above the expert's contact threshold, tip above the rim):
   the GelSight images' change since the lift (the sensor itself), the frozen tactile features
-  (what the policy's head is given), the dynamic channel, and the wrist features. A probe R2 near
+  (what the policy's head is given), the dynamic channel, the contact channel (for a policy
+  trained with `policy.use_contact`), and the wrist features. A probe R2 near
   0 means the input does not carry the direction the correction needs;
 - a contact probe: the same inputs told apart the rim frames from as many free frames less than
   12 mm above the box top (accuracy, chance 0.5): what knows that the peg is on the rim.
@@ -103,6 +104,9 @@ def run_episode(env, expert, sc, policy, agent_keys) -> tuple[list[dict], bool]:
                     for k in (GEL_LEFT, GEL_RIGHT)
                 ]
             )
+            con = None
+            if cfg.use_contact:  # F_con of both pads over the T_t frames
+                con = torch.cat(policy.contact_features(batch), dim=-1)[0].numpy()
         row = {
             "phase": RIM if on_rim else GROUPS.get(phase_before, phase_before),
             "w_touch": None if weights is None else float(weights[0, 1:].sum()),
@@ -113,6 +117,8 @@ def run_episode(env, expert, sc, policy, agent_keys) -> tuple[list[dict], bool]:
             "tactile": np.concatenate([frame[GEL_LEFT], frame[GEL_RIGHT]]),
             "dynamic": dyn,
         }
+        if con is not None:
+            row["contact"] = con
         if lifted is not None:  # the change of each gel image since the peg was lifted, 16 x 16
             diff = [_pool(obs[k].astype(np.float32) - lifted[k]) for k in (GEL_LEFT, GEL_RIGHT)]
             row["gel_change"] = np.concatenate(diff)
@@ -243,7 +249,8 @@ def main() -> int:
     )
     print("input | dims | R2 x / y | RMSE x / y mm | median direction error")
     probes = {}
-    for name in ("gel_change", "tactile", "dynamic", "vision"):
+    inputs = [k for k in ("gel_change", "tactile", "dynamic", "contact", "vision") if k in rows[-1]]
+    for name in inputs:
         x = np.stack([rows[i][name] for i in rim]).astype(np.float64)
         res = ridge_cv(x, y, g)
         probes[name] = {"dims": x.shape[1], **res}
@@ -262,7 +269,7 @@ def main() -> int:
         "above the box top, drawn at random (accuracy, chance 0.5)"
     )
     contact = {}
-    for name in ("gel_change", "tactile", "dynamic", "vision"):
+    for name in inputs:
         x = np.stack([rows[i][name] for i in both]).astype(np.float64)
         contact[name] = classify_cv(x, label, groups[both])
         print(f"{name:10s} | {contact[name]:.2f}")
