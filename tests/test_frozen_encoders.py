@@ -83,12 +83,13 @@ def test_freezing_needs_a_file():
         tiny_config(extra=["policy.freeze_encoders=true"])
 
 
-def make_frozen_trainer(tmp_path, extra=()):
+def make_frozen_trainer(tmp_path, extra=(), preset: str = "gelfusion"):
     from gelfusion.train import Trainer
 
     path, _ = encoder_file(tmp_path)
     store = make_store(tmp_path / "store.zarr", n_episodes=4, length=12)
     cfg = tiny_config(
+        preset,
         extra=[
             f"policy.encoders={path}",
             "policy.freeze_encoders=true",
@@ -96,7 +97,7 @@ def make_frozen_trainer(tmp_path, extra=()):
             "train.max_steps=3",
             "data.augment=false",
             *extra,
-        ]
+        ],
     )
     return Trainer(cfg, store, tmp_path / "run", progress=False)
 
@@ -140,6 +141,19 @@ def test_cached_contact_channel_is_the_images_against_the_fitted_gel(contact_tra
         GelFusionPolicy(tiny_config(extra=["policy.use_contact=true"]).policy).encode_observation(
             obs
         )
+
+
+def test_vision_only_reads_touch_through_the_contact_channel_alone(tmp_path):
+    """No GelSight encoder, yet F_con of both pads is cached and in the condition."""
+    trainer = make_frozen_trainer(tmp_path, ["policy.use_contact=true"], preset="vision_only")
+    try:
+        assert trainer.policy.fusion is None and trainer.policy.contact_dim == 2 * 3 * 2
+        obs = trainer.train_ds[3]["obs"]
+        assert {GEL_LEFT + CONTACT, GEL_RIGHT + CONTACT} <= set(obs)
+        assert GEL_LEFT + FEATURES not in obs
+        assert trainer.fit().policy_dir.exists()
+    finally:
+        trainer.close()
 
 
 def assert_cache_matches_images(trainer, keys=frozenset()):

@@ -3,8 +3,9 @@
 Condition = concat(F_fusion, F_dyn, [F_con,] proprioception): F_v from the wrist ViT (CLS per
 frame), F_T^l / F_T^r from the GelSight encoders, fused by the configured fusion; F_dyn from
 `gelfusion.tactile.dynamic_features`; the optional contact channel F_con (beyond the paper) from
-`gelfusion.tactile.contact_geometry` against a no-contact gel fitted on the training data. Pre/post-processing (UMI-relative poses, 6D rotations,
-normalisation) happens inside, so `predict_action` takes and returns real units, LeRobot style.
+`gelfusion.tactile.contact_geometry` against a no-contact gel fitted on the training data.
+Pre/post-processing (UMI-relative poses, 6D rotations, normalisation) happens inside, so
+`predict_action` takes and returns real units, LeRobot style.
 """
 
 from __future__ import annotations
