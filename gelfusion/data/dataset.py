@@ -148,9 +148,14 @@ class SequenceDataset(Dataset):
             st.close()
 
     # ---- windows --------------------------------------------------------------------------
+    @property
+    def episode_starts(self) -> np.ndarray:
+        """(n_episodes,) the first frame index of every stored episode."""
+        return np.concatenate([[0], self.episode_ends[:-1]])
+
     def _set_windows(self, episodes: np.ndarray) -> None:
         """One sample per frame of the chosen episodes: its frame index and its episode bounds."""
-        starts = np.concatenate([[0], self.episode_ends[:-1]])
+        starts = self.episode_starts
         cur, first, last = [], [], []
         for e in episodes:
             s, t = int(starts[e]), int(self.episode_ends[e])
@@ -230,15 +235,13 @@ class SequenceDataset(Dataset):
     def previous_frames(self) -> np.ndarray:
         """(n_frames,) for each stored frame, the frame one `obs_stride` earlier in its episode
         (itself at the episode's start): consecutive entries of every observation window."""
-        starts = np.repeat(
-            np.concatenate([[0], self.episode_ends[:-1]]), np.diff([0, *self.episode_ends])
-        )
+        starts = np.repeat(self.episode_starts, np.diff([0, *self.episode_ends]))
         return np.maximum(np.arange(len(starts)) - self.obs_stride, starts)
 
     def first_frames(self, key: str, max_episodes: int = 64) -> torch.Tensor:
         """(n, 3, h, w) float: the first frame of up to `max_episodes` of this split's episodes,
         evenly spaced, as the policy sees it at deployment (evaluation transform)."""
-        starts = np.concatenate([[0], self.episode_ends[:-1]])[self.episodes]
+        starts = self.episode_starts[self.episodes]
         pick = np.unique(
             np.linspace(0, len(starts) - 1, min(max_episodes, len(starts))).astype(int)
         )
