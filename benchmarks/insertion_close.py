@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from gelfusion.collect import store_scenarios
 from gelfusion.data.episodes import EpisodeStore
 from gelfusion.data.transforms import stack_observations
 from gelfusion.eval.agents import ExpertAgent, PolicyAgent
@@ -114,7 +115,7 @@ def probe(args) -> None:
         import insertion_privileged as priv
 
         priv.install()
-        scenarios = priv.store_scenarios(store)
+        scenarios = store_scenarios(store)
     shapes = policy.expected_shapes()
     sizes = {k: tuple(s[-2:]) for k, s in shapes.items() if k in IMAGE_KEYS}
     lowdim = [k for k in shapes if k not in IMAGE_KEYS]

@@ -29,12 +29,11 @@ import sys
 import numpy as np
 import torch
 
-from gelfusion.collect import plan_options, slot_scenario
+from gelfusion.collect import store_scenarios
 from gelfusion.data.episodes import EpisodeStore
 from gelfusion.eval.agents import PolicyAgent
 from gelfusion.models.policy import FEATURES, GelFusionPolicy
 from gelfusion.schema import CAMERA, EEF_POS, IMAGE_KEYS
-from gelfusion.sim.tasks import task_module
 from gelfusion.sim.tasks.insertion.judge import InsertionProgress
 
 DIMS = 4  # peg x, y and hole x, y
@@ -45,27 +44,6 @@ def privileged(scenario) -> np.ndarray:
     """(4,) the peg's and the target hole's world xy, in decimetres."""
     hole = InsertionProgress.start(scenario).target
     return np.array([*scenario.peg_xy, *hole], dtype=np.float32) * SCALE
-
-
-def store_scenarios(store: EpisodeStore) -> list:
-    """The scenario of every stored episode, matched by seed to the collection's plan."""
-    record = store.root.attrs.get("gelfusion_collect") or {}
-    if record.get("task") != "insertion":
-        raise SystemExit(f"{store.path}: not an insertion store written by `gelfusion collect`")
-    module = task_module("insertion")
-    options = plan_options(record.get("contact_fraction"))
-    planned = module.train_scenarios(int(record["episodes"]), seed=int(record["seed"]), **options)
-    out = []
-    for i in range(store.n_episodes):
-        seed = int(store.episode_meta(i)["seed"])
-        for attempt in range(100):
-            sc = slot_scenario(module, planned, i, attempt, int(record["seed"]), options)
-            if sc.seed == seed:
-                out.append(sc)
-                break
-        else:
-            raise SystemExit(f"{store.path}: episode {i} (seed {seed}) matches no planned scenario")
-    return out
 
 
 def install() -> None:

@@ -100,6 +100,30 @@ def slot_scenario(module, planned: list, i: int, attempt: int, seed: int, option
     return pool[rank % len(pool)]
 
 
+def store_scenarios(store: EpisodeStore) -> list:
+    """The scenario of every episode of a store `collect` wrote, in store order: each episode's
+    seed matched to its slot's plan (the planned scenario or a replacement of the same kind)."""
+    record = store.root.attrs.get("gelfusion_collect")
+    if not record:
+        raise DatasetError(f"{store.path}: not written by `gelfusion collect` (no scenario plan)")
+    module, seed = task_module(record["task"]), int(record["seed"])
+    options = plan_options(record.get("contact_fraction"))
+    planned = module.train_scenarios(int(record["episodes"]), seed=seed, **options)
+    out = []
+    for i in range(store.n_episodes):
+        want = int(store.episode_meta(i)["seed"])
+        for attempt in range(MAX_ATTEMPTS):
+            scenario = slot_scenario(module, planned, i, attempt, seed, options)
+            if scenario.seed == want:
+                out.append(scenario)
+                break
+        else:
+            raise DatasetError(
+                f"{store.path}: episode {i} (seed {want}) matches no planned scenario"
+            )
+    return out
+
+
 def record_episode(env, expert, scenario, perturb: Perturbation | None = None) -> tuple[dict, dict]:
     """Run the expert once; (episode arrays in the store's layout, final info). With `perturb`,
     the env executes the noisy action in the expert's free-space phases, the store keeps the

@@ -205,6 +205,10 @@ class PolicyConfig:
     # s * sign(g) * log(1 + |g| / s) (DreamerV3's companding), so the normaliser's [-1, 1] spends
     # its resolution on the millimetre squeezes of a grasp, not on the centimetres of an opening.
     gripper_symlog: float = 0.0
+    # m; 0 = linear. With action_mode=relative, each translation component d of the chunk is
+    # modelled as s * sign(d) * log(1 + |d| / s): a chunk that holds still or corrects by a
+    # millimetre keeps as much of the normaliser's [-1, 1] as one that crosses the workspace.
+    position_symlog: float = 0.0
     obs_stride: int = 1  # frames between observation steps (the dataset samples with it)
     vision: VitConfig = field(default_factory=VitConfig)  # wrist encoder (CLS per frame)
     tactile: TactileEncoderConfig = field(default_factory=TactileEncoderConfig)  # geometric channel
@@ -249,6 +253,15 @@ class PolicyConfig:
             self.gripper_symlog == 0.0 or self.gripper_mode == "relative",
             f"gripper_symlog={self.gripper_symlog!r} needs gripper_mode=relative (an absolute "
             "width has no zero to compand around)",
+        )
+        _check(
+            _finite(self.position_symlog) and self.position_symlog >= 0.0,
+            f"position_symlog={self.position_symlog!r} must be >= 0 metres (0 = linear)",
+        )
+        _check(
+            self.position_symlog == 0.0 or self.action_mode == "relative",
+            f"position_symlog={self.position_symlog!r} needs action_mode=relative (an absolute "
+            "position has no zero to compand around)",
         )
         _check(
             not self.use_dynamic or self.tactile_obs_steps >= 2,

@@ -83,6 +83,37 @@ def test_failed_demonstrations_are_discarded_and_replaced_by_the_same_kind(tmp_p
     assert collect_lib.scenario_key(calls[0]) == collect_lib.scenario_key(calls[1])
 
 
+def test_store_scenarios_reads_back_each_episodes_scenario_replacements_included(
+    tmp_path, monkeypatch
+):
+    real = collect_lib.record_episode
+    used = []
+
+    def first_fails(env, expert, scenario, *perturb):
+        episode, info = real(env, expert, scenario, *perturb)
+        if not used:
+            info = {**info, "success": False, "failure_mode": "floating"}
+        used.append(scenario)
+        return episode, info
+
+    monkeypatch.setattr(collect_lib, "record_episode", first_fails)
+    out = tmp_path / "w.zarr"
+    collect_lib.collect("wipe", out, episodes=2, seed=0, progress=False)
+    planned = wipe.train_scenarios(2, seed=0)
+    # slot 0 is a replacement of its planned scenario, slot 1 the plan's own
+    assert collect_lib.store_scenarios(EpisodeStore(out)) == [used[1], planned[1]]
+    assert used[1] != planned[0]
+
+
+def test_store_scenarios_of_a_store_collect_did_not_write_is_one_line(tmp_path):
+    out = tmp_path / "w.zarr"
+    collect_lib.collect("wipe", out, episodes=1, seed=0, progress=False)
+    store = EpisodeStore(out, mode="a")
+    del store.root.attrs["gelfusion_collect"]
+    with pytest.raises(DatasetError, match="not written by `gelfusion collect`"):
+        collect_lib.store_scenarios(store)
+
+
 def test_resuming_with_another_seed_is_refused(tmp_path):
     out = tmp_path / "wipe.zarr"
     collect_lib.collect("wipe", out, episodes=1, seed=0, progress=False)

@@ -7,7 +7,7 @@ from conftest import TINY, lowdim_of, make_policy, synthetic_batch
 from gelfusion.config import available_presets
 from gelfusion.errors import CheckpointError, ConfigError, ObservationError
 from gelfusion.models.policy import GelFusionPolicy
-from gelfusion.schema import CAMERA, EEF_POS, GEL_LEFT, GEL_RIGHT
+from gelfusion.schema import CAMERA, EEF_POS, EEF_ROT, GEL_LEFT, GEL_RIGHT
 
 
 @pytest.mark.parametrize("preset", available_presets())
@@ -163,6 +163,50 @@ def test_action_representation_round_trips_to_real_units(mode, gripper):
         policy.normalizer.unnormalize("action", model_space), reference
     )
     torch.testing.assert_close(back, batch["action"], atol=1e-5, rtol=0)
+
+
+def test_symlog_positions_round_trip_and_spend_the_unit_interval_on_small_moves():
+    """position_symlog: the chunk's translation relative to the last pose is companded, so after
+    fitting on chunks that cross 10 cm, a hold's 0.1 mm near zero spans several times more of
+    [-1, 1] than with linear positions; the real-unit action comes back exactly."""
+    rel = [*TINY, "policy.action_mode=relative"]
+    linear = make_policy("gelfusion", "small", rel)
+    companded = make_policy("gelfusion", "small", [*rel, "policy.position_symlog=0.005"])
+    batch = synthetic_batch(linear.config, 8)
+    pos = batch["obs"][EEF_POS][:, -1:]  # (B, 1, 3): the last observed TCP
+    ramp = torch.linspace(0.0, 0.10, 16)[None, :, None] * torch.linspace(-1, 1, 8)[:, None, None]
+    batch["action"][..., :3] = pos + ramp * torch.tensor([1.0, 0.5, 0.2])  # (B, 16, 3)
+    batch["obs"][EEF_ROT][:] = 0.0  # the TCP frame is the world's: relative = displacement
+    batch["action"][..., 3:9] = torch.tensor([1.0, 0.0, 0.0, 0.0, 1.0, 0.0])
+    for policy in (linear, companded):
+        policy.fit_normalizer(lowdim_of(batch))
+    _, reference = linear._poses(batch["obs"])
+    for policy in (linear, companded):
+        model = policy.normalizer.normalize(
+            "action", policy._actions_to_model(batch["action"], reference)
+        )
+        back = policy._actions_from_model(policy.normalizer.unnormalize("action", model), reference)
+        torch.testing.assert_close(back, batch["action"], atol=1e-5, rtol=0)
+
+    def normalized_x(policy, d):  # the model-space x of a displacement d (m) at chunk step 0
+        action = batch["action"].clone()
+        action[:, 0, 0] = pos[:, 0, 0] + d
+        return policy.normalizer.normalize("action", policy._actions_to_model(action, reference))[
+            0, 0, 0
+        ]
+
+    def resolution(policy):  # normalised units per 0.1 mm around a 0.5 mm correction
+        return (normalized_x(policy, 0.0006) - normalized_x(policy, 0.0005)).item()
+
+    assert resolution(companded) > 4 * resolution(linear) > 0
+    with pytest.raises(ConfigError, match="position_symlog.*action_mode=relative"):
+        make_policy(
+            "gelfusion",
+            "small",
+            [*TINY, "policy.action_mode=absolute", "policy.position_symlog=0.005"],
+        )
+    with pytest.raises(ConfigError, match="position_symlog"):
+        make_policy("gelfusion", "small", [*rel, "policy.position_symlog=-1"])
 
 
 @pytest.mark.parametrize("proprio", [None, "absolute"])

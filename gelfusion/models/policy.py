@@ -168,12 +168,15 @@ class GelFusionPolicy(nn.Module):
 
     def _actions_to_model(self, action: torch.Tensor, reference: ActionReference) -> torch.Tensor:
         """Absolute (B, H, 10) -> model space: the pose relative to the last observed one in
-        'relative' action_mode, the width minus the last measured one in 'relative' gripper_mode."""
+        'relative' action_mode (its translation companded by `position_symlog`), the width minus
+        the last measured one in 'relative' gripper_mode."""
         if self.config.action_mode == "relative":
             T, gripper = geometry.pose10_to_matrix(action)
             action = geometry.matrix_to_pose10(
                 geometry.relative_transform(T, reference.pose[:, None]), gripper
             )
+            position = symlog(action[..., :3], self.config.position_symlog)
+            action = torch.cat([position, action[..., 3:]], -1)
         if self.config.gripper_mode == "relative":
             squeeze = action[..., 9:] - reference.width[:, None]
             action = torch.cat([action[..., :9], symlog(squeeze, self.config.gripper_symlog)], -1)
@@ -184,6 +187,9 @@ class GelFusionPolicy(nn.Module):
         if self.config.gripper_mode == "relative":
             squeeze = symexp(action[..., 9:], self.config.gripper_symlog)
             action = torch.cat([action[..., :9], squeeze + reference.width[:, None]], -1)
+        if self.config.action_mode == "relative":
+            position = symexp(action[..., :3], self.config.position_symlog)
+            action = torch.cat([position, action[..., 3:]], -1)
         T, gripper = geometry.pose10_to_matrix(action)
         if self.config.action_mode == "relative":
             T = geometry.absolute_transform(T, reference.pose[:, None])
