@@ -209,6 +209,11 @@ class PolicyConfig:
     # modelled as s * sign(d) * log(1 + |d| / s): a chunk that holds still or corrects by a
     # millimetre keeps as much of the normaliser's [-1, 1] as one that crosses the workspace.
     position_symlog: float = 0.0
+    # 'relative' = action_mode's; 'absolute' (with action_mode=relative): the chunk's height is the
+    # TCP's world z and its horizontal translation the world-frame displacement from the last
+    # observed TCP (companded by position_symlog), so a carry keeps the height the task fixes in
+    # the world while the approach stays relative to where the wrist camera looks from.
+    action_height: str = "relative"
     obs_stride: int = 1  # frames between observation steps (the dataset samples with it)
     vision: VitConfig = field(default_factory=VitConfig)  # wrist encoder (CLS per frame)
     tactile: TactileEncoderConfig = field(default_factory=TactileEncoderConfig)  # geometric channel
@@ -262,6 +267,12 @@ class PolicyConfig:
             self.position_symlog == 0.0 or self.action_mode == "relative",
             f"position_symlog={self.position_symlog!r} needs action_mode=relative (an absolute "
             "position has no zero to compand around)",
+        )
+        _one_of("action_height", self.action_height, ("relative", "absolute"))
+        _check(
+            self.action_height == "relative" or self.action_mode == "relative",
+            f"action_height={self.action_height!r} needs action_mode=relative (absolute actions "
+            "hold the world height already)",
         )
         _check(
             not self.use_dynamic or self.tactile_obs_steps >= 2,

@@ -6,6 +6,7 @@ from conftest import TINY, lowdim_of, make_policy, synthetic_batch
 
 from gelfusion.config import available_presets
 from gelfusion.errors import CheckpointError, ConfigError, ObservationError
+from gelfusion.models.normalizer import symlog
 from gelfusion.models.policy import GelFusionPolicy
 from gelfusion.schema import CAMERA, EEF_POS, EEF_ROT, GEL_LEFT, GEL_RIGHT
 
@@ -149,10 +150,21 @@ GRIPPERS = {
 }
 
 
+ACTION_MODES = {
+    "relative": ["policy.action_mode=relative"],
+    "absolute": ["policy.action_mode=absolute"],
+    "world_height": [
+        "policy.action_mode=relative",
+        "policy.action_height=absolute",
+        "policy.position_symlog=0.005",
+    ],
+}
+
+
 @pytest.mark.parametrize("gripper", list(GRIPPERS))
-@pytest.mark.parametrize("mode", ["relative", "absolute"])
+@pytest.mark.parametrize("mode", list(ACTION_MODES))
 def test_action_representation_round_trips_to_real_units(mode, gripper):
-    overrides = [*TINY, f"policy.action_mode={mode}", *GRIPPERS[gripper]]
+    overrides = [*TINY, *ACTION_MODES[mode], *GRIPPERS[gripper]]
     policy = make_policy("gelfusion", "small", overrides)
     batch = synthetic_batch(policy.config, 4)
     _, reference = policy._poses(batch["obs"])
@@ -207,6 +219,51 @@ def test_symlog_positions_round_trip_and_spend_the_unit_interval_on_small_moves(
         )
     with pytest.raises(ConfigError, match="position_symlog"):
         make_policy("gelfusion", "small", [*rel, "policy.position_symlog=-1"])
+
+
+def test_world_height_keeps_the_carry_height_and_moves_xy_with_the_arm():
+    """action_height=absolute: a chunk and its last observed pose moved together in x, y give the
+    same model-space chunk; moved up 5 cm, only the model-space height changes, by the 5 cm
+    (plain relative actions cannot tell the two apart). The xy shift is in world axes, whatever
+    the TCP's yaw."""
+    world = [*TINY, "policy.action_mode=relative", "policy.action_height=absolute"]
+    policy = make_policy("gelfusion", "small", [*world, "policy.position_symlog=0.005"])
+    plain = make_policy("gelfusion", "small", [*TINY, "policy.action_mode=relative"])
+    batch = synthetic_batch(policy.config, 4)
+
+    def model_space(p, obs, action):
+        _, reference = p._poses(obs)
+        return p._actions_to_model(action, reference)
+
+    def moved(offset):
+        obs = {**batch["obs"], EEF_POS: batch["obs"][EEF_POS] + torch.tensor(offset)}
+        action = batch["action"].clone()
+        action[..., :3] += torch.tensor(offset)
+        return obs, action
+
+    base = model_space(policy, batch["obs"], batch["action"])
+    torch.testing.assert_close(model_space(policy, *moved([0.03, -0.02, 0.0])), base)
+    lifted = model_space(policy, *moved([0.0, 0.0, 0.05]))
+    torch.testing.assert_close(lifted[..., 2], base[..., 2] + 0.05)
+    torch.testing.assert_close(lifted[..., :2], base[..., :2])
+    torch.testing.assert_close(lifted[..., 3:], base[..., 3:])
+    plain_base = model_space(plain, batch["obs"], batch["action"])
+    torch.testing.assert_close(model_space(plain, *moved([0.0, 0.0, 0.05])), plain_base)
+    # A turned TCP: the same world displacement, the same model-space xy.
+    yawed = {**batch["obs"], EEF_ROT: batch["obs"][EEF_ROT] + torch.tensor([0.0, 0.0, 0.7])}
+    _, reference = policy._poses(batch["obs"])
+    shift = batch["action"][..., :2] - reference.pose[:, None, :2, 3]
+    torch.testing.assert_close(
+        model_space(policy, yawed, batch["action"])[..., :2], symlog(shift, 0.005)
+    )
+    with pytest.raises(ConfigError, match="action_height='absolute' needs action_mode=relative"):
+        make_policy(
+            "gelfusion",
+            "small",
+            [*TINY, "policy.action_mode=absolute", "policy.action_height=absolute"],
+        )
+    with pytest.raises(ConfigError, match="action_height='up' must be one of"):
+        make_policy("gelfusion", "small", [*world[:-1], "policy.action_height=up"])
 
 
 @pytest.mark.parametrize("proprio", [None, "absolute"])

@@ -54,6 +54,7 @@ def summarize(policy) -> dict:
         "obs_shapes": {k: list(v) for k, v in policy.expected_shapes().items()},
         "action_shape": [c.action_horizon, 10],
         "action_mode": c.action_mode,
+        "action_height": c.action_height if c.action_mode == "relative" else "absolute",
         "proprio_mode": c.proprio_mode or c.action_mode,
     }
 
@@ -81,5 +82,8 @@ def run(args) -> int:
     for key, shape in summary["obs_shapes"].items():
         print(f"obs {key:<28} (B, {', '.join(map(str, shape))})")
     print(f"proprioception {summary['proprio_mode']}")
-    print(f"action ({config.policy.action_mode}) (B, {summary['action_shape'][0]}, 10)")
+    mode = config.policy.action_mode
+    if mode == "relative" and summary["action_height"] == "absolute":
+        mode = "relative, world height"
+    print(f"action ({mode}) (B, {summary['action_shape'][0]}, 10)")
     return 0

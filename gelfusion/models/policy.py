@@ -168,32 +168,49 @@ class GelFusionPolicy(nn.Module):
 
     def _actions_to_model(self, action: torch.Tensor, reference: ActionReference) -> torch.Tensor:
         """Absolute (B, H, 10) -> model space: the pose relative to the last observed one in
-        'relative' action_mode (its translation companded by `position_symlog`), the width minus
-        the last measured one in 'relative' gripper_mode."""
-        if self.config.action_mode == "relative":
+        'relative' action_mode (its translation companded by `position_symlog`; with
+        `action_height=absolute` the world-frame xy displacement and the world height instead),
+        the width minus the last measured one in 'relative' gripper_mode."""
+        c = self.config
+        if c.action_mode == "relative":
             T, gripper = geometry.pose10_to_matrix(action)
-            action = geometry.matrix_to_pose10(
+            relative = geometry.matrix_to_pose10(
                 geometry.relative_transform(T, reference.pose[:, None]), gripper
             )
-            position = symlog(action[..., :3], self.config.position_symlog)
-            action = torch.cat([position, action[..., 3:]], -1)
-        if self.config.gripper_mode == "relative":
+            if c.action_height == "absolute":
+                shift = T[..., :2, 3] - reference.pose[:, None, :2, 3]  # (B, H, 2) world xy
+                position = torch.cat([symlog(shift, c.position_symlog), T[..., 2:3, 3]], -1)
+            else:
+                position = symlog(relative[..., :3], c.position_symlog)
+            action = torch.cat([position, relative[..., 3:]], -1)
+        if c.gripper_mode == "relative":
             squeeze = action[..., 9:] - reference.width[:, None]
-            action = torch.cat([action[..., :9], symlog(squeeze, self.config.gripper_symlog)], -1)
+            action = torch.cat([action[..., :9], symlog(squeeze, c.gripper_symlog)], -1)
         return action
 
     def _actions_from_model(self, action: torch.Tensor, reference: ActionReference) -> torch.Tensor:
         """Inverse of `_actions_to_model`; the 6D rotation is re-orthonormalised either way."""
-        if self.config.gripper_mode == "relative":
-            squeeze = symexp(action[..., 9:], self.config.gripper_symlog)
+        c = self.config
+        if c.gripper_mode == "relative":
+            squeeze = symexp(action[..., 9:], c.gripper_symlog)
             action = torch.cat([action[..., :9], squeeze + reference.width[:, None]], -1)
-        if self.config.action_mode == "relative":
-            position = symexp(action[..., :3], self.config.position_symlog)
+        world_position = None
+        if c.action_mode == "relative" and c.action_height == "absolute":
+            shift = symexp(action[..., :2], c.position_symlog)  # (B, H, 2)
+            world_position = torch.cat(
+                [shift + reference.pose[:, None, :2, 3], action[..., 2:3]], -1
+            )  # (B, H, 3)
+            action = torch.cat([torch.zeros_like(action[..., :3]), action[..., 3:]], -1)
+        elif c.action_mode == "relative":
+            position = symexp(action[..., :3], c.position_symlog)
             action = torch.cat([position, action[..., 3:]], -1)
         T, gripper = geometry.pose10_to_matrix(action)
-        if self.config.action_mode == "relative":
+        if c.action_mode == "relative":
             T = geometry.absolute_transform(T, reference.pose[:, None])
-        return geometry.matrix_to_pose10(T, gripper)
+        pose = geometry.matrix_to_pose10(T, gripper)
+        if world_position is not None:  # the rotation composed as above, the position in the world
+            pose = torch.cat([world_position, pose[..., 3:]], -1)
+        return pose
 
     def frame_encoder(self, key: str):
         """The module with `encode_frames` for one image stream (wrist or a GelSight)."""
