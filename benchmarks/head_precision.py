@@ -62,25 +62,30 @@ def batches(ds, idx: np.ndarray, size: int = 256):
         yield obs, torch.stack([b["action"] for b in items])
 
 
-def condition_and_targets(policy, ds, idx):
-    """(condition (N, d), demonstrated actions (N, 16, 10), current TCP (N, 3)) of the windows."""
-    conds, actions, tcps = [], [], []
+def encode(policy, ds, idx) -> list:
+    """[(condition (b, d), reference, demonstrated actions (b, 16, 10), current TCP (b, 3))] per
+    batch of the windows, each window's observation encoded once."""
+    out = []
     for obs, action in batches(ds, idx):
         with torch.no_grad():
-            cond, _, _ = policy.encode_observation(obs)
-        conds.append(cond.double().numpy())
-        actions.append(action.numpy())
-        tcps.append(obs[EEF_POS][:, -1].numpy())
+            cond, reference, _ = policy.encode_observation(obs)
+        out.append((cond, reference, action.numpy(), obs[EEF_POS][:, -1].numpy()))
+    return out
+
+
+def condition_and_targets(encoded) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(condition (N, d), demonstrated actions (N, 16, 10), current TCP (N, 3)) of the windows."""
+    conds = [cond.double().numpy() for cond, _, _, _ in encoded]
+    _, _, actions, tcps = zip(*encoded, strict=True)
     return np.concatenate(conds), np.concatenate(actions), np.concatenate(tcps)
 
 
-def head_chunks(policy, ds, idx, seed: int) -> np.ndarray:
+def head_chunks(policy, encoded, seed: int) -> np.ndarray:
     """(N, 16, 10) one sampled chunk per window, as absolute world actions."""
     generator = torch.Generator().manual_seed(seed)
     out = []
-    for obs, _ in batches(ds, idx):
+    for cond, reference, _, _ in encoded:
         with torch.no_grad():
-            cond, reference, _ = policy.encode_observation(obs)
             sample = policy.denoise(cond, generator)
             action = policy.normalizer.unnormalize("action", sample.float())
             out.append(policy._actions_from_model(action, reference).numpy())
@@ -134,15 +139,18 @@ def main() -> None:
         tables = frame_feature_tables(policy, train_ds, torch.device("cpu"))
         for ds in (train_ds, val_ds):
             ds.attach_features(tables)
-    holes = np.array([InsertionProgress.start(sc).target for sc in store_scenarios(store)])
+    holes = np.array(
+        [InsertionProgress.start(sc).target for sc in store_scenarios(store, task="insertion")]
+    )
     ends = np.asarray(store.episode_ends)
     ep_of_frame = np.searchsorted(ends, np.arange(ends[-1]), side="right")
     tr, va = (over_the_hole(ds, holes, ep_of_frame) for ds in (train_ds, val_ds))
     if len(va) == 0 or len(tr) == 0:
         raise SystemExit(f"{args.data}: no windows hold the peg over its hole")
-    x_tr, a_tr, p_tr = condition_and_targets(policy, train_ds, tr)
-    x_va, a_va, p_va = condition_and_targets(policy, val_ds, va)
-    chunks = np.stack([head_chunks(policy, val_ds, va, seed) for seed in range(args.draws)])
+    x_tr, a_tr, p_tr = condition_and_targets(encode(policy, train_ds, tr))
+    val_encoded = encode(policy, val_ds, va)
+    x_va, a_va, p_va = condition_and_targets(val_encoded)
+    chunks = np.stack([head_chunks(policy, val_encoded, seed) for seed in range(args.draws)])
     moving = np.linalg.norm(a_va[:, 15, :2] - p_va[:, :2], axis=1) > MOVING
     rows, alphas = {}, {}
     for step in STEPS:

@@ -31,6 +31,7 @@ import torch
 
 from gelfusion.collect import store_scenarios
 from gelfusion.data.episodes import EpisodeStore
+from gelfusion.errors import DatasetError
 from gelfusion.eval.agents import PolicyAgent
 from gelfusion.models.policy import FEATURES, GelFusionPolicy
 from gelfusion.schema import CAMERA, EEF_POS, IMAGE_KEYS
@@ -57,7 +58,7 @@ def install() -> None:
         store = EpisodeStore(dataset.store_path)
         feats = torch.zeros_like(out[CAMERA + FEATURES])  # (N, frame_dim)
         start = 0
-        for end, sc in zip(store.episode_ends, store_scenarios(store)):
+        for end, sc in zip(store.episode_ends, store_scenarios(store, task="insertion")):
             feats[start:end, :DIMS] = torch.as_tensor(privileged(sc))
             start = int(end)
         out[CAMERA + FEATURES] = feats
@@ -85,7 +86,7 @@ def install() -> None:
 def copy_probe(args) -> None:
     policy = GelFusionPolicy.from_pretrained(args.policy).eval()
     store = EpisodeStore(args.data)
-    sc = store_scenarios(store)[args.episode]
+    sc = store_scenarios(store, task="insertion")[args.episode]
     ep = store.get_episode(args.episode)
     lowdim = [k for k in policy.expected_shapes() if k not in IMAGE_KEYS]
     n = 64
@@ -132,7 +133,10 @@ def main() -> int:
     sub.add_parser("eval", help="gelfusion eval with the privileged wrist feature")
     args = p.parse_args()
     torch.set_num_threads(1)
-    copy_probe(args)
+    try:
+        copy_probe(args)
+    except DatasetError as e:
+        raise SystemExit(f"error: {e}") from None
     return 0
 
 

@@ -100,12 +100,15 @@ def slot_scenario(module, planned: list, i: int, attempt: int, seed: int, option
     return pool[rank % len(pool)]
 
 
-def store_scenarios(store: EpisodeStore) -> list:
+def store_scenarios(store: EpisodeStore, task: str | None = None) -> list:
     """The scenario of every episode of a store `collect` wrote, in store order: each episode's
-    seed matched to its slot's plan (the planned scenario or a replacement of the same kind)."""
+    seed matched to its slot's plan (the planned scenario or a replacement of the same kind).
+    With `task`, a store of another task is refused in one line."""
     record = store.root.attrs.get("gelfusion_collect")
     if not record:
         raise DatasetError(f"{store.path}: not written by `gelfusion collect` (no scenario plan)")
+    if task is not None and record["task"] != task:
+        raise DatasetError(f"{store.path}: a store of task {record['task']!r}, expected {task!r}")
     module, seed = task_module(record["task"]), int(record["seed"])
     options = plan_options(record.get("contact_fraction"))
     planned = module.train_scenarios(int(record["episodes"]), seed=seed, **options)

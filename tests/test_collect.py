@@ -109,6 +109,11 @@ def test_store_scenarios_of_a_store_collect_did_not_write_is_one_line(tmp_path):
     out = tmp_path / "w.zarr"
     collect_lib.collect("wipe", out, episodes=1, seed=0, progress=False)
     store = EpisodeStore(out, mode="a")
+    with pytest.raises(
+        DatasetError, match=r"w\.zarr: a store of task 'wipe', expected 'insertion'"
+    ):
+        collect_lib.store_scenarios(store, task="insertion")
+    assert len(collect_lib.store_scenarios(store, task="wipe")) == 1
     del store.root.attrs["gelfusion_collect"]
     with pytest.raises(DatasetError, match="not written by `gelfusion collect`"):
         collect_lib.store_scenarios(store)
