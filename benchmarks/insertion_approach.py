@@ -7,7 +7,9 @@ directory: successes, the median over trials of the TCP's closest approach to th
 trials that came within 10 mm of it, the median lowest TCP height (the expert grasps with the TCP at
 72 mm, 8 mm below the peg's top), how many trials reached the transport and the align phases, and
 the failure modes: the figures of `results/insertion/investigation.md`, sections 6-9. `--hole`
-adds a row per trial that reached the align phase: the TCP's closest approach to the target hole's
+The carry column is the median over trials of the TCP's median height while it carries the peg
+(gripper under 30 mm, the TCP above 100 mm and more than 3 cm from the hole in xy): the expert
+carries the peg's tip 40 mm over the box top. `--hole` adds a row per trial that reached the align phase: the TCP's closest approach to the target hole's
 centre in xy, the steps spent within 3 cm of it, the lowest TCP there and the steps that rose by
 more than a millimetre (a back-off), as section 9 quotes them.
 """
@@ -23,6 +25,24 @@ import numpy as np
 
 NEAR_MM = 10.0
 HOLE_ZONE_MM = 30.0
+HELD_MM = 30.0  # gripper width below which the peg is held (open 45 mm, closed on it ~18 mm)
+LIFTED_MM = 100.0  # TCP height above which a held peg is off the table (grasp at 72 mm)
+
+
+def hole_xy(trial: dict) -> np.ndarray:
+    """The trial's target hole centre in xy, mm."""
+    from gelfusion.sim.tasks.insertion.judge import InsertionProgress
+    from gelfusion.sim.tasks.insertion.scenarios import Scenario
+
+    return np.asarray(InsertionProgress.start(Scenario(**trial["scenario"])).target)[:2] * 1000
+
+
+def carry_height(trial: dict) -> float | None:
+    """Median TCP height (mm) over the frames that carry the peg away from the hole, or None."""
+    path = np.asarray(trial["tcp_path"], dtype=float)  # (T, 4) mm
+    far = np.linalg.norm(path[:, :2] - hole_xy(trial), axis=1) > HOLE_ZONE_MM
+    carried = (path[:, 3] < HELD_MM) & (path[:, 2] > LIFTED_MM) & far
+    return float(np.median(path[carried, 2])) if carried.any() else None
 
 
 def approach(trial: dict) -> tuple[float, float]:
@@ -43,6 +63,7 @@ def summary(results_dir: Path) -> dict:
     if results.get("task") != "insertion":
         raise SystemExit(f"{path}: task {results.get('task')!r}, expected 'insertion'")
     closest, lowest = np.array([approach(t) for t in results["per_trial"]]).T
+    carries = [c for c in map(carry_height, results["per_trial"]) if c is not None]
     return {
         "dir": str(results_dir),
         "trials": results["trials"],
@@ -50,6 +71,8 @@ def summary(results_dir: Path) -> dict:
         "closest_mm": float(np.median(closest)),
         "near": int((closest < NEAR_MM).sum()),
         "lowest_mm": float(np.median(lowest)),
+        "carry_mm": float(np.median(carries)) if carries else None,
+        "carried": len(carries),
         "transport": results["phases_reached"]["transport"],
         "align": results["phases_reached"]["align"],
         "failures": {k: n for k, n in results["failure_modes"].items() if n},
@@ -58,15 +81,12 @@ def summary(results_dir: Path) -> dict:
 
 def at_hole(results_dir: Path) -> list[dict]:
     """Per trial that reached align: how the TCP behaved within 3 cm of the target hole."""
-    from gelfusion.sim.tasks.insertion.judge import InsertionProgress
-    from gelfusion.sim.tasks.insertion.scenarios import Scenario
-
     results = json.loads((results_dir / "results.json").read_text())
     rows = []
     for i, t in enumerate(results["per_trial"]):
         if t["phase"] not in ("align", "insert", "release"):
             continue
-        hole = np.asarray(InsertionProgress.start(Scenario(**t["scenario"])).target)[:2] * 1000
+        hole = hole_xy(t)
         path = np.asarray(t["tcp_path"], dtype=float)  # (T, 4) mm
         gaps = np.linalg.norm(path[:, :2] - hole, axis=1)
         near = gaps < HOLE_ZONE_MM
@@ -98,13 +118,17 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         print(json.dumps({"rows": rows, "at_hole": holes} if args.hole else rows, indent=1))
         return 0
-    print("| eval | success | closest | within 10 mm | lowest TCP | transport / align | failures |")
-    print("|---|---|---|---|---|---|---|")
+    print(
+        "| eval | success | closest | within 10 mm | lowest TCP | carry (trials) "
+        "| transport / align | failures |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
     for r in rows:
         fails = ", ".join(f"{n} {k}" for k, n in sorted(r["failures"].items()))
+        carry = f"{r['carry_mm']:.0f} mm ({r['carried']})" if r["carried"] else "-"
         print(
             f"| {r['dir']} | {r['success']}/{r['trials']} | {r['closest_mm']:.0f} mm | "
-            f"{r['near']}/{r['trials']} | {r['lowest_mm']:.0f} mm | "
+            f"{r['near']}/{r['trials']} | {r['lowest_mm']:.0f} mm | {carry} | "
             f"{r['transport']} / {r['align']} | {fails} |"
         )
     for d, trials in holes.items():
