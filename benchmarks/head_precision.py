@@ -29,6 +29,7 @@ import torch
 from gelfusion.collect import store_scenarios
 from gelfusion.config import from_dict
 from gelfusion.data.episodes import EpisodeStore
+from gelfusion.errors import DatasetError
 from gelfusion.machine import describe
 from gelfusion.models.policy import GelFusionPolicy
 from gelfusion.schema import EEF_POS, GRIPPER
@@ -130,8 +131,11 @@ def main() -> None:
     policy = GelFusionPolicy.from_pretrained(args.policy).eval()
     cfg = from_dict(json.loads((Path(args.policy) / "config.json").read_text()))
     store = EpisodeStore(args.data)
-    if (store.root.attrs.get("gelfusion_collect") or {}).get("task") != "insertion":
-        ap.error(f"--data {args.data}: not an insertion store written by `gelfusion collect`")
+    try:  # the store's own scenarios, read before the feature cache; another task's is refused
+        scenarios = store_scenarios(store, task="insertion")
+    except DatasetError as e:
+        ap.error(f"--data: {e}")
+    holes = np.array([InsertionProgress.start(sc).target for sc in scenarios])
     train_ds, val_ds = build_datasets(cfg, Path(args.data))
     if val_ds is None:
         ap.error(f"--policy {args.policy}: trained without validation episodes (train.val_ratio=0)")
@@ -139,9 +143,6 @@ def main() -> None:
         tables = frame_feature_tables(policy, train_ds, torch.device("cpu"))
         for ds in (train_ds, val_ds):
             ds.attach_features(tables)
-    holes = np.array(
-        [InsertionProgress.start(sc).target for sc in store_scenarios(store, task="insertion")]
-    )
     ends = np.asarray(store.episode_ends)
     ep_of_frame = np.searchsorted(ends, np.arange(ends[-1]), side="right")
     tr, va = (over_the_hole(ds, holes, ep_of_frame) for ds in (train_ds, val_ds))
