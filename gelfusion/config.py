@@ -358,6 +358,10 @@ class TrainConfig:
     log_backend: str = "tensorboard"  # 'tensorboard' | 'wandb'
     checkpoint_every_steps: int = 0  # also save `latest` every this many steps (0: epoch ends only)
     log_every_steps: int = 10  # steps between logged training losses
+    # torch threads for the optimizer steps on a CPU, where the `gelfusion` command picked the count
+    # (a user's OMP_NUM_THREADS wins); null: one per usable core. Frozen encoders are cached first,
+    # at every core.
+    cpu_threads: int | None = None
 
     def __post_init__(self):
         self.betas = tuple(self.betas)
@@ -403,6 +407,11 @@ class TrainConfig:
             f"checkpoint_every_steps={self.checkpoint_every_steps!r} must be >= 0",
         )
         _positive("log_every_steps", self.log_every_steps)
+        _check(
+            self.cpu_threads is None
+            or (isinstance(self.cpu_threads, int) and self.cpu_threads > 0),
+            f"cpu_threads={self.cpu_threads!r} must be an integer > 0 or null",
+        )
 
 
 @dataclass

@@ -8,6 +8,8 @@ a 2-thread training step beside one busy process ran up to 14x slower than alone
   sleep (`OMP_WAIT_POLICY=PASSIVE`) and runs one thread per usable core; a user's explicit
   `OMP_NUM_THREADS` / `OMP_WAIT_POLICY` always wins. The thread count stays fixed, so a run repeats
   bit for bit (a different count changes the floating-point summation order).
+- `train.cpu_threads` narrows the count for a training run's optimizer steps when the command chose
+  it (`apply_train_threads`): small networks are overhead-bound, and sleeping threads wake late.
 - `ThreadGovernor` (called once per training step, opt-in with `GELFUSION_ADAPTIVE_THREADS=1`)
   watches how much CPU *other* processes take (from /proc/stat minus this process's own time) and
   lowers torch's thread count to the cores left free, raising it again when they free up: faster
@@ -24,6 +26,9 @@ from pathlib import Path
 
 # A core counts as taken when other processes use at least this fraction of it on average.
 BUSY_CORE_FRACTION = 0.5
+
+# Set by `configure_cpu` when the thread count is the command's, not the user's (children inherit it).
+CHOSEN_ENV = "GELFUSION_THREADS_CHOSEN"
 
 
 def usable_cores() -> int:
@@ -54,10 +59,22 @@ def configure_cpu(environ: dict | None = None) -> CpuPolicy:
             threads = max(1, int(user_threads))
         except ValueError:
             threads = usable_cores()
-        return CpuPolicy(threads, env["OMP_WAIT_POLICY"], chosen=False)
+        # a child of a process that chose (a DataLoader worker, an ablation job): still the command's
+        return CpuPolicy(threads, env["OMP_WAIT_POLICY"], chosen=env.get(CHOSEN_ENV) == "1")
     threads = usable_cores()
     env["OMP_NUM_THREADS"] = str(threads)  # children (workers, torchrun ranks) inherit it
+    env[CHOSEN_ENV] = "1"
     return CpuPolicy(threads, env["OMP_WAIT_POLICY"], chosen=True)
+
+
+def apply_train_threads(requested: int | None) -> int:
+    """Run torch at `requested` threads (at most the usable cores) when the `gelfusion` command
+    chose the count; a user's OMP_NUM_THREADS, or `requested` None, leaves it. Returns the count."""
+    import torch
+
+    if requested is not None and os.environ.get(CHOSEN_ENV) == "1":
+        torch.set_num_threads(max(1, min(requested, usable_cores())))
+    return torch.get_num_threads()
 
 
 def _system_busy_ticks() -> int | None:

@@ -33,7 +33,7 @@ from torch.utils.data import DataLoader
 from gelfusion.config import ExperimentConfig, to_dict
 from gelfusion.errors import CheckpointError, GelfusionError, TrainingError
 from gelfusion.schema import ACTION, TACTILE_KEYS
-from gelfusion.threads import ThreadGovernor
+from gelfusion.threads import ThreadGovernor, apply_train_threads
 from gelfusion.training import checkpoint as ckpt
 from gelfusion.training.ema import EMA
 from gelfusion.training.features import frame_feature_tables
@@ -141,7 +141,10 @@ class Trainer:
             self.ema = EMA(self.policy, t.ema_power, t.ema_max_decay) if t.ema else None
             self.model, self.optimizer = acc.prepare(_LossModule(self.policy), self.optimizer)
             self.loader = self._train_loader()
-            self.threads = ThreadGovernor()
+            if acc.device.type == "cpu":  # after the cache: encoding frames uses every core
+                self.threads = ThreadGovernor(max_threads=apply_train_threads(t.cpu_threads))
+            else:
+                self.threads = ThreadGovernor()
             self.step, self.epoch, self.batch_in_epoch = 0, 0, 0
             self.best_val_loss: float | None = None
             set_seed(t.seed, device_specific=True)  # a different diffusion-noise stream per process
@@ -402,7 +405,8 @@ class Trainer:
             return
         val = len(self.val_ds) if self.val_ds is not None else 0
         log.info(
-            f"{c.preset}/{c.size} on {acc.num_processes} x {acc.device.type}, "
+            f"{c.preset}/{c.size} on {acc.num_processes} x {acc.device.type}"
+            f"{f', torch threads {torch.get_num_threads()}' if acc.device.type == 'cpu' else ''}, "
             f"{acc.mixed_precision}; {self.total_steps} steps ({self.epochs} epochs of "
             f"{self.steps_per_epoch}), batch {c.train.batch_size}, {len(self.train_ds)} train / "
             f"{val} val windows"

@@ -101,3 +101,61 @@ def test_governor_disabled_never_changes_threads(monkeypatch, restore_threads):
     proc.others = 2.0
     proc.advance(5.0, own_cores=0.5)
     assert gov.step() == 2 and torch.get_num_threads() == 2
+
+
+def test_the_command_marks_its_own_count_and_its_children_inherit_it(monkeypatch):
+    monkeypatch.setattr(threads, "usable_cores", lambda: 2)
+    env: dict[str, str] = {}
+    configure_cpu(env)
+    assert env[threads.CHOSEN_ENV] == "1"
+    child = dict(
+        env
+    )  # a DataLoader worker or an ablation job started with the parent's environment
+    assert configure_cpu(child).chosen and child == env
+    assert not configure_cpu({"OMP_NUM_THREADS": "2"}).chosen  # the user's
+
+
+@pytest.fixture
+def two_torch_threads(monkeypatch):
+    import torch
+
+    monkeypatch.setattr(threads, "usable_cores", lambda: 2)
+    saved = torch.get_num_threads()
+    torch.set_num_threads(2)
+    yield torch
+    torch.set_num_threads(saved)
+
+
+def test_frozen_training_caches_at_every_core_then_steps_at_cpu_threads(
+    tmp_path, monkeypatch, two_torch_threads
+):
+    """train.cpu_threads applies to the optimizer steps, after the feature cache used every core."""
+    from test_frozen_encoders import make_frozen_trainer
+
+    import gelfusion.train as train_module
+
+    torch, seen, real = two_torch_threads, [], train_module.frame_feature_tables
+
+    def recording(*args, **kwargs):
+        seen.append(torch.get_num_threads())
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(train_module, "frame_feature_tables", recording)
+    monkeypatch.setenv(threads.CHOSEN_ENV, "1")
+    trainer = make_frozen_trainer(tmp_path, ["train.cpu_threads=1"])
+    try:
+        assert seen == [2] and torch.get_num_threads() == 1
+        assert trainer.threads.max_threads == 1  # the governor never raises it again
+        trainer.fit()
+        assert torch.get_num_threads() == 1
+    finally:
+        trainer.close()
+
+
+def test_a_users_thread_count_is_kept(tmp_path, monkeypatch, two_torch_threads):
+    from test_frozen_encoders import make_frozen_trainer
+
+    monkeypatch.delenv(threads.CHOSEN_ENV, raising=False)
+    trainer = make_frozen_trainer(tmp_path, ["train.cpu_threads=1"])
+    trainer.close()
+    assert two_torch_threads.get_num_threads() == 2

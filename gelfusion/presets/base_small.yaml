@@ -60,5 +60,9 @@ train:
   epochs: 4  # ~1500 steps on a 50-demo wipe store: ~10 min per variant on one CPU thread
   warmup_steps: 50
   mixed_precision: auto
+  # One thread: this network's ops are too small to share. `benchmarks/train_step.py` on a 2-core
+  # EPYC without AMX, batch 16, OMP_WAIT_POLICY=PASSIVE (the command's): frozen encoders 108
+  # samples/s at 1 thread vs 81 at 2, end to end 27.8 vs 25.3; at batch 64 (frozen) 246 vs 210.
+  cpu_threads: 1
 data:
   cache_images: true
