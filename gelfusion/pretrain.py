@@ -45,6 +45,7 @@ from gelfusion.config import (
 from gelfusion.data.transforms import Augmentation, ImageTransform, resize_frames
 from gelfusion.errors import ConfigError
 from gelfusion.models.encoder_file import save_encoders
+from gelfusion.models.normalizer import symexp, symlog
 from gelfusion.models.tactile_encoder import ResNetAttentionPool
 from gelfusion.models.vision_encoder import VisionEncoder
 from gelfusion.sim import get_task, make_env
@@ -91,6 +92,10 @@ class PretrainConfig:
     val_ratio: float = 0.15  # fraction of episodes held out (at least one)
     max_steps: int | None = None  # episode length limit; None = the task's
     hidden: int = 256  # width of the regression heads
+    # m: the wrist's position labels (unit "m") regressed as S sign(d) log(1 + |d| / S), as
+    # `policy.position_symlog` models the chunk, so a target's last centimetres weigh as much as the
+    # decimetres of a far one; 0: in metres. Metrics are in metres either way.
+    label_symlog: float = 0.0
 
     def __post_init__(self):
         get_task(self.task)  # a one-line SimError for an unknown task
@@ -112,6 +117,10 @@ class PretrainConfig:
             (0 < self.lr <= 1.0 and math.isfinite(self.lr), f"lr={self.lr} must be in (0, 1]"),
             (0 < self.val_ratio < 1, f"val_ratio={self.val_ratio} must be in (0, 1)"),
             (self.max_steps is None or self.max_steps >= 1, f"max_steps={self.max_steps} < 1"),
+            (
+                math.isfinite(self.label_symlog) and 0 <= self.label_symlog <= 1,
+                f"label_symlog={self.label_symlog} must be in [0, 1] m (0: metres)",
+            ),
         ]
         for ok, message in checks:
             if not ok:
@@ -253,6 +262,27 @@ def phase_weights(phase: np.ndarray) -> np.ndarray:
     _, inverse, counts = np.unique(phase, return_inverse=True, return_counts=True)
     w = 1.0 / counts[inverse]
     return w / w.sum()
+
+
+class LabelCompander:
+    """`symlog` on the label columns in metres (the others pass through), and its inverse."""
+
+    def __init__(self, units: list[str], scale: float):
+        self.metres = np.array([u == "m" for u in units])
+        self.scale = scale
+
+    def _map(self, y: np.ndarray, fn) -> np.ndarray:
+        if self.scale <= 0 or not self.metres.any():
+            return y
+        out = y.astype(np.float32, copy=True)
+        out[:, self.metres] = fn(torch.from_numpy(out[:, self.metres]), self.scale).numpy()
+        return out
+
+    def __call__(self, y: np.ndarray) -> np.ndarray:
+        return self._map(y, symlog)
+
+    def inverse(self, y: np.ndarray) -> np.ndarray:
+        return self._map(y, symexp)
 
 
 def split_episodes(n: int, val_ratio: float, seed: int) -> tuple[list[int], list[int]]:
@@ -406,7 +436,8 @@ def train_encoders(
     vhead = head(vision.frame_dim, cfg.hidden, len(label_spec.vision))
     thead = head(tactile.frame_dim, cfg.hidden, len(label_spec.tactile))
     modules = nn.ModuleList([vision, tactile, vhead, thead])
-    vstd = Standardizer(train.vision)
+    compand = LabelCompander([u for _, u in label_spec.vision], cfg.label_symlog)
+    vstd = Standardizer(compand(train.vision))
     tstd = Standardizer(np.concatenate([train.tactile[s] for s in SIDES]))
     aug = _augmentation(exp)
     cam_tf, gel_tf = ImageTransform(schema.CAMERA, aug), ImageTransform(schema.GEL_LEFT, aug)
@@ -441,7 +472,7 @@ def train_encoders(
                 right[:, None, None, None], train.gel["right"][idx], train.gel["left"][idx]
             )
             gels = _images(gel_tf, pads, True)
-            v_target = vstd(train.vision[idx])
+            v_target = vstd(compand(train.vision[idx]))
             t_target = tstd(
                 np.where(right[:, None], train.tactile["right"][idx], train.tactile["left"][idx])
             )
@@ -461,9 +492,10 @@ def train_encoders(
     v_pred, t_pred = _predict(vision, tactile, vhead, thead, val, cam_tf, gel_tf)
     v_true = val.vision
     t_true = np.concatenate([val.tactile[s] for s in SIDES])
-    v_pred = vstd.inverse(v_pred)
-    vm = regression_metrics(v_true, v_pred, vstd.mean)
-    by_phase = metrics_by_phase(val.phase, v_true, v_pred, vstd.mean, label_spec.vision)
+    v_pred = compand.inverse(vstd.inverse(v_pred))
+    v_mean = train.vision.mean(axis=0).astype(np.float32)  # the baseline, in the labels' units
+    vm = regression_metrics(v_true, v_pred, v_mean)
+    by_phase = metrics_by_phase(val.phase, v_true, v_pred, v_mean, label_spec.vision)
     tm = regression_metrics(t_true, tstd.inverse(t_pred), tstd.mean)
     k = max(1, min(10, len(losses) // 5))
     first, last = np.mean(losses[:k], axis=0), np.mean(losses[-k:], axis=0)

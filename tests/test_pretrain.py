@@ -20,6 +20,7 @@ from gelfusion.models.encoder_file import load_encoders, read_encoders
 from gelfusion.models.policy import GelFusionPolicy
 from gelfusion.pretrain import (
     PRETRAIN_SEED,
+    LabelCompander,
     PretrainConfig,
     _episode,
     collect_frames,
@@ -356,6 +357,30 @@ def test_training_is_deterministic_under_a_seed():
     assert not _same(a.vision, c.vision)
 
 
+def test_companded_labels_weigh_the_last_centimetres_and_invert_exactly():
+    compand = LabelCompander(["m", "m", "flag"], 0.01)
+    y = np.array([[0.0, 0.3, 1.0], [0.005, 0.305, 0.0], [-0.2, -0.001, 1.0]], np.float32)
+    z = compand(y)
+    assert np.array_equal(z[:, 2], y[:, 2])  # a flag is not a position
+    near, far = z[1, 0] - z[0, 0], z[1, 1] - z[0, 1]  # the same 5 mm, at 0 and at 30 cm
+    assert far < 0.1 * near and abs(z[2, 1] - y[2, 1]) < 1e-4  # ~linear within S of the target
+    assert np.allclose(compand.inverse(z), y, atol=1e-6)
+    assert compand.inverse(compand(y)).dtype == np.float32
+    assert np.array_equal(LabelCompander(["m", "m", "flag"], 0.0)(y), y)
+
+
+def test_companded_pretraining_reports_in_metres():
+    cfg = PretrainConfig(**TINY_CFG)
+    episodes = collect_frames(cfg, progress=False)
+    plain = train_encoders(cfg, episodes, False).report["vision"]
+    companded = train_encoders(
+        PretrainConfig(**{**TINY_CFG, "label_symlog": 0.01}), episodes, False
+    ).report["vision"]
+    for name in ("peg_tip_x", "hole_y"):  # the same baseline (the labels' mean, in metres)
+        assert companded[name]["baseline_rmse"] == pytest.approx(plain[name]["baseline_rmse"])
+        assert companded[name]["rmse"] != plain[name]["rmse"]  # and a different fit
+
+
 @pytest.mark.slow
 def test_worker_processes_give_the_same_episodes():
     cfg = PretrainConfig(task="chip_pick", episodes=3, max_steps=15)
@@ -377,6 +402,8 @@ def test_worker_processes_give_the_same_episodes():
         (["--task", "wipe", "--out", "{tmp}/e.safetensors", "--episodes", "0"], "--episodes"),
         (["--task", "wipe", "--out", "{tmp}/e.safetensors", "--episodes", "1"], "episodes=1"),
         (["--task", "wipe", "--out", "{tmp}/e.safetensors", "--epochs", "x"], "--epochs"),
+        (["--task", "insertion", "--label-symlog", "-0.01"], "--label-symlog"),
+        (["--task", "insertion", "--label-symlog", "nan"], "--label-symlog"),
         (["--task", "wipe", "--out", "{tmp}/e.safetensors", "--preset", "nope"], "unknown preset"),
         (["--task", "wipe", "--out", "{tmp}/e.safetensors", "policy.vision.depth=-1"], "depth"),
         (["--task", "wipe", "--noise-phases", "grasp"], "--noise-phases"),

@@ -44,6 +44,17 @@ def noise_metres(text: str) -> float:
     return value
 
 
+def symlog_metres(text: str) -> float:
+    """A compander scale in metres, 0 (linear) to 1."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(value) or not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"{value} must be in [0, 1] m (0: linear)")
+    return value
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.formatter_class = argparse.RawDescriptionHelpFormatter
     p.epilog = EPILOG
@@ -104,6 +115,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "phases, such as the descent onto an object, are otherwise a few %% of the frames; "
         "default: the task recipe's, else not)",
     )
+    p.add_argument(
+        "--label-symlog",
+        type=symlog_metres,
+        default=0.0,
+        help="regress the wrist's position labels as S sign(d) log(1 + |d| / S) with S this many "
+        "metres, so a target's last centimetres weigh as much as a far one's decimetres "
+        "(default 0: in metres)",
+    )
     add_grasp_options(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument(
@@ -151,6 +170,7 @@ def run(args) -> int:
         batch_size=args.batch_size,
         grasp_miss=args.grasp_miss,
         grasp_offset=args.grasp_offset,
+        label_symlog=args.label_symlog,
     )
     result = pretrain(cfg, args.out, progress=not args.no_progress)
     r = result.report
