@@ -48,7 +48,9 @@ CONFIGS = {
 }
 
 
-def run_child(env_over: dict, steps: int, warmup: int, batch: int, precision: str) -> dict:
+def run_child(
+    env_over: dict, steps: int, warmup: int, batch: int, precision: str, recipe: str = "e2e"
+) -> dict:
     env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "OMP_WAIT_POLICY")}
     for k, v in env_over.items():
         if v is not None:
@@ -64,6 +66,7 @@ def run_child(env_over: dict, steps: int, warmup: int, batch: int, precision: st
         str(batch),
         str(steps),
         str(warmup),
+        recipe,
     ]
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT)
     found = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
@@ -83,6 +86,13 @@ def main() -> int:
     parser.add_argument("--warmup", type=int, default=3)
     parser.add_argument("--batch-size", type=int, default=16)
     parser.add_argument("--precision", default="no", choices=["no", "bf16"])
+    parser.add_argument(
+        "--recipe",
+        default="e2e",
+        choices=["e2e", "frozen"],
+        help="e2e: encoders trained with the head; frozen: cached features, the head alone "
+        "(`benchmarks/train_step.py`'s recipes)",
+    )
     parser.add_argument("--repeats", type=int, default=2, help="idle/busy pairs per configuration")
     parser.add_argument("--configs", nargs="+", default=list(CONFIGS), choices=list(CONFIGS))
     parser.add_argument("--json", type=Path, default=None)
@@ -92,15 +102,21 @@ def main() -> int:
     load_before = os.getloadavg()[0]
     for name in args.configs:
         idle, busy = [], []
+        run_args = (
+            CONFIGS[name],
+            args.steps,
+            args.warmup,
+            args.batch_size,
+            args.precision,
+            args.recipe,
+        )
         for _ in range(args.repeats):
-            r = run_child(CONFIGS[name], args.steps, args.warmup, args.batch_size, args.precision)
+            r = run_child(*run_args)
             idle.append(r["median_s"])
             comp = subprocess.Popen([sys.executable, "-c", COMPETITORS[args.competitor]])
             try:
                 time.sleep(1.0)  # let it reach full speed
-                r = run_child(
-                    CONFIGS[name], args.steps, args.warmup, args.batch_size, args.precision
-                )
+                r = run_child(*run_args)
                 busy.append(r["median_s"])
             finally:
                 comp.kill()
@@ -118,7 +134,8 @@ def main() -> int:
     print(f"machine: {describe()}")
     print(
         f"load average before/after: {load_before:.1f} / {os.getloadavg()[0]:.1f}; small preset, "
-        f"batch {args.batch_size}, {'fp32' if args.precision == 'no' else 'bf16'}, Trainer step, "
+        f"batch {args.batch_size}, {'fp32' if args.precision == 'no' else 'bf16'}, {args.recipe} "
+        f"recipe, Trainer step, "
         f"median of {args.steps} steps x {args.repeats} runs; competitor: {args.competitor}"
     )
     print()
