@@ -142,6 +142,7 @@ class Trainer:
             self.model, self.optimizer = acc.prepare(_LossModule(self.policy), self.optimizer)
             self.loader = self._train_loader()
             if acc.device.type == "cpu":  # after the cache: encoding frames uses every core
+                self._threads_before = torch.get_num_threads()  # given back by close()
                 self.threads = ThreadGovernor(max_threads=apply_train_threads(t.cpu_threads))
             else:
                 self.threads = ThreadGovernor()
@@ -195,10 +196,14 @@ class Trainer:
         )
 
     def close(self) -> None:
-        """Release the run directory (the lock also goes when the process ends)."""
+        """Release the run directory (the lock also goes when the process ends) and give the
+        process back its torch thread count (`train.cpu_threads` is the run's, not the process's)."""
         if getattr(self, "_run_lock", None) is not None:
             os.close(self._run_lock)
             self._run_lock = None
+        if getattr(self, "_threads_before", None) is not None:
+            torch.set_num_threads(self._threads_before)
+            self._threads_before = None
 
     def _batches(self):
         """The loader's batches; a store error re-raised from a DataLoader worker keeps its one

@@ -143,11 +143,18 @@ def test_frozen_training_caches_at_every_core_then_steps_at_cpu_threads(
     monkeypatch.setattr(train_module, "frame_feature_tables", recording)
     monkeypatch.setenv(threads.CHOSEN_ENV, "1")
     trainer = make_frozen_trainer(tmp_path, ["train.cpu_threads=1"])
+    step, stepped = trainer.train_step, []
+
+    def recording_step(batch):
+        stepped.append(torch.get_num_threads())
+        return step(batch)
+
+    trainer.train_step = recording_step
     try:
-        assert seen == [2] and torch.get_num_threads() == 1
-        assert trainer.threads.max_threads == 1  # the governor never raises it again
+        assert seen == [2] and trainer.threads.max_threads == 1  # the governor never raises it
         trainer.fit()
-        assert torch.get_num_threads() == 1
+        assert stepped == [1, 1, 1]
+        assert torch.get_num_threads() == 2  # the process's count is given back at the end
     finally:
         trainer.close()
 
