@@ -33,26 +33,23 @@ their own. Small size with the defaults takes about 10 minutes on one CPU core.
 """
 
 
-def noise_metres(text: str) -> float:
-    """A noise std in metres, 0 (off) to 0.05."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not math.isfinite(value) or not 0.0 <= value <= 0.05:
-        raise argparse.ArgumentTypeError(f"{value} must be in [0, 0.05] m")
-    return value
+def metres_up_to(limit: float, zero: str):
+    """An argparse type: a length in metres from 0 (`zero`) to `limit`, else one line."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        if not math.isfinite(value) or not 0.0 <= value <= limit:
+            raise argparse.ArgumentTypeError(f"{value} must be in [0, {limit:g}] m (0: {zero})")
+        return value
+
+    return parse
 
 
-def symlog_metres(text: str) -> float:
-    """A compander scale in metres, 0 (linear) to 1."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not math.isfinite(value) or not 0.0 <= value <= 1.0:
-        raise argparse.ArgumentTypeError(f"{value} must be in [0, 1] m (0: linear)")
-    return value
+noise_metres = metres_up_to(0.05, "off")  # a noise std
+symlog_metres = metres_up_to(1.0, "linear")  # a compander scale
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
