@@ -271,3 +271,89 @@ def test_eval_refuses_drawn_chunks_with_temporal_ensembling(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--samples 4 with --temporal-ensemble" in err[0]
     assert not out.exists()
+
+
+@pytest.fixture(scope="module")
+def wipe_store(tmp_path_factory):
+    """Three collected wipe demonstrations (seed 0)."""
+    from gelfusion import collect as collect_lib
+
+    out = tmp_path_factory.mktemp("store") / "w.zarr"
+    collect_lib.collect("wipe", out, episodes=3, seed=0, progress=False)
+    return out
+
+
+def test_training_scenarios_are_the_stores_episodes_not_a_fresh_plan(wipe_store):
+    from gelfusion.collect import store_scenarios
+    from gelfusion.data.episodes import EpisodeStore
+
+    stored = store_scenarios(EpisodeStore(wipe_store))
+    assert select_scenarios("wipe", "train", store=wipe_store) == stored
+    assert select_scenarios("wipe", "train", trials=2, store=wipe_store) == stored[:2]
+    # a plan of two is not the three-episode store's first two: the plan depends on its length
+    assert select_scenarios("wipe", "train", trials=2) != stored[:2]
+
+
+def test_a_policys_split_divides_its_stores_scenarios_into_train_and_val(wipe_store):
+    from gelfusion.collect import store_scenarios
+    from gelfusion.data.dataset import split_episodes
+    from gelfusion.data.episodes import EpisodeStore
+
+    stored = store_scenarios(EpisodeStore(wipe_store))
+    held_out = split_episodes(3, 0.34, 1)
+    train = select_scenarios("wipe", "train", store=wipe_store, split=(0.34, 1))
+    val = select_scenarios("wipe", "val", store=wipe_store, split=(0.34, 1))
+    assert len(val) == 1 and val == [s for s, h in zip(stored, held_out) if h]
+    assert train == [s for s, h in zip(stored, held_out) if not h]
+    with pytest.raises(ConfigError, match="no validation episodes of .*w.zarr"):
+        select_scenarios("wipe", "val", store=wipe_store)  # no split: nothing was held out
+    with pytest.raises(ConfigError, match="needs the store a policy was trained on"):
+        select_scenarios("wipe", "val")
+
+
+def test_eval_replays_the_policys_own_training_store_and_refuses_a_missing_one(
+    tmp_path, tiny_policy, wipe_store
+):
+    import argparse
+    import shutil
+
+    from gelfusion.commands.eval import scenario_store
+    from gelfusion.config import load_preset
+
+    store = tmp_path / "w.zarr"
+    shutil.copytree(wipe_store, store)
+    trained = load_preset(
+        "gelfusion", "small", [f"data.store={store}", "data.val_ratio=0.34", "data.seed=1"]
+    )
+    tiny_policy.save_pretrained(tmp_path / "policy", experiment_config=trained)
+    policy = str(tmp_path / "policy")
+
+    def args(scenarios, data=None):
+        return argparse.Namespace(scenarios=scenarios, data=data)
+
+    assert scenario_store(args("train"), policy) == (str(store.resolve()), (0.34, 1))
+    assert scenario_store(args("val", str(store)), policy) == (str(store.resolve()), (0.34, 1))
+    assert scenario_store(args("train", str(wipe_store)), policy) == (str(wipe_store), None)
+    assert scenario_store(args("test"), policy) == (None, None)
+    with pytest.raises(ConfigError, match="only with --scenarios train or val"):
+        scenario_store(args("test", str(store)), policy)
+    with pytest.raises(ConfigError, match="--data .*nowhere.zarr: no such store"):
+        scenario_store(args("train", str(tmp_path / "nowhere.zarr")), policy)
+    shutil.rmtree(store)
+    with pytest.raises(ConfigError, match="training store .*w.zarr is not there; pass --data"):
+        scenario_store(args("train"), policy)
+
+
+def test_eval_command_rolls_the_expert_out_on_a_stores_episodes(tmp_path, wipe_store):
+    from gelfusion.cli import main
+    from gelfusion.collect import store_scenarios
+    from gelfusion.data.episodes import EpisodeStore
+
+    out = tmp_path / "eval"
+    args = ["eval", "--agent", "expert", "--task", "wipe", "--scenarios", "train"]
+    args += ["--data", str(wipe_store), "--trials", "1", "--out", str(out), "--no-progress"]
+    assert main(args) == 0
+    data = json.loads((out / "results.json").read_text())
+    first = store_scenarios(EpisodeStore(wipe_store))[0]
+    assert data["store"] == str(wipe_store.resolve()) and data["per_trial"][0]["seed"] == first.seed
+    assert data["per_trial"][0]["scenario"]["board_height"] == pytest.approx(first.board_height)

@@ -28,8 +28,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--scenarios",
         default="test",
-        choices=["test", "train"],
-        help="the documented test set (default) or training scenarios",
+        choices=["test", "train", "val"],
+        help="the documented test set (default), or the scenarios of the episodes the policy was "
+        "trained on (train) or held out from (val): the over-fit check",
+    )
+    p.add_argument(
+        "--data",
+        default=None,
+        metavar="STORE",
+        help="the store whose episodes --scenarios train|val replays (default: the policy's "
+        "training store; without it, and with an expert, train is a fresh training-distribution "
+        "plan)",
     )
     p.add_argument(
         "--out",
@@ -110,6 +119,7 @@ def run(args) -> int:
                 "chunk it predicts, there is none to choose (leave --samples out)"
             )
     policy, size = policy_and_size(args)
+    store, split = scenario_store(args, policy)
     spec = AgentSpec(
         kind=args.agent,
         policy=policy,
@@ -134,6 +144,8 @@ def run(args) -> int:
         video_dir=args.video,
         workers=args.workers,
         progress=not args.no_progress,
+        store=store,
+        split=split,
     )
     print(format_table(results))
     print(
@@ -141,3 +153,36 @@ def run(args) -> int:
         + (f"  videos: {args.video}" if args.video else "")
     )
     return 0
+
+
+def scenario_store(args, policy: str | None) -> tuple[str | None, tuple[float, int] | None]:
+    """(the store whose episodes `--scenarios train|val` replays, the policy's (val_ratio, seed)
+    split where that store is the one it was trained on): `--data`, else the policy's store."""
+    from gelfusion.errors import ConfigError
+    from gelfusion.eval import exported_config
+
+    if args.scenarios == "test":
+        if args.data:
+            raise ConfigError("--data: only with --scenarios train or val (the test set is fixed)")
+        return None, None
+    data = exported_config(policy).data if policy else None
+    trained_on = Path(data.store).resolve() if data and data.store else None
+    if args.data:
+        store = Path(args.data).resolve()
+        if not store.exists():
+            raise ConfigError(f"--data {args.data}: no such store")
+    elif trained_on is not None:
+        store = trained_on
+        if not store.exists():
+            raise ConfigError(
+                f"--scenarios {args.scenarios}: the policy's training store {store} is not there;"
+                " pass --data STORE"
+            )
+    elif policy is not None:
+        raise ConfigError(
+            f"--scenarios {args.scenarios}: the policy records no training store; pass --data STORE"
+        )
+    else:
+        return None, None  # an expert: a fresh plan of the training distribution
+    split = (data.val_ratio, data.seed) if store == trained_on else None
+    return str(store), split

@@ -79,12 +79,15 @@ def evaluate(
     workers: int = 1,
     plot: bool = True,
     progress: bool = True,
+    store: str | os.PathLike | None = None,
+    split: tuple[float, int] | None = None,
 ) -> dict:
-    """Roll `spec`'s agent out on the task's scenarios; write results.json (+ plot, videos)."""
+    """Roll `spec`'s agent out on the task's scenarios; write results.json (+ plot, videos).
+    `store` and `split`: whose episodes 'train' / 'val' scenarios are (`select_scenarios`)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     jobs: list[Job] = []
-    for i, sc in enumerate(select_scenarios(task, scenarios, trials)):
+    for i, sc in enumerate(select_scenarios(task, scenarios, trials, store, split)):
         video = Path(video_dir) / f"trial_{i:02d}_seed{sc.seed}.mp4" if video_dir else None
         jobs.append((i, int(sc.seed), sc, video))
     bar = tqdm(total=len(jobs), desc=f"eval {task}", disable=not progress, unit="trial")
@@ -106,6 +109,7 @@ def evaluate(
         "agent": asdict(spec),  # JSON-native: kind, policy path, ints, null for the defaults
         "size": size,
         "scenarios": scenarios,
+        "store": None if store is None or scenarios == "test" else str(store),
     }
     spec = get_task(task)  # the registration: one source for failure modes and phases
     summary = aggregate(task, results, spec.failure_modes, meta, phases=spec.phases)

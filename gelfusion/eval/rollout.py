@@ -152,15 +152,45 @@ def run_trial(
     )
 
 
-def select_scenarios(task: str, which: str = "test", trials: int | None = None) -> list:
-    """The task's documented test set (or train scenarios), truncated to `trials` if given."""
+def select_scenarios(
+    task: str,
+    which: str = "test",
+    trials: int | None = None,
+    store: str | os.PathLike | None = None,
+    split: tuple[float, int] | None = None,
+) -> list:
+    """The scenarios an evaluation rolls out, truncated (or cycled) to `trials` if given.
+
+    'test': the task's documented test set. 'train' / 'val': the scenarios of a `collect`-written
+    store's episodes, the ones a policy was fitted on or held out from, `split` being its
+    (val_ratio, seed); without a split every episode is 'train'. 'train' without a store: a
+    fresh plan of the training distribution (`train_scenarios(trials or 50)`), episodes no policy
+    has seen: the plan depends on its length, so it is no store's first episodes."""
     mod = task_module(task)
     if which == "test":
         scenarios = list(mod.test_scenarios())
+    elif which in ("train", "val") and store is not None:
+        from gelfusion.collect import store_scenarios
+        from gelfusion.data.dataset import split_episodes
+        from gelfusion.data.episodes import EpisodeStore
+
+        scenarios = store_scenarios(EpisodeStore(store), task)
+        held_out = split_episodes(len(scenarios), *split) if split else None
+        if which == "val" and (held_out is None or not held_out.any()):
+            raise ConfigError(
+                f"--scenarios val: no validation episodes of {store} (it is not the policy's "
+                "training store, or its val_ratio is 0)"
+            )
+        if held_out is not None:
+            scenarios = [
+                sc for sc, h in zip(scenarios, held_out, strict=True) if h == (which == "val")
+            ]
     elif which == "train":
         scenarios = list(mod.train_scenarios(trials or 50))
+    elif which == "val":
+        raise ConfigError("--scenarios val: needs the store a policy was trained on (--data)")
     else:
-        raise ConfigError(f"--scenarios {which!r}: expected 'test' or 'train'")
+        raise ConfigError(f"--scenarios {which!r}: expected 'test', 'train' or 'val'")
     if trials is not None:
         if trials < 1:
             raise ConfigError(f"--trials {trials}: expected >= 1")
