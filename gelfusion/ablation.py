@@ -27,7 +27,7 @@ from matplotlib.ticker import EngFormatter, FormatStrFormatter
 from gelfusion.collect import RECORD_DEFAULTS, collect
 from gelfusion.config import DEFAULT_SIZE, available_presets, load_preset
 from gelfusion.errors import ConfigError
-from gelfusion.eval import AgentSpec, evaluate, wilson_interval
+from gelfusion.eval import AgentSpec, evaluate, exported_config, wilson_interval
 from gelfusion.io import atomic_path, write_json_atomic, write_text_atomic
 from gelfusion.machine import describe
 from gelfusion.models.encoder_file import encoder_signature
@@ -152,13 +152,78 @@ def run_variant(
     trials: int | None,
     workers: int,
     n_action_steps: int,
+    train_trials: int,
     progress: bool,
-) -> dict:
-    """Train (resuming if interrupted) and evaluate one variant; returns its results.json."""
+) -> tuple[dict, dict | None]:
+    """Train (resuming if interrupted) and evaluate one variant: (its test results.json, that of
+    the over-fit check on `train_trials` of its own training episodes, None without one)."""
     eval_dir = run_dir / eval_dirname(n_action_steps)
     results_path = eval_dir / "results.json"
-    if results_path.is_file():
-        return json.loads(results_path.read_text())
+    if not results_path.is_file():
+        train_and_test(
+            task,
+            variant,
+            size,
+            store,
+            run_dir,
+            overrides,
+            trials,
+            workers,
+            n_action_steps,
+            progress,
+        )
+    own = None
+    if train_trials:
+        own = own_episodes(task, size, run_dir, train_trials, workers, n_action_steps, progress)
+    return json.loads(results_path.read_text()), own
+
+
+def own_episodes(
+    task: str,
+    size: str,
+    run_dir: Path,
+    trials: int,
+    workers: int,
+    n_action_steps: int,
+    progress: bool,
+) -> dict:
+    """The over-fit check: the policy rolled out on the scenarios of its first `trials` training
+    episodes (its store's, the validation split left out); reused once written."""
+    out = run_dir / f"{eval_dirname(n_action_steps)}_own"
+    path = out / "results.json"
+    if path.is_file() and json.loads(path.read_text())["trials"] == trials:
+        return json.loads(path.read_text())
+    policy = str((run_dir / "policy").resolve())
+    data = exported_config(policy).data
+    return evaluate(
+        task,
+        AgentSpec(policy=policy, n_action_steps=n_action_steps),
+        out,
+        size=size,
+        scenarios="train",
+        trials=trials,
+        workers=workers,
+        plot=False,
+        progress=progress,
+        store=data.store,
+        split=(data.val_ratio, data.seed),
+    )
+
+
+def train_and_test(
+    task: str,
+    variant: str,
+    size: str,
+    store: Path,
+    run_dir: Path,
+    overrides: list[str],
+    trials: int | None,
+    workers: int,
+    n_action_steps: int,
+    progress: bool,
+) -> None:
+    """Train one variant (resuming if interrupted), then evaluate it on the test scenarios."""
+    eval_dir = run_dir / eval_dirname(n_action_steps)
     timing_path = run_dir / "timing.json"
     timing = json.loads(timing_path.read_text()) if timing_path.is_file() else {}
     if not (run_dir / "policy" / "config.json").is_file() or not timing.get("train_done"):
@@ -179,7 +244,7 @@ def run_variant(
         timing.update(torch_threads=torch.get_num_threads(), pid=os.getpid())
         write_json_atomic(timing_path, timing)
     t0 = time.time()
-    res = evaluate(
+    evaluate(
         task,
         AgentSpec(policy=str((run_dir / "policy").resolve()), n_action_steps=n_action_steps),
         eval_dir,
@@ -190,11 +255,17 @@ def run_variant(
     )
     timing["eval_s"] = time.time() - t0
     write_json_atomic(timing_path, timing)
-    return res
 
 
-def summarise(task: str, variant: str, per_seed: list[dict], timings: list[dict]) -> dict:
-    """One row of ablation.json: pooled over seeds, with the per-seed rates."""
+def summarise(
+    task: str,
+    variant: str,
+    per_seed: list[dict],
+    timings: list[dict],
+    own: list[dict | None] | None = None,
+) -> dict:
+    """One row of ablation.json: pooled over seeds, with the per-seed rates; `own`: each seed's
+    over-fit check (its own training episodes), pooled the same way where every seed has one."""
     trials = sum(r["trials"] for r in per_seed)
     succ = sum(r["successes"] for r in per_seed)
     modes: dict[str, int] = {}
@@ -219,6 +290,13 @@ def summarise(task: str, variant: str, per_seed: list[dict], timings: list[dict]
         "phases_reached": phases,
         "train_s": sum(t.get("train_s", 0.0) for t in timings),
         "eval_s": sum(t.get("eval_s", 0.0) for t in timings),
+        "own_episodes": None
+        if not own or any(r is None for r in own)
+        else {
+            "trials": sum(r["trials"] for r in own),
+            "successes": sum(r["successes"] for r in own),
+            "success_rate_per_seed": [r["success_rate"] for r in own],
+        },
     }
 
 
@@ -230,19 +308,31 @@ def write_report(out: Path, rows: list[dict], header: dict) -> None:
     phases = list(dict.fromkeys(p for r in rows for p in r.get("phases_reached", {})))
     lines = [f"# Ablation: {header['task']} ({header['size']} size)", ""]
     lines += [f"- {k}: {v}" for k, v in header.items() if k not in ("task", "size")]
+    own = all(r.get("own_episodes") for r in rows)  # the over-fit check's column, where run
     lines += [
         "",
-        "| variant | success | 95% CI | " + " | ".join(modes) + " | train min |",
-        "|---|---|---|" + "---|" * len(modes) + "---|",
+        "| variant | success | 95% CI | "
+        + ("own training episodes | " if own else "")
+        + " | ".join(modes)
+        + " | train min |",
+        "|---|---|---|" + "---|" * (len(modes) + own) + "---|",
     ]
     for r in rows:
         lo, hi = r["success_rate_ci95"]
+        fit = r.get("own_episodes") or {}
         lines.append(
             f"| {r['variant']} | {r['successes']}/{r['trials']} ({r['success_rate']:.0%}) | "
             f"{lo:.0%}-{hi:.0%} | "
+            + (f"{fit['successes']}/{fit['trials']} | " if own else "")
             + " | ".join(str(r["failure_modes"].get(m, 0)) for m in modes)
             + f" | {r['train_s'] / 60:.1f} |"
         )
+    if own:
+        lines += [
+            "",
+            "The over-fit check: each policy rolled out on the scenarios of its first training "
+            "episodes (the store's, validation episodes left out), beside the test success.",
+        ]
     n_seeds = max(len(r["success_rate_per_seed"]) for r in rows)
     if n_seeds > 1:  # one row per training seed, and the spread the chart's error bars show
         lines += [
@@ -445,13 +535,16 @@ def ablate(
     jobs: int = 1,
     n_action_steps: int = AgentSpec.n_action_steps,
     demo_options: dict | None = None,
+    train_trials: int = 0,
 ) -> list[dict]:
     """Collect (or reuse) the store, pretrain the encoders once (`encoders="pretrained"`: every
     variant and seed trains its head on the same frozen in-domain encoders; "preset": as the
     preset says), train + evaluate each variant x seed, write the report. Each policy executes
     `n_action_steps` actions of every predicted chunk. `demo_options`: `collect`'s keyword
     arguments for the demonstrations (DART noise, insertion's contact share and rim dwell); the
-    store's name says which were given.
+    store's name says which were given. `train_trials` > 0: each policy is also rolled out on
+    that many of its own training episodes' scenarios (the over-fit check), reported beside its
+    test success.
 
     The task's recipe (`gelfusion.config.task_recipe`) is merged under every variant; its
     `pretrain:` section gives the pretraining's episodes and epochs unless they are passed.
@@ -476,6 +569,8 @@ def ablate(
         raise ConfigError(f"jobs={jobs} must be >= 1")
     if n_action_steps < 1:
         raise ConfigError(f"n_action_steps={n_action_steps} must be >= 1")
+    if train_trials < 0:
+        raise ConfigError(f"train_trials={train_trials} must be >= 0")
     if encoders not in ENCODER_RECIPES:
         raise ConfigError(f"encoders={encoders!r} must be one of {', '.join(ENCODER_RECIPES)}")
     pretrain_episodes, pretrain_epochs = schedule(task, size, pretrain_episodes, pretrain_epochs)
@@ -533,8 +628,9 @@ def ablate(
         curves = {}
         for variant in done:
             timings = [json.loads((d / "timing.json").read_text()) for d, _ in plan[variant]]
-            per_seed = [results[(variant, k)] for k in range(seeds)]
-            rows.append(summarise(task, variant, per_seed, timings))
+            per_seed = [results[(variant, k)][0] for k in range(seeds)]
+            own = [results[(variant, k)][1] for k in range(seeds)]
+            rows.append(summarise(task, variant, per_seed, timings, own))
             curves[variant] = [read_curve(d, batches[variant]) for d, _ in plan[variant]]
         header = {
             "task": task,
@@ -559,7 +655,7 @@ def ablate(
 
     # (variant, seed) -> run_variant's arguments but the last (progress)
     runs = {
-        (v, k): (task, v, size, store, *plan[v][k], trials, workers, n_action_steps)
+        (v, k): (task, v, size, store, *plan[v][k], trials, workers, n_action_steps, train_trials)
         for v in variants
         for k in range(seeds)
     }

@@ -38,6 +38,8 @@ def _ablate_cmd(work, out, variants):
         "--out",
         str(out),
         "--no-progress",
+        "--train-trials",
+        "1",
         "--pretrain-episodes",
         "2",
         "--pretrain-epochs",
@@ -102,6 +104,7 @@ def test_ablate_killed_and_rerun_skips_finished_variants(tmp_path):
         assert r["trials"] == 1
     assert (out / "ablation.png").stat().st_size > 0
     assert "| gelfusion |" in (out / "ablation.md").read_text()
+    assert all(r["own_episodes"]["trials"] == 1 for r in rows)  # the over-fit check, each run
 
 
 def test_the_study_pretrains_with_the_task_recipes_noise(tmp_path, monkeypatch):
@@ -255,6 +258,35 @@ def test_ablate_at_a_new_executed_horizon_evaluates_the_trained_runs_again(tmp_p
     )
     with pytest.raises(ConfigError, match="n_action_steps=0"):
         ablation.ablate("chip_pick", variants=("vision_only",), n_action_steps=0, **kwargs)
+
+
+def test_ablate_rolls_each_policy_out_on_its_own_training_episodes_beside_the_test_set(
+    tmp_path, monkeypatch
+):
+    """`train_trials`: the over-fit check replays the scenarios of the run's own store's
+    episodes (not a fresh plan), is reported per variant, and is not rolled out again."""
+    from gelfusion import ablation
+    from gelfusion.collect import store_scenarios
+    from gelfusion.data.episodes import EpisodeStore
+
+    kwargs = _tiny_study(tmp_path, seeds=2)
+    rows = ablation.ablate("chip_pick", variants=("vision_only",), train_trials=2, **kwargs)
+    own = rows[0]["own_episodes"]
+    assert own["trials"] == 4 and len(own["success_rate_per_seed"]) == 2
+    run = tmp_path / "work" / "vision_only" / "seed1"
+    res = json.loads((run / "eval_own" / "results.json").read_text())
+    (store,) = (tmp_path / "work").glob("*.zarr")
+    assert res["scenarios"] == "train" and res["store"] == str(store.resolve())
+    stored = store_scenarios(EpisodeStore(store))
+    assert [t["seed"] for t in res["per_trial"]] == [s.seed for s in stored]
+    report = (tmp_path / "out" / "ablation.md").read_text()
+    assert "own training episodes" in report
+    assert f"| {own['successes']}/4 |" in report
+    monkeypatch.setattr(ablation, "evaluate", lambda *a, **k: pytest.fail("rolled out again"))
+    assert ablation.ablate("chip_pick", variants=("vision_only",), train_trials=2, **kwargs) == rows
+    without = ablation.ablate("chip_pick", variants=("vision_only",), **kwargs)
+    assert without[0]["own_episodes"] is None
+    assert "own training episodes" not in (tmp_path / "out" / "ablation.md").read_text()
 
 
 def test_learning_curves_read_both_open_loop_errors_and_survive_a_cut_line(tmp_path):

@@ -11,6 +11,7 @@ from gelfusion.commands._args import (
     EVAL_ACTION_STEPS,
     add_demonstration_options,
     demonstration_options,
+    non_negative_int,
     output_path,
     positive_int,
 )
@@ -92,6 +93,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         f"{EVAL_ACTION_STEPS}, as `gelfusion eval`); a finished run is evaluated again at a new "
         "value, into RUN/eval_n<N>",
     )
+    p.add_argument(
+        "--train-trials",
+        type=non_negative_int,
+        default=5,
+        metavar="N",
+        help="the over-fit check: also roll each policy out on N of its own training episodes' "
+        "scenarios, reported beside its test success (default 5; 0: off)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument(
         "overrides", nargs="*", metavar="field=value", help="config overrides for every variant"
@@ -131,6 +140,7 @@ def run(args) -> int:
             pretrain_episodes=args.pretrain_episodes,  # None: the task recipe's, else the default
             pretrain_epochs=args.pretrain_epochs,
             demo_options=demonstration_options(args),
+            train_trials=args.train_trials,
             command="gelfusion " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
         )
         width = max(len(r["variant"]) for r in rows)
