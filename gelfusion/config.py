@@ -358,9 +358,9 @@ class TrainConfig:
     log_backend: str = "tensorboard"  # 'tensorboard' | 'wandb'
     checkpoint_every_steps: int = 0  # also save `latest` every this many steps (0: epoch ends only)
     log_every_steps: int = 10  # steps between logged training losses
-    # torch threads for the optimizer steps on a CPU, where the `gelfusion` command picked the count
-    # (a user's OMP_NUM_THREADS wins); null: one per usable core. Frozen encoders are cached first,
-    # at every core.
+    # torch threads for the optimizer steps on a CPU, and for the trained policy's rollouts in
+    # `gelfusion eval`, where the `gelfusion` command picked the count (a user's OMP_NUM_THREADS
+    # wins); null: one per usable core. Frozen encoders are cached first, at every core.
     cpu_threads: int | None = None
 
     def __post_init__(self):

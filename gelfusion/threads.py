@@ -8,8 +8,9 @@ a 2-thread training step beside one busy process ran up to 14x slower than alone
   sleep (`OMP_WAIT_POLICY=PASSIVE`) and runs one thread per usable core; a user's explicit
   `OMP_NUM_THREADS` / `OMP_WAIT_POLICY` always wins. The thread count stays fixed, so a run repeats
   bit for bit (a different count changes the floating-point summation order).
-- `train.cpu_threads` narrows the count for a training run's optimizer steps when the command chose
-  it (`apply_train_threads`): small networks are overhead-bound, and sleeping threads wake late.
+- `train.cpu_threads` narrows the count for a training run's optimizer steps, and for the trained
+  policy's rollouts in `gelfusion eval` (`policy_threads`), when the command chose it
+  (`apply_train_threads`): small networks are overhead-bound, and sleeping threads wake late.
 - `ThreadGovernor` (called once per training step, opt-in with `GELFUSION_ADAPTIVE_THREADS=1`)
   watches how much CPU *other* processes take (from /proc/stat minus this process's own time) and
   lowers torch's thread count to the cores left free, raising it again when they free up: faster
@@ -75,6 +76,19 @@ def apply_train_threads(requested: int | None) -> int:
     if requested is not None and os.environ.get(CHOSEN_ENV) == "1":
         torch.set_num_threads(max(1, min(requested, usable_cores())))
     return torch.get_num_threads()
+
+
+@contextmanager
+def policy_threads(requested: int | None):
+    """`apply_train_threads` for a block (a policy's closed-loop rollouts), the process's count
+    given back after it. Yields the count in force."""
+    import torch
+
+    before = torch.get_num_threads()
+    try:
+        yield apply_train_threads(requested)
+    finally:
+        torch.set_num_threads(before)
 
 
 def _system_busy_ticks() -> int | None:

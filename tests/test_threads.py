@@ -166,3 +166,35 @@ def test_a_users_thread_count_is_kept(tmp_path, monkeypatch, two_torch_threads):
     trainer = make_frozen_trainer(tmp_path, ["train.cpu_threads=1"])
     trainer.close()
     assert two_torch_threads.get_num_threads() == 2
+
+
+@pytest.mark.parametrize("chosen", [True, False])
+def test_a_policys_rollouts_run_at_its_cpu_threads_where_the_command_chose(
+    tmp_path, monkeypatch, two_torch_threads, tiny_policy, chosen
+):
+    """The small size's rollouts are overhead-bound like its training steps: `gelfusion eval`
+    runs them at the policy's train.cpu_threads, gives the count back, and keeps a user's."""
+    import gelfusion.eval as eval_module
+    from gelfusion.config import load_preset
+
+    torch, seen = two_torch_threads, []
+
+    class Stop(Exception):
+        pass
+
+    def recording(*args, **kwargs):
+        seen.append(torch.get_num_threads())
+        raise Stop
+
+    if chosen:
+        monkeypatch.setenv(threads.CHOSEN_ENV, "1")
+    else:
+        monkeypatch.delenv(threads.CHOSEN_ENV, raising=False)
+    monkeypatch.setattr(eval_module, "run_trials", recording)
+    saved = load_preset("gelfusion", "small", ["train.cpu_threads=1"])
+    tiny_policy.save_pretrained(tmp_path / "policy", experiment_config=saved)
+    spec = eval_module.AgentSpec(policy=str(tmp_path / "policy"))
+    with pytest.raises(Stop):
+        eval_module.evaluate("wipe", spec, tmp_path / "eval", trials=1, plot=False, progress=False)
+    assert seen == ([1] if chosen else [2])
+    assert torch.get_num_threads() == 2  # given back, even when the rollouts raised

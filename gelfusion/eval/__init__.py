@@ -29,6 +29,7 @@ from gelfusion.eval.rollout import TrialResult, run_trial, select_scenarios
 from gelfusion.io import write_json_atomic
 from gelfusion.sim import make_env
 from gelfusion.sim.tasks import get_task
+from gelfusion.threads import policy_threads
 
 __all__ = [
     "AGENT_KINDS",
@@ -93,7 +94,12 @@ def evaluate(
     bar = tqdm(total=len(jobs), desc=f"eval {task}", disable=not progress, unit="trial")
     done: dict[int, TrialResult] = {}
     if workers <= 1:
-        done.update(run_trials(task, size, spec, jobs, on_result=bar.update))
+        # the policy's train.cpu_threads (the small size's 1: its inference is overhead-bound too)
+        requested = (
+            exported_config(spec.policy).train.cpu_threads if spec.kind == "policy" else None
+        )
+        with policy_threads(requested):
+            done.update(run_trials(task, size, spec, jobs, on_result=bar.update))
     else:
         ctx = mp.get_context("spawn")  # fresh interpreters: GL contexts do not survive fork
         with ProcessPoolExecutor(workers, mp_context=ctx) as pool:

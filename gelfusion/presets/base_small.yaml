@@ -63,6 +63,8 @@ train:
   # One thread: this network's ops are too small to share. `benchmarks/train_step.py` on a 2-core
   # EPYC without AMX, batch 16, OMP_WAIT_POLICY=PASSIVE (the command's): frozen encoders 108
   # samples/s at 1 thread vs 81 at 2, end to end 27.8 vs 25.3; at batch 64 (frozen) 246 vs 210.
+  # `gelfusion eval` of the demo's policy (3 wipe trials, 4 actions per chunk, idle, process start
+  # included): 33-34 s at 1 thread, 55-62 s at 2.
   cpu_threads: 1
 data:
   cache_images: true
