@@ -159,74 +159,10 @@ def run_variant(
     the over-fit check on `train_trials` of its own training episodes, None without one)."""
     eval_dir = run_dir / eval_dirname(n_action_steps)
     results_path = eval_dir / "results.json"
-    if not results_path.is_file():
-        train_and_test(
-            task,
-            variant,
-            size,
-            store,
-            run_dir,
-            overrides,
-            trials,
-            workers,
-            n_action_steps,
-            progress,
-        )
-    own = None
-    if train_trials:
-        own = own_episodes(task, size, run_dir, train_trials, workers, n_action_steps, progress)
-    return json.loads(results_path.read_text()), own
-
-
-def own_episodes(
-    task: str,
-    size: str,
-    run_dir: Path,
-    trials: int,
-    workers: int,
-    n_action_steps: int,
-    progress: bool,
-) -> dict:
-    """The over-fit check: the policy rolled out on the scenarios of its first `trials` training
-    episodes (its store's, the validation split left out); reused once written."""
-    out = run_dir / f"{eval_dirname(n_action_steps)}_own"
-    path = out / "results.json"
-    if path.is_file() and json.loads(path.read_text())["trials"] == trials:
-        return json.loads(path.read_text())
-    policy = str((run_dir / "policy").resolve())
-    data = exported_config(policy).data
-    return evaluate(
-        task,
-        AgentSpec(policy=policy, n_action_steps=n_action_steps),
-        out,
-        size=size,
-        scenarios="train",
-        trials=trials,
-        workers=workers,
-        plot=False,
-        progress=progress,
-        store=data.store,
-        split=(data.val_ratio, data.seed),
-    )
-
-
-def train_and_test(
-    task: str,
-    variant: str,
-    size: str,
-    store: Path,
-    run_dir: Path,
-    overrides: list[str],
-    trials: int | None,
-    workers: int,
-    n_action_steps: int,
-    progress: bool,
-) -> None:
-    """Train one variant (resuming if interrupted), then evaluate it on the test scenarios."""
-    eval_dir = run_dir / eval_dirname(n_action_steps)
     timing_path = run_dir / "timing.json"
     timing = json.loads(timing_path.read_text()) if timing_path.is_file() else {}
-    if not (run_dir / "policy" / "config.json").is_file() or not timing.get("train_done"):
+    trained = (run_dir / "policy" / "config.json").is_file() and timing.get("train_done")
+    if not results_path.is_file() and not trained:
         cfg = load_preset(variant, size, overrides, task=task)
         cfg.data.store = str(store.resolve())
         resume = (run_dir / "checkpoints" / "latest").exists()
@@ -243,18 +179,36 @@ def train_and_test(
         timing["train_done"] = True
         timing.update(torch_threads=torch.get_num_threads(), pid=os.getpid())
         write_json_atomic(timing_path, timing)
-    t0 = time.time()
-    evaluate(
-        task,
-        AgentSpec(policy=str((run_dir / "policy").resolve()), n_action_steps=n_action_steps),
-        eval_dir,
-        size=size,
-        trials=trials,
-        workers=workers,
-        progress=progress,
-    )
-    timing["eval_s"] = time.time() - t0
-    write_json_atomic(timing_path, timing)
+    policy = AgentSpec(policy=str((run_dir / "policy").resolve()), n_action_steps=n_action_steps)
+    if not results_path.is_file():
+        t0 = time.time()
+        evaluate(
+            task, policy, eval_dir, size=size, trials=trials, workers=workers, progress=progress
+        )
+        timing["eval_s"] = time.time() - t0
+        write_json_atomic(timing_path, timing)
+    own = None
+    own_path = run_dir / f"{eval_dir.name}_own" / "results.json"
+    if train_trials and own_path.is_file():
+        own = json.loads(own_path.read_text())
+    if train_trials and (own is None or own["trials"] != train_trials):
+        # the over-fit check: the scenarios of its first training episodes (the store's, the
+        # validation split left out)
+        data = exported_config(policy.policy).data
+        own = evaluate(
+            task,
+            policy,
+            own_path.parent,
+            size=size,
+            scenarios="train",
+            trials=train_trials,
+            workers=workers,
+            plot=False,
+            progress=progress,
+            store=data.store,
+            split=(data.val_ratio, data.seed),
+        )
+    return json.loads(results_path.read_text()), own
 
 
 def summarise(
