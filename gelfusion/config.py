@@ -325,12 +325,21 @@ class DataConfig:
     cache_images: bool = (
         True  # keep decoded, resized frames in memory (up to 8 GB; else per sample)
     )
+    # policy.freeze_encoders: views of every frame in the feature cache. 1 = the evaluation view
+    # only (no augmentation reaches the head); V > 1 adds V - 1 augmented views, one drawn per
+    # image key and training window (gelfusion.training.features).
+    feature_views: int = 1
 
     def __post_init__(self):
         _check(0.0 <= self.val_ratio < 1.0, f"val_ratio={self.val_ratio!r} must be in [0, 1)")
         _check(0.5 <= self.crop_ratio <= 1.0, f"crop_ratio={self.crop_ratio!r} must be in [0.5, 1]")
         _check(self.num_workers >= 0, f"num_workers={self.num_workers!r} must be >= 0")
         _check(0 <= self.seed < 2**32, f"seed={self.seed!r} must be in [0, 2**32)")
+        _check(self.feature_views >= 1, f"feature_views={self.feature_views!r} must be >= 1")
+        _check(
+            self.feature_views == 1 or self.augment,
+            f"feature_views={self.feature_views!r} augments the feature cache: needs augment=true",
+        )
 
 
 @dataclass
@@ -428,6 +437,11 @@ class ExperimentConfig:
 
     def __post_init__(self):
         _one_of("size", self.size, SIZES)
+        _check(
+            self.data.feature_views == 1 or self.policy.freeze_encoders,
+            f"data.feature_views={self.data.feature_views} views a cache of frozen features: "
+            "needs policy.freeze_encoders=true",
+        )
 
 
 # ----------------------------------------------------------------------------- loading

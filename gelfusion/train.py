@@ -364,15 +364,19 @@ class Trainer:
     def _cache_features(self) -> None:
         """Frozen encoders: encode every stored frame once; samples then carry features."""
         start = time.perf_counter()
-        tables = frame_feature_tables(self.policy, self.train_ds, self.acc.device)
+        d = self.cfg.data
+        tables = frame_feature_tables(
+            self.policy, self.train_ds, self.acc.device, d.feature_views, self.cfg.train.seed
+        )
         for dataset in (self.train_ds, self.val_ds):
             if dataset is not None:
                 dataset.attach_features(tables)
-        frames = len(next(iter(tables.values())))
+        frames = next(iter(tables.values())).shape[-2]
         log.info(
-            "cached %s for %d frames in %.1f s",
+            "cached %s for %d frames (%d view(s)) in %.1f s",
             ", ".join(tables),
             frames,
+            d.feature_views,
             time.perf_counter() - start,
         )
 

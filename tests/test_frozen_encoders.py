@@ -3,6 +3,8 @@ and that training on cached per-frame features computes exactly what training on
 
 from __future__ import annotations
 
+import copy
+
 import pytest
 import torch
 from conftest import synthetic_batch
@@ -209,3 +211,52 @@ def test_exported_policy_acts_from_images(frozen_trainer):
     assert action.shape == (2, exported.config.action_horizon, 10)
     assert torch.isfinite(action).all()
     torch.testing.assert_close(action, exported.predict_action(obs, seed=0))
+
+
+def test_feature_views_bring_the_augmentation_back_to_the_cache(tmp_path):
+    """data.feature_views: view 0 is the unaugmented cache, the others differ from it and from
+    each other, a view's F_dyn pairs share one draw (a frame against itself stays 0), training
+    windows draw views reproducibly from their seed, validation windows take view 0."""
+    from gelfusion.training.features import frame_feature_tables
+    from gelfusion.training.order import SeededSamples
+
+    views = ["data.augment=true", "data.feature_views=3", "policy.use_contact=true"]
+    trainer = make_frozen_trainer(tmp_path, views)
+    try:
+        ds, policy = trainer.train_ds, trainer.policy
+        single = frame_feature_tables(policy, ds, torch.device("cpu"))
+        for name, table in ds.features.items():
+            assert table.shape == (3, *single[name].shape)
+            torch.testing.assert_close(table[0], single[name])
+        camera = ds.features[CAMERA + FEATURES]  # (3, N, d)
+        assert not torch.allclose(camera[1], camera[0])
+        assert not torch.allclose(camera[2], camera[1])
+        assert not torch.allclose(ds.features[GEL_LEFT + CONTACT][1], single[GEL_LEFT + CONTACT])
+        starts = ds.episode_starts  # each episode's first frame is compared with itself
+        assert torch.count_nonzero(ds.features[GEL_LEFT + DYNAMIC][:, starts]) == 0
+
+        def view_of(obs) -> int:
+            frame = int(ds.current[5])  # the window's last camera frame
+            rows = camera[:, frame]  # (3, d)
+            return int((rows - obs[CAMERA + FEATURES][-1]).abs().sum(-1).argmin())
+
+        seeded = SeededSamples(ds)
+        drawn = {view_of(seeded[(5, seed)]["obs"]) for seed in range(24)}
+        assert drawn == {0, 1, 2}
+        again = seeded[(5, 7)]["obs"]
+        torch.testing.assert_close(again, seeded[(5, 7)]["obs"])
+        plain = copy.copy(ds)
+        plain.augment = False  # a validation window
+        assert {view_of(SeededSamples(plain)[(5, seed)]["obs"]) for seed in range(8)} == {0}
+        assert trainer.fit().policy_dir.exists()
+    finally:
+        trainer.close()
+
+
+def test_feature_views_refuse_what_they_cannot_view():
+    with pytest.raises(ConfigError, match="feature_views=0 must be >= 1"):
+        tiny_config(extra=["data.feature_views=0"])
+    with pytest.raises(ConfigError, match="needs augment=true"):
+        tiny_config(extra=["data.feature_views=2", "data.augment=false"])
+    with pytest.raises(ConfigError, match="needs policy.freeze_encoders=true"):
+        tiny_config(extra=["data.feature_views=2"])

@@ -142,7 +142,7 @@ class SequenceDataset(Dataset):
         self._set_windows(episodes)
         self.images, self._frame_source = self._load_images(st, cache_bytes)
         self._reader: tuple[int, EpisodeStore] | None = None
-        self.features: dict[str, torch.Tensor] = {}  # key -> (n_frames, d), see attach_features
+        self.features: dict[str, torch.Tensor] = {}  # (n_frames, d) or (views, n_frames, d)
         self.image_keys = list(self.image_sizes)  # the keys whose frames a sample carries
         if not isinstance(store, EpisodeStore):
             st.close()
@@ -250,16 +250,23 @@ class SequenceDataset(Dataset):
     def attach_features(self, tables: Mapping[str, torch.Tensor]) -> None:
         """Serve windows of per-frame tables (`key:features`, `key:dynamic`, `key:contact`)
         instead of frames: a window of `key:dynamic` is its T-1 consecutive pairs. The image keys
-        that have a table are no longer loaded per sample."""
+        that have a table are no longer loaded per sample. Tables of several views (V, n, d):
+        an augmented sample draws one view per image key (its features, F_dyn and F_con alike),
+        an unaugmented one takes view 0 (`training.features.frame_feature_tables`)."""
         self.features = dict(tables)
         covered = {name.rsplit(":", 1)[0] for name in tables}
         self.image_keys = [k for k in self.image_sizes if k not in covered]
 
     def __getitem__(self, i: int) -> dict:
-        obs = {}
+        obs, views = {}, {}
         for name, table in self.features.items():
             key, kind = name.rsplit(":", 1)
             idx = self._obs_index(i, key)
+            if table.ndim == 3:  # (V, n, d): one view per image key, 0 unaugmented
+                if key not in views:
+                    augmented = self.augment and len(table) > 1
+                    views[key] = int(torch.randint(0, len(table), ())) if augmented else 0
+                table = table[views[key]]
             obs[name] = table[idx[1:] if kind == "dynamic" else idx]  # (T, d) or (T - 1, 2)
         for key in self.image_keys:
             frames = self._frames(key, self._obs_index(i, key))  # (T, h, w, 3) uint8

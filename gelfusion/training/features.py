@@ -4,6 +4,13 @@ With `policy.freeze_encoders` the wrist and GelSight encoders never change, so e
 is encoded once (evaluation-mode transform: the same centre crop the policy sees at deployment),
 and so is each frame's F_dyn pair and F_con (fixed functions of the frames). Training windows
 gather rows of these tables and carry no images: a step costs the fusion and the UNet only.
+
+A cache of the evaluation view alone takes the training augmentation away: the head sees every
+frame's one exact feature, and learns to key on it (a grasp 2 mm off its demonstration gives a
+wrist image and a GelSight imprint it never saw). With `views` V > 1 the tables hold V views of
+every frame: view 0 the evaluation transform, views 1.. each one draw of the training
+augmentation (crop, and colour jitter for the wrist camera) shared by all frames, so a window
+gathered from one view is augmented as a window of frames would be, its F_dyn pairs included.
 """
 
 from __future__ import annotations
@@ -17,14 +24,42 @@ from gelfusion.schema import CAMERA, GEL_LEFT, TACTILE_KEYS
 from gelfusion.tactile import contact_geometry, dynamic_features
 
 BATCH = 256  # frames per encoder call while caching
+KEY_SEEDS = {CAMERA: 0, **{k: 1 + i for i, k in enumerate(TACTILE_KEYS)}}  # a draw per key
+
+
+def _view(transform, frames: np.ndarray, seed: int | None) -> torch.Tensor:
+    """(n, 3, h, w) frames under the evaluation transform (seed None) or under the training
+    augmentation drawn from `seed`, one draw for all n (the caller's RNG untouched)."""
+    if seed is None:
+        return transform(np.asarray(frames), train=False)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        return transform(np.asarray(frames), train=True)
 
 
 @torch.no_grad()
-def frame_feature_tables(policy, dataset, device: torch.device) -> dict[str, torch.Tensor]:
+def frame_feature_tables(
+    policy, dataset, device: torch.device, views: int = 1, seed: int = 0
+) -> dict[str, torch.Tensor]:
     """Per stored frame: `key + FEATURES` (n_frames, frame_dim) for each image the policy encodes
     (the wrist camera; both GelSights when it fuses touch) and `key + DYNAMIC` (n_frames, 2), the
     F_dyn pair ending at that frame, for each GelSight when it uses the dynamic channel, and
-    `key + CONTACT` (n_frames, 3), its F_con, when it uses the contact channel."""
+    `key + CONTACT` (n_frames, 3), its F_con, when it uses the contact channel. With `views` > 1
+    each table is (views, n_frames, d): view 0 unaugmented, the others augmented (from `seed`)."""
+    if views < 1:
+        raise ConfigError(f"data.feature_views={views}: expected >= 1")
+    if views == 1:
+        return _view_tables(policy, dataset, device, None)
+    per_view = [
+        _view_tables(policy, dataset, device, None if v == 0 else seed * 7919 + v)
+        for v in range(views)
+    ]
+    return {name: torch.stack([t[name] for t in per_view]) for name in per_view[0]}
+
+
+def _view_tables(policy, dataset, device: torch.device, view_seed: int | None) -> dict:
+    """One view's tables: the evaluation transform (`view_seed` None) or the training
+    augmentation drawn from `view_seed`, the same draw for every frame of a key."""
     if dataset._frame_source != "cache":
         raise ConfigError(
             "policy.freeze_encoders caches features from frames held in memory: set "
@@ -46,13 +81,15 @@ def frame_feature_tables(policy, dataset, device: torch.device) -> dict[str, tor
         feats, dyn, con = [], [], []
         if contact:
             background = policy.contact_background[0 if key == GEL_LEFT else 1].cpu()
+        transform = dataset.transforms[key]
+        seed = None if view_seed is None else 4 * view_seed + KEY_SEEDS[key]
         for start in range(0, len(frames), BATCH):
             rows = slice(start, start + BATCH)
-            x = dataset.transforms[key](np.asarray(frames[rows]), train=False)  # (n, 3, h, w)
+            x = _view(transform, frames[rows], seed)  # (n, 3, h, w)
             if encode:
                 feats.append(encoder.encode_frames(x.to(device)).float().cpu())
             if dynamic:
-                prev = dataset.transforms[key](np.asarray(frames[previous[rows]]), train=False)
+                prev = _view(transform, frames[previous[rows]], seed)
                 pair = torch.stack([prev, x], dim=1)  # (n, 2, 3, h, w)
                 dyn.append(dynamic_features(pair, policy.config.dynamic_threshold)[:, 0])
             if contact:
