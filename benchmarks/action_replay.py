@@ -20,9 +20,10 @@ Three measurements on the store's first `--episodes` episodes (scenarios read ba
   left out). A memorised policy scores ~1 mm and ~1.0; a closed-loop failure with good open-loop
   numbers is compounding error, not fitting.
 - `divergence` (with `--policy`): the policy rolled out on the episode; at each re-plan its chunk
-  from the rollout's observation is compared with its chunk from the recorded observation of the
-  same step (the same noise). At the first re-plan where they differ by more than `--diverge-mm`
-  (mean position error over the chunk), each of the policy's inputs (the wrist image, the GelSight
+  from the rollout's observation is compared with its chunks (the same noise) from the recorded
+  observations at the same state (the TCP within 5 mm and the gripper within 3 mm: a rollout an
+  instant ahead of or behind its demonstration has not left it). At the first re-plan where the
+  nearest of them differs by more than `--diverge-mm` (mean position error over the chunk), each of the policy's inputs (the wrist image, the GelSight
   images, proprioception) is in turn taken from the recording, the rest kept: the input whose swap
   brings the chunk back is the one that sent the rollout off its demonstration.
 """
@@ -47,6 +48,7 @@ from gelfusion.schema import ACTION
 from gelfusion.sim.tasks import make_env
 
 MOVE_MIN_M = 0.005  # chunks whose demonstrated move is shorter are left out of the move ratio
+NEAR_MM, NEAR_WIDTH_MM = 5.0, 3.0  # a recorded frame at the rollout's state (divergence)
 
 
 class ChunkReplay:
@@ -172,32 +174,48 @@ def condition(agent: PolicyAgent, history: list[dict]):
     return cond, reference
 
 
+def matching_frames(ep: dict, obs: dict) -> list[int]:
+    """The recorded frames at the rollout's state: the TCP within NEAR_MM and the gripper within
+    NEAR_WIDTH_MM of it (a demonstration that waits or moves faster passes one state at several
+    steps), else the nearest frame."""
+    d = 1000 * np.linalg.norm(ep[schema.EEF_POS] - obs[schema.EEF_POS], axis=1)
+    dw = 1000 * np.abs(ep[schema.GRIPPER][:, 0] - np.asarray(obs[schema.GRIPPER]).reshape(-1)[0])
+    near = np.flatnonzero((d < NEAR_MM) & (dw < NEAR_WIDTH_MM))
+    return near.tolist() if len(near) else [int(np.argmin(d + dw))]
+
+
 def divergence(env, agent: PolicyAgent, scenario, ep: dict, threshold_mm: float) -> dict | None:
-    """Roll the policy out on the episode's scenario; at the first re-plan whose chunk differs from
-    the recorded observation's by more than `threshold_mm`: the step, the gap and the gap left
-    after each condition part is taken from the recording. None if the rollout never diverges."""
+    """Roll the policy out on the episode's scenario; at the first re-plan whose chunk differs by
+    more than `threshold_mm` from the chunk of every recorded frame at the same state: the step,
+    the matched frame, the gap and the gap left after each input is taken from that frame's
+    recorded history. None if the rollout never diverges."""
     T = len(ep[ACTION])
     frames = [{k: v[t] for k, v in ep.items() if k != ACTION} for t in range(T)]
     obs, info = env.reset(seed=int(scenario.seed), options={"scenario": scenario})
     agent.reset()
     hist: deque[dict] = deque([obs] * agent.history, maxlen=agent.history)
-    step = 0
+    step, h = 0, agent.history
+
+    def gap(a: np.ndarray, b: np.ndarray) -> float:
+        return 1000 * float(np.linalg.norm(a[:, :3] - b[:, :3], axis=1).mean())
+
     while step < T:
-        recorded = [frames[max(0, step - agent.history + 1 + k)] for k in range(agent.history)]
         live, reference = condition(agent, list(hist))
-        demo, _ = condition(agent, recorded)
         here = chunk_from(agent, live, reference)
-        there = chunk_from(agent, demo, reference)
-        gap = 1000 * float(np.linalg.norm(here[:, :3] - there[:, :3], axis=1).mean())
-        if gap > threshold_mm:
-            out = {"step": step, "phase": str(info.get("phase", "")), "gap": gap}
+        best = None  # (gap, frame, its recorded history, its chunk)
+        for t in matching_frames(ep, hist[-1]):
+            recorded = [frames[max(0, t - h + 1 + k)] for k in range(h)]
+            there = chunk_from(agent, condition(agent, recorded)[0], reference)
+            if best is None or gap(here, there) < best[0]:
+                best = (gap(here, there), t, recorded, there)
+        if best[0] > threshold_mm:
+            _, t, recorded, there = best
+            out = {"step": step, "frame": t, "phase": str(info.get("phase", "")), "gap": best[0]}
             for name, keys in input_groups(agent).items():
                 mixed = [
-                    {**h, **{k: r[k] for k in keys}} for h, r in zip(hist, recorded, strict=True)
+                    {**o, **{k: r[k] for k in keys}} for o, r in zip(hist, recorded, strict=True)
                 ]
-                cond, _ = condition(agent, mixed)
-                fixed = chunk_from(agent, cond, reference)
-                out[name] = 1000 * float(np.linalg.norm(fixed[:, :3] - there[:, :3], axis=1).mean())
+                out[name] = gap(chunk_from(agent, condition(agent, mixed)[0], reference), there)
             return out
         for action in here[: agent.n_action_steps]:
             obs, _, terminated, truncated, info = env.step(action)
@@ -216,6 +234,12 @@ def main(argv=None) -> None:
     p.add_argument("--episodes", type=int, default=8)
     p.add_argument("--n-action-steps", type=int, default=6)
     p.add_argument("--diverge-mm", type=float, default=10.0)
+    p.add_argument(
+        "--no-open-loop",
+        dest="open_loop",
+        action="store_false",
+        help="skip the open-loop table (a re-plan at every recorded frame: the slow part)",
+    )
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     store = EpisodeStore(args.data)
@@ -239,16 +263,23 @@ def main(argv=None) -> None:
         if policy is not None:
             rt, _ = replay(env, sc, ep[ACTION], n, policy=policy)
             row += ["yes" if rt.success else "no", rt.phase]
-            errors, ratios = open_loop(agent, ep, n)
-            frame_phase = [phases[0] if phases else "", *phases][: len(errors)]
-            for ph, e, r in zip(frame_phase, errors, ratios, strict=False):
-                by_phase.setdefault(ph, []).append((e, r))
+            if args.open_loop:
+                errors, ratios = open_loop(agent, ep, n)
+                frame_phase = [phases[0] if phases else "", *phases][: len(errors)]
+                for ph, e, r in zip(frame_phase, errors, ratios, strict=False):
+                    by_phase.setdefault(ph, []).append((e, r))
             diverged.append((i, divergence(env, agent, sc, ep, args.diverge_mm)))
         else:
             row += ["-", "-"]
         print("| " + " | ".join(row) + " |")
-    if not by_phase:
+    if not diverged:
         return
+    if by_phase:
+        print_open_loop(by_phase, n)
+    print_divergence(diverged, list(input_groups(agent)))
+
+
+def print_open_loop(by_phase: dict, n: int) -> None:
     print(
         f"\n| phase | frames | open-loop error, first {n} (mm, median) | p90 | move ratio at "
         f"action {n} (median) | p10 | chunks |"
@@ -262,19 +293,21 @@ def main(argv=None) -> None:
             f"{np.median(r):.2f} | {np.percentile(r, 10):.2f} | {len(r)}" if len(r) else "- | - | 0"
         )
         print(f"| {ph} | {len(e)} | {np.median(e):.1f} | {np.percentile(e, 90):.1f} | {ratio} |")
-    names = list(input_groups(agent))
+
+
+def print_divergence(diverged: list, names: list[str]) -> None:
     print(
-        "\n| episode | diverged at step | phase | chunk gap (mm) | "
+        "\n| episode | diverged at step | recorded frame | phase | chunk gap (mm) | "
         + " | ".join(f"gap, {n} recorded" for n in names)
         + " |"
     )
-    print("|---|---|---|---|" + "---|" * len(names))
+    print("|---|---|---|---|---|" + "---|" * len(names))
     for i, d in diverged:
         if d is None:
-            print(f"| {i} | never | | |" + " |" * len(names))
+            print(f"| {i} | never | | | |" + " |" * len(names))
             continue
         cells = " | ".join(f"{d[n]:.1f}" for n in names)
-        print(f"| {i} | {d['step']} | {d['phase']} | {d['gap']:.1f} | {cells} |")
+        print(f"| {i} | {d['step']} | {d['frame']} | {d['phase']} | {d['gap']:.1f} | {cells} |")
 
 
 if __name__ == "__main__":

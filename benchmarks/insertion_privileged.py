@@ -53,13 +53,13 @@ def install() -> None:
 
     cached = train_module.frame_feature_tables
 
-    def tables(policy, dataset, device):
-        out = cached(policy, dataset, device)
+    def tables(policy, dataset, device, *args):
+        out = cached(policy, dataset, device, *args)
         store = EpisodeStore(dataset.store_path)
-        feats = torch.zeros_like(out[CAMERA + FEATURES])  # (N, frame_dim)
+        feats = torch.zeros_like(out[CAMERA + FEATURES])  # (N, frame_dim) or (views, N, d)
         start = 0
         for end, sc in zip(store.episode_ends, store_scenarios(store, task="insertion")):
-            feats[start:end, :DIMS] = torch.as_tensor(privileged(sc))
+            feats[..., start:end, :DIMS] = torch.as_tensor(privileged(sc))
             start = int(end)
         out[CAMERA + FEATURES] = feats
         return out

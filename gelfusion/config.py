@@ -437,11 +437,6 @@ class ExperimentConfig:
 
     def __post_init__(self):
         _one_of("size", self.size, SIZES)
-        _check(
-            self.data.feature_views == 1 or self.policy.freeze_encoders,
-            f"data.feature_views={self.data.feature_views} views a cache of frozen features: "
-            "needs policy.freeze_encoders=true",
-        )
 
 
 # ----------------------------------------------------------------------------- loading

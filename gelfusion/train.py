@@ -31,7 +31,7 @@ from torch import nn
 from torch.utils.data import DataLoader
 
 from gelfusion.config import ExperimentConfig, to_dict
-from gelfusion.errors import CheckpointError, GelfusionError, TrainingError
+from gelfusion.errors import CheckpointError, ConfigError, GelfusionError, TrainingError
 from gelfusion.schema import ACTION, TACTILE_KEYS
 from gelfusion.threads import ThreadGovernor, apply_train_threads
 from gelfusion.training import checkpoint as ckpt
@@ -101,6 +101,11 @@ class Trainer:
         self.cfg, t = cfg, cfg.train
         self.run_dir, self.progress = Path(run_dir), progress
         check_logger(t.log_backend)
+        if cfg.data.feature_views > 1 and not cfg.policy.freeze_encoders:
+            raise ConfigError(
+                f"data.feature_views={cfg.data.feature_views} views a cache of frozen features: "
+                "needs policy.freeze_encoders=true"
+            )
         self.acc = acc = Accelerator(
             cpu=not torch.cuda.is_available(),  # CPU DDP (gloo) under torchrun / accelerate launch
             mixed_precision=resolve_mixed_precision(t.mixed_precision),

@@ -253,10 +253,13 @@ def test_feature_views_bring_the_augmentation_back_to_the_cache(tmp_path):
         trainer.close()
 
 
-def test_feature_views_refuse_what_they_cannot_view():
+def test_feature_views_refuse_what_they_cannot_view(tmp_path):
+    from gelfusion.train import Trainer
+
     with pytest.raises(ConfigError, match="feature_views=0 must be >= 1"):
         tiny_config(extra=["data.feature_views=0"])
     with pytest.raises(ConfigError, match="needs augment=true"):
         tiny_config(extra=["data.feature_views=2", "data.augment=false"])
+    store = make_store(tmp_path / "store.zarr", n_episodes=2, length=6)
     with pytest.raises(ConfigError, match="needs policy.freeze_encoders=true"):
-        tiny_config(extra=["data.feature_views=2"])
+        Trainer(tiny_config(extra=["data.feature_views=2"]), store, tmp_path / "run")
