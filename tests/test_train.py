@@ -160,6 +160,22 @@ def test_resume_with_a_different_config_is_refused(store, trained_run, capsys):
     assert err.startswith("ConfigError:") and "train.lr" in err
 
 
+def test_a_field_added_since_the_run_started_resumes_at_its_default(tmp_path):
+    """A checkpoint's config written before a field existed lacks it: the field counts as its
+    default, and a real difference is still refused."""
+    from gelfusion.config import load_preset, to_dict
+    from gelfusion.errors import CheckpointError
+    from gelfusion.training.setup import check_resume_config
+
+    current = to_dict(load_preset("gelfusion", "small", list(TINY)))
+    saved = {k: dict(v) if isinstance(v, dict) else v for k, v in current.items()}
+    del saved["data"]["feature_views"]  # a run started before data.feature_views
+    check_resume_config(saved, current, tmp_path / "ckpt")
+    changed = {**current, "data": {**current["data"], "feature_views": 2}}
+    with pytest.raises(CheckpointError, match="data.feature_views=1, this command gives"):
+        check_resume_config(saved, changed, tmp_path / "ckpt")
+
+
 def test_resuming_a_finished_run_changes_no_weight(store, trained_run):
     before = final_state(trained_run)
     args = train_args(

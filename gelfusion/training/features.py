@@ -6,11 +6,10 @@ and so is each frame's F_dyn pair and F_con (fixed functions of the frames). Tra
 gather rows of these tables and carry no images: a step costs the fusion and the UNet only.
 
 A cache of the evaluation view alone takes the training augmentation away: the head sees every
-frame's one exact feature, and learns to key on it (a grasp 2 mm off its demonstration gives a
-wrist image and a GelSight imprint it never saw). With `views` V > 1 the tables hold V views of
-every frame: view 0 the evaluation transform, views 1.. each one draw of the training
-augmentation (crop, and colour jitter for the wrist camera) shared by all frames, so a window
-gathered from one view is augmented as a window of frames would be, its F_dyn pairs included.
+frame's one exact feature. With `views` V > 1 the tables hold V views of every frame: view 0 the
+evaluation transform, views 1.. each one draw of the training augmentation (crop, and colour
+jitter for the wrist camera) shared by all frames, so a window gathered from one view is
+augmented as a window of frames would be, its F_dyn pairs included.
 """
 
 from __future__ import annotations

@@ -3,6 +3,7 @@ precision, and the store against what the preset needs. Each failure is one line
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import shutil
@@ -11,7 +12,7 @@ from typing import Any
 
 import torch
 
-from gelfusion.config import ExperimentConfig, load_config, save_config, to_dict
+from gelfusion.config import ExperimentConfig, from_dict, load_config, save_config, to_dict
 from gelfusion.data.validation import chunk_file_problems
 from gelfusion.errors import ConfigError, DatasetError, GelfusionError, TrainingError
 from gelfusion.io import atomic_path, lock_directory
@@ -96,7 +97,10 @@ def first_difference(a: Any, b: Any, path: str = "") -> tuple[str, Any, Any] | N
 
 
 def check_resume_config(saved: dict, current: dict, where: Path, error=None) -> None:
-    """Refuse to resume under a config other than the one the run was started with."""
+    """Refuse to resume under a config other than the one the run was started with. A field the
+    saved config lacks (added to gelfusion since the run started) counts as its default."""
+    with contextlib.suppress(GelfusionError):  # else not a config this version reads: as is
+        saved = to_dict(from_dict(saved))
     diff = first_difference(saved, current)
     if diff:
         key, old, new = diff
