@@ -3,7 +3,7 @@ apart.
 
     python benchmarks/action_replay.py --task insertion --data STORE [--policy RUN/policy]
 
-Three measurements on the store's first `--episodes` episodes (scenarios read back from the store):
+Four measurements on the store's first `--episodes` episodes (scenarios read back from the store):
 
 - `replay`: the recorded actions executed open loop in a fresh env of the episode's scenario, in
   chunks of `--n-action-steps` with no feedback. If this fails, the recording does not describe the
@@ -23,9 +23,11 @@ Three measurements on the store's first `--episodes` episodes (scenarios read ba
   from the rollout's observation is compared with its chunks (the same noise) from the recorded
   observations at the same state (the TCP within 5 mm and the gripper within 3 mm: a rollout an
   instant ahead of or behind its demonstration has not left it). At the first re-plan where the
-  nearest of them differs by more than `--diverge-mm` (mean position error over the chunk), each of the policy's inputs (the wrist image, the GelSight
-  images, proprioception) is in turn taken from the recording, the rest kept: the input whose swap
-  brings the chunk back is the one that sent the rollout off its demonstration.
+  nearest of them differs by more than `--diverge-mm` (mean position error over the chunk), each
+  of the policy's inputs (the wrist image, the GelSight images, proprioception) is in turn taken
+  from that recording, the rest kept: the input whose swap brings the chunk back is the one that
+  sent the rollout off its demonstration. A departure can be harmless (a lift begun a step early);
+  the closed-loop outcome (`gelfusion eval --scenarios train`) says which were not.
 """
 
 from __future__ import annotations
