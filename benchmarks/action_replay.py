@@ -42,7 +42,6 @@ import torch
 from gelfusion import schema
 from gelfusion.collect import store_scenarios
 from gelfusion.data.episodes import EpisodeStore
-from gelfusion.data.transforms import stack_observations
 from gelfusion.eval.agents import PolicyAgent, exported_config
 from gelfusion.eval.rollout import run_trial
 from gelfusion.machine import describe
@@ -155,24 +154,14 @@ def input_groups(agent: PolicyAgent) -> dict[str, list[str]]:
 @torch.no_grad()
 def chunk_from(agent: PolicyAgent, cond: torch.Tensor, reference, seed: int = 0) -> np.ndarray:
     """(16, 10) absolute actions denoised from a condition (the noise of `seed`)."""
-    policy = agent.policy
-    sample = policy.denoise(cond, torch.Generator().manual_seed(seed))
-    action = policy.normalizer.unnormalize(ACTION, sample)
-    return policy._actions_from_model(action, reference)[0].numpy()
+    generator = torch.Generator().manual_seed(seed)
+    return agent.policy.actions_from_condition(cond, reference, generator)[0].numpy()
 
 
 @torch.no_grad()
 def condition(agent: PolicyAgent, history: list[dict]):
-    obs = stack_observations(
-        history,
-        agent.image_sizes,
-        agent.lowdim_keys,
-        n_obs_steps=agent.policy.config.n_obs_steps,
-        tactile_obs_steps=agent.policy.config.tactile_obs_steps,
-        obs_stride=agent.policy.config.obs_stride,
-        crop_ratio=agent.crop_ratio,
-    )
-    cond, reference, _ = agent.policy.encode_observation(obs)
+    """(the policy's global condition, its action reference) for raw per-step observations."""
+    cond, reference, _ = agent.policy.encode_observation(agent.observation(history))
     return cond, reference
 
 

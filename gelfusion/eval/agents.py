@@ -155,9 +155,10 @@ class PolicyAgent:
                 1.0, ensemble=True, ensemble_decay=self.temporal_ensemble
             )
 
-    def plan(self, history: list[dict], info: dict) -> np.ndarray:
+    def observation(self, history: list[dict]) -> dict:
+        """The policy's batched observation (1, T, ...) of raw per-step observations."""
         cfg = self.policy.config
-        obs = stack_observations(
+        return stack_observations(
             history,
             self.image_sizes,
             self.lowdim_keys,
@@ -166,8 +167,10 @@ class PolicyAgent:
             obs_stride=cfg.obs_stride,
             crop_ratio=self.crop_ratio,
         )
+
+    def plan(self, history: list[dict], info: dict) -> np.ndarray:
         actions = self.policy.sample_actions(
-            obs,
+            self.observation(history),
             self.samples,
             generator=self._generator,
             num_inference_steps=self.num_inference_steps,

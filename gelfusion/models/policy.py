@@ -459,10 +459,20 @@ class GelFusionPolicy(nn.Module):
         if K > 1:  # (B, D) -> (B*K, D), each observation's K rows together
             cond = cond.repeat_interleave(K, 0)
             reference = ActionReference(*(r.repeat_interleave(K, 0) for r in reference))
+        action = self.actions_from_condition(cond, reference, generator, num_inference_steps)
+        return action.reshape(B, K, *action.shape[1:])  # (B, K, H, 10)
+
+    @torch.no_grad()
+    def actions_from_condition(
+        self,
+        cond: torch.Tensor,
+        reference: ActionReference,
+        generator=None,
+        num_inference_steps=None,
+    ) -> torch.Tensor:
+        """(B, cond_dim) global condition -> (B, H, 10) absolute actions in real units."""
         sample = self.denoise(cond, generator, num_inference_steps)
-        action = self.normalizer.unnormalize(ACTION, sample)
-        action = self._actions_from_model(action, reference)  # (B*K, H, 10)
-        return action.reshape(B, K, *action.shape[1:])
+        return self._actions_from_model(self.normalizer.unnormalize(ACTION, sample), reference)
 
     # ------------------------------------------------------------------ checkpoints
 
