@@ -225,6 +225,10 @@ class PolicyConfig:
     # background fitted on the training episodes' first frames and saved with the policy.
     use_contact: bool = False
     contact_threshold: float = DEFAULT_RESIDUAL_THRESHOLD  # residual threshold in [0, 1] units
+    # Training only: Gaussian noise added to every GelSight frame feature and F_con value, in units
+    # of that component's spread over the batch, so the head reads touch's coarse state (contact,
+    # where it sits) and cannot key on an imprint's fine detail; 0 = none.
+    tactile_noise: float = 0.0
     unet: UnetConfig = field(default_factory=UnetConfig)  # diffusion head
     diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)  # noise scheduler
     encoders: str = ""  # `gelfusion pretrain` file loaded into the wrist and GelSight encoders
@@ -285,6 +289,10 @@ class PolicyConfig:
         _check(
             0.0 < self.contact_threshold < 1.0,
             f"contact_threshold={self.contact_threshold!r} must be in (0, 1) intensity units",
+        )
+        _check(
+            _finite(self.tactile_noise) and self.tactile_noise >= 0.0,
+            f"tactile_noise={self.tactile_noise!r} must be >= 0 (a share of each feature's spread)",
         )
         downsamplings = len(self.unet.down_dims) - 1
         _check(

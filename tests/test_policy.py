@@ -9,6 +9,7 @@ from gelfusion.errors import CheckpointError, ConfigError, ObservationError
 from gelfusion.models.normalizer import symlog
 from gelfusion.models.policy import GelFusionPolicy
 from gelfusion.schema import CAMERA, EEF_POS, EEF_ROT, GEL_LEFT, GEL_RIGHT
+from gelfusion.tactile import dynamic_features
 
 
 @pytest.mark.parametrize("preset", available_presets())
@@ -407,3 +408,30 @@ def test_constant_action_dimension_is_reproduced_whatever_the_network_outputs():
             p.add_(torch.randn_like(p))
         actions = policy.predict_action(batch["obs"], seed=0)
     assert (actions[..., 9] - 0.018).abs().max() <= 1.0001e-4
+
+
+def test_tactile_noise_perturbs_touch_in_training_only_by_its_share_of_the_spread():
+    clean = make_policy("gelfusion", "small", TINY)
+    noisy = make_policy("gelfusion", "small", [*TINY, "policy.tactile_noise=0.5"])
+    noisy.load_state_dict(clean.state_dict())
+    obs = synthetic_batch(clean.config, 4)["obs"]
+    with torch.no_grad():
+        reference, _, _ = clean.encode_observation(obs)
+        torch.testing.assert_close(noisy.encode_observation(obs)[0], reference, rtol=0, atol=0)
+        noisy.train()
+        first, second = noisy.encode_observation(obs)[0], noisy.encode_observation(obs)[0]
+    proprio = clean.normalizer.normalize("proprio", clean._poses(obs)[0]).flatten(1).shape[1]
+    threshold = clean.config.dynamic_threshold
+    dynamic = 2 * dynamic_features(obs[GEL_LEFT].float(), threshold).flatten(1).shape[1]  # F_dyn
+    fused = reference.shape[1] - proprio - dynamic
+    assert not torch.allclose(first[:, :fused], reference[:, :fused])  # touch reaches the fusion
+    assert not torch.allclose(first[:, :fused], second[:, :fused])  # a new draw every call
+    torch.testing.assert_close(first[:, fused:], reference[:, fused:])  # F_dyn, proprio untouched
+    features = torch.randn(256, 2, 16) * torch.linspace(0.1, 3.0, 16)
+    share = (noisy._tactile_noise(features) - features).std(dim=(0, 1)) / features.std(dim=(0, 1))
+    torch.testing.assert_close(share, torch.full((16,), 0.5), atol=0.06, rtol=0)
+
+
+def test_negative_tactile_noise_is_refused():
+    with pytest.raises(ConfigError, match="tactile_noise=-0.1 must be >= 0"):
+        make_policy("gelfusion", "small", [*TINY, "policy.tactile_noise=-0.1"])

@@ -256,12 +256,10 @@ class GelFusionPolicy(nn.Module):
         parts = [visual]
         if self.fusion is not None:
             tactile = [
-                self.tactile_left.project_frames(
-                    self.encode_frames(GEL_LEFT, obs.get(GEL_LEFT), obs)
-                ),
-                self.tactile_right.project_frames(
-                    self.encode_frames(GEL_RIGHT, obs.get(GEL_RIGHT), obs)
-                ),
+                encoder.project_frames(
+                    self._tactile_noise(self.encode_frames(key, obs.get(key), obs))
+                )
+                for key, encoder in ((GEL_LEFT, self.tactile_left), (GEL_RIGHT, self.tactile_right))
             ]
             # After optimize_for_inference the encoders and the fusion may differ in precision.
             params = list(self.fusion.parameters())
@@ -279,10 +277,21 @@ class GelFusionPolicy(nn.Module):
                     else:
                         parts.append(dynamic_features(obs[key].float(), threshold).flatten(1))
             if self.config.use_contact:
-                parts += self.contact_features(obs)
+                parts += [self._tactile_noise(f) for f in self.contact_features(obs)]
             proprio, reference = self._poses(obs)
             parts.append(self.normalizer.normalize("proprio", proprio).flatten(1))
         return torch.cat([p.float() for p in parts], dim=-1), reference, weights
+
+    def _tactile_noise(self, features: torch.Tensor) -> torch.Tensor:
+        """`features` (B, ...) plus, in training, `tactile_noise` x each component's batch spread
+        of Gaussian noise (`PolicyConfig.tactile_noise`); unchanged otherwise."""
+        scale = self.config.tactile_noise
+        if not self.training or scale == 0.0 or features.shape[0] < 2:
+            return features
+        dims = tuple(range(features.ndim - 1))  # every axis but the feature's: (B, T, d) -> d
+        spread = features.detach().float().std(dim=dims, keepdim=True)
+        noise = torch.randn(features.shape, device=features.device) * spread * scale
+        return features + noise.to(features.dtype)
 
     def contact_features(self, obs) -> list[torch.Tensor]:
         """F_con of both GelSights, each (B, T_t * 3): cached by the training loop or computed."""
