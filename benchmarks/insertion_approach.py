@@ -1,6 +1,6 @@
 """Where insertion trials took the gripper: the approach to the peg, the height, the phase reached.
 
-    python benchmarks/insertion_approach.py RUN/eval/insertion [MORE_EVAL_DIRS ...]
+    python benchmarks/insertion_approach.py RUN/eval/insertion [MORE_EVAL_DIRS ...] [--demos STORE]
 
 Reads each evaluation's `results.json` (`gelfusion eval --task insertion`) and prints one row per
 directory: successes, the median over trials of the TCP's closest approach to the peg in xy, the
@@ -12,6 +12,12 @@ The carry column is the median over trials of the TCP's median height while it c
 carries the peg's tip 40 mm over the box top. `--hole` adds a row per trial that reached the align phase: the TCP's closest approach to the target hole's
 centre in xy, the steps spent within 3 cm of it, the lowest TCP there and the steps that rose by
 more than a millimetre (a back-off), as section 9 quotes them.
+
+"Carried to the hole" is the closest the TCP came in xy, holding the peg above 100 mm, to where it
+should put the peg in: the target hole's centre, or, with `--demos STORE` (the store whose episodes
+an over-fit check replays, `gelfusion eval --scenarios train`), to where that scenario's
+demonstration had the TCP when it last held the peg, which includes its grasp's offset (sections
+23-24): median, range and the trials that carried.
 """
 
 from __future__ import annotations
@@ -27,6 +33,7 @@ NEAR_MM = 10.0
 HOLE_ZONE_MM = 30.0
 HELD_MM = 30.0  # gripper width below which the peg is held (open 45 mm, closed on it ~18 mm)
 LIFTED_MM = 100.0  # TCP height above which a held peg is off the table (grasp at 72 mm)
+RELEASED_MM = 25.0  # a demonstration's width below which it still holds the peg (released: 45 mm)
 
 
 def hole_xy(trial: dict) -> np.ndarray:
@@ -45,6 +52,29 @@ def carry_height(trial: dict) -> float | None:
     return float(np.median(path[carried, 2])) if carried.any() else None
 
 
+def demo_goals(store_path: Path) -> dict[int, np.ndarray]:
+    """Scenario seed -> the xy (mm) of the demonstration's TCP at the last frame it held the peg:
+    the peg in the hole, as that episode's grasp put it there."""
+    from gelfusion.data.episodes import EpisodeStore
+
+    store = EpisodeStore(store_path)
+    goals = {}
+    for i in range(store.n_episodes):
+        ep = store.get_episode(i, ["robot0_eef_pos", "robot0_gripper_width"])
+        width = ep["robot0_gripper_width"].reshape(-1) * 1000.0  # (T,) mm
+        held = np.flatnonzero(width < RELEASED_MM)
+        if held.size:
+            goals[int(store.episode_meta(i)["seed"])] = ep["robot0_eef_pos"][held[-1], :2] * 1000.0
+    return goals
+
+
+def carried_to(trial: dict, goal: np.ndarray) -> float | None:
+    """Closest xy approach (mm) to `goal` while holding the peg above `LIFTED_MM`, or None."""
+    path = np.asarray(trial["tcp_path"], dtype=float)  # (T, 4) mm
+    held = (path[:, 3] < RELEASED_MM) & (path[:, 2] > LIFTED_MM)
+    return float(np.linalg.norm(path[held, :2] - goal, axis=1).min()) if held.any() else None
+
+
 def approach(trial: dict) -> tuple[float, float]:
     """(closest xy approach to the peg, lowest TCP height) of one trial record, in mm."""
     path = np.asarray(trial["tcp_path"], dtype=float)  # (T, 4): x, y, z, width in mm
@@ -53,9 +83,9 @@ def approach(trial: dict) -> tuple[float, float]:
     return float(gaps.min()), float(path[:, 2].min())
 
 
-def summary(results_dir: Path) -> dict:
+def summary(results_dir: Path, goals: dict[int, np.ndarray] | None = None) -> dict:
     """The row of one evaluation directory (the phase funnel and failures as `gelfusion eval`
-    counted them)."""
+    counted them); `goals` (`demo_goals`) measures the carry to the demonstrations' holes."""
     path = results_dir / "results.json"
     if not path.is_file():
         raise SystemExit(f"{path}: no results.json (expected a `gelfusion eval` output directory)")
@@ -64,6 +94,16 @@ def summary(results_dir: Path) -> dict:
         raise SystemExit(f"{path}: task {results.get('task')!r}, expected 'insertion'")
     closest, lowest = np.array([approach(t) for t in results["per_trial"]]).T
     carries = [c for c in map(carry_height, results["per_trial"]) if c is not None]
+    to_hole = []
+    for t in results["per_trial"]:
+        if goals is None:
+            goal = hole_xy(t)
+        elif (goal := goals.get(int(t["scenario"]["seed"]))) is None:
+            raise SystemExit(
+                f"{path}: scenario seed {t['scenario']['seed']} is no episode of the --demos store"
+            )
+        if (d := carried_to(t, goal)) is not None:
+            to_hole.append(d)
     return {
         "dir": str(results_dir),
         "trials": results["trials"],
@@ -73,6 +113,9 @@ def summary(results_dir: Path) -> dict:
         "lowest_mm": float(np.median(lowest)),
         "carry_mm": float(np.median(carries)) if carries else None,
         "carried": len(carries),
+        "to_hole_mm": [float(np.median(to_hole)), min(to_hole), max(to_hole)] if to_hole else None,
+        "to_hole_trials": len(to_hole),
+        "to_hole_ref": "hole centre" if goals is None else "demonstration",
         "transport": results["phases_reached"]["transport"],
         "align": results["phases_reached"]["align"],
         "failures": {k: n for k, n in results["failure_modes"].items() if n},
@@ -112,23 +155,35 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("dirs", nargs="+", type=Path, help="gelfusion eval output directories")
     p.add_argument("--json", action="store_true", help="print the rows as JSON")
     p.add_argument("--hole", action="store_true", help="also the trials' behaviour at the hole")
+    p.add_argument(
+        "--demos",
+        type=Path,
+        help="the store an over-fit check replayed: carry measured to its demonstrations' holes",
+    )
     args = p.parse_args(argv)
-    rows = [summary(d) for d in args.dirs]
+    goals = demo_goals(args.demos) if args.demos else None
+    rows = [summary(d, goals) for d in args.dirs]
     holes = {str(d): at_hole(d) for d in args.dirs} if args.hole else {}
     if args.json:
         print(json.dumps({"rows": rows, "at_hole": holes} if args.hole else rows, indent=1))
         return 0
+    ref = "the demonstrations' hole" if goals else "the hole"
     print(
         "| eval | success | closest | within 10 mm | lowest TCP | carry (trials) "
+        f"| carried to {ref} (range, trials) "
         "| transport / align | failures |"
     )
-    print("|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         fails = ", ".join(f"{n} {k}" for k, n in sorted(r["failures"].items()))
         carry = f"{r['carry_mm']:.0f} mm ({r['carried']})" if r["carried"] else "-"
+        to_hole = "-"
+        if r["to_hole_mm"]:
+            med, lo, hi = r["to_hole_mm"]
+            to_hole = f"{med:.0f} mm ({lo:.0f}-{hi:.0f}, {r['to_hole_trials']})"
         print(
             f"| {r['dir']} | {r['success']}/{r['trials']} | {r['closest_mm']:.0f} mm | "
-            f"{r['near']}/{r['trials']} | {r['lowest_mm']:.0f} mm | {carry} | "
+            f"{r['near']}/{r['trials']} | {r['lowest_mm']:.0f} mm | {carry} | {to_hole} | "
             f"{r['transport']} / {r['align']} | {fails} |"
         )
     for d, trials in holes.items():
