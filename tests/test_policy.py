@@ -435,3 +435,23 @@ def test_tactile_noise_perturbs_touch_in_training_only_by_its_share_of_the_sprea
 def test_negative_tactile_noise_is_refused():
     with pytest.raises(ConfigError, match="tactile_noise=-0.1 must be >= 0"):
         make_policy("gelfusion", "small", [*TINY, "policy.tactile_noise=-0.1"])
+
+
+def test_without_proprioception_the_condition_ignores_the_pose_and_actions_still_follow_it():
+    """use_proprio=false: neither the height nor the motion between the observed steps reaches
+    the condition (they do with proprioception), and relative chunks still start from the live
+    pose: the same chunk, 5 cm higher."""
+    with_pose = make_policy("vision_only", "small", TINY)
+    blind = make_policy("vision_only", "small", [*TINY, "policy.use_proprio=false"])
+    assert with_pose.cond_dim - blind.cond_dim == with_pose.config.n_obs_steps * 10
+    obs = synthetic_batch(blind.config, 2)["obs"]
+    moved = {**obs, EEF_POS: obs[EEF_POS] + torch.tensor([0.0, 0.0, 0.05])}  # (B, T_o, 3)
+    moved[EEF_POS][:, 0, 0] += 0.01  # and a 1 cm step between the two observed frames
+    with torch.no_grad():
+        cond = blind.encode_observation(obs)[0]
+        torch.testing.assert_close(blind.encode_observation(moved)[0], cond, rtol=0, atol=0)
+        seen = with_pose.encode_observation(obs)[0], with_pose.encode_observation(moved)[0]
+        assert (seen[0] - seen[1]).abs().max() > 1e-3
+        a = blind.predict_action(obs, seed=0)
+        b = blind.predict_action(moved, seed=0)
+    torch.testing.assert_close(b[..., :3], a[..., :3] + torch.tensor([0.0, 0.0, 0.05]))

@@ -1,6 +1,6 @@
 """GelFusionPolicy: observations -> condition (Fig. 3) -> DDIM denoising of a 16-step action chunk.
 
-Condition = concat(F_fusion, F_dyn, [F_con,] proprioception): F_v from the wrist ViT (CLS per
+Condition = concat(F_fusion, F_dyn, [F_con,] [proprioception]): F_v from the wrist ViT (CLS per
 frame), F_T^l / F_T^r from the GelSight encoders, fused by the configured fusion; F_dyn from
 `gelfusion.tactile.dynamic_features`; the optional contact channel F_con (beyond the paper) from
 `gelfusion.tactile.contact_geometry` against a no-contact gel fitted on the training data.
@@ -103,7 +103,7 @@ class GelFusionPolicy(nn.Module):
         if c.use_contact:  # the no-contact gel of each sensor (3, H, W) in [0, 1]; fitted on data
             self.register_buffer("contact_background", torch.zeros(2, 3, *c.tactile_shape))
             self.register_buffer("contact_fitted", torch.zeros(1))
-        self.proprio_dim = c.n_obs_steps * ACTION_DIM  # pose 10D per observed step
+        self.proprio_dim = c.n_obs_steps * ACTION_DIM if c.use_proprio else 0  # 10D per step
         self.cond_dim = fused_dim + self.dynamic_dim + self.contact_dim + self.proprio_dim
         u = c.unet
         self.unet = ConditionalUnet1D(
@@ -279,7 +279,8 @@ class GelFusionPolicy(nn.Module):
             if self.config.use_contact:
                 parts += [self._tactile_noise(f) for f in self.contact_features(obs)]
             proprio, reference = self._poses(obs)
-            parts.append(self.normalizer.normalize("proprio", proprio).flatten(1))
+            if self.config.use_proprio:
+                parts.append(self.normalizer.normalize("proprio", proprio).flatten(1))
         return torch.cat([p.float() for p in parts], dim=-1), reference, weights
 
     def _tactile_noise(self, features: torch.Tensor) -> torch.Tensor:
