@@ -198,9 +198,9 @@ class PolicyConfig:
     # The poses of the condition: None = action_mode's; 'absolute' keeps the world pose (the
     # height above the table) in view of relative actions (UMI's obs_pose_repr / action_pose_repr)
     proprio_mode: str | None = None
-    # False drops proprioception from the condition (beyond the paper, a diagnostic): the head
-    # then sees the arm only through the wrist camera, and relative actions still refer to the
-    # last observed pose. It tells whether a policy finds contact in its own kinematics.
+    # False drops proprioception (poses and gripper width) from the condition (beyond the paper,
+    # a diagnostic): relative actions still start from the last observed pose, but the head no
+    # longer sees how the arm moved. It tells whether a policy finds contact in its own kinematics.
     use_proprio: bool = True
     # 'absolute' gripper width (Diffusion Policy, UMI) | 'relative' to the last measured width:
     # then a grasp's squeeze (command minus measured width) is the predicted quantity itself
