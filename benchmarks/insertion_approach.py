@@ -33,7 +33,7 @@ NEAR_MM = 10.0
 HOLE_ZONE_MM = 30.0
 HELD_MM = 30.0  # gripper width below which the peg is held (open 45 mm, closed on it ~18 mm)
 LIFTED_MM = 100.0  # TCP height above which a held peg is off the table (grasp at 72 mm)
-RELEASED_MM = 25.0  # a demonstration's width below which it still holds the peg (released: 45 mm)
+RELEASED_MM = 25.0  # width (mm) below which the carry to the hole counts the peg as held
 
 
 def hole_xy(trial: dict) -> np.ndarray:
@@ -56,15 +56,20 @@ def demo_goals(store_path: Path) -> dict[int, np.ndarray]:
     """Scenario seed -> the xy (mm) of the demonstration's TCP at the last frame it held the peg:
     the peg in the hole, as that episode's grasp put it there."""
     from gelfusion.data.episodes import EpisodeStore
+    from gelfusion.errors import GelfusionError
+    from gelfusion.schema import EEF_POS, GRIPPER
 
-    store = EpisodeStore(store_path)
-    goals = {}
-    for i in range(store.n_episodes):
-        ep = store.get_episode(i, ["robot0_eef_pos", "robot0_gripper_width"])
-        width = ep["robot0_gripper_width"].reshape(-1) * 1000.0  # (T,) mm
-        held = np.flatnonzero(width < RELEASED_MM)
-        if held.size:
-            goals[int(store.episode_meta(i)["seed"])] = ep["robot0_eef_pos"][held[-1], :2] * 1000.0
+    try:
+        store = EpisodeStore(store_path)
+        goals = {}
+        for i in range(store.n_episodes):
+            ep = store.get_episode(i, [EEF_POS, GRIPPER])
+            width = ep[GRIPPER].reshape(-1) * 1000.0  # (T,) mm
+            held = np.flatnonzero(width < RELEASED_MM)
+            if held.size:
+                goals[int(store.episode_meta(i)["seed"])] = ep[EEF_POS][held[-1], :2] * 1000.0
+    except GelfusionError as e:
+        raise SystemExit(f"--demos: {e}") from None
     return goals
 
 
@@ -167,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         print(json.dumps({"rows": rows, "at_hole": holes} if args.hole else rows, indent=1))
         return 0
-    ref = "the demonstrations' hole" if goals else "the hole"
+    ref = "the demonstrations' hole" if goals is not None else "the hole"
     print(
         "| eval | success | closest | within 10 mm | lowest TCP | carry (trials) "
         f"| carried to {ref} (range, trials) "

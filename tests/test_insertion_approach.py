@@ -91,3 +91,8 @@ def test_demos_measure_to_the_demonstrations_release_and_refuse_a_foreign_scenar
     (tmp_path / "eval").rmdir()
     with pytest.raises(SystemExit, match=f"scenario seed {other.seed} is no episode"):
         approach.summary(write_eval(tmp_path, [trial(other, [[0, 0, 150, 18]])]), goals)
+
+
+def test_a_missing_demos_store_is_one_line(tmp_path):
+    with pytest.raises(SystemExit, match="--demos: .*nothing.zarr"):
+        approach.demo_goals(tmp_path / "nothing.zarr")
