@@ -2,7 +2,8 @@
 evaluated on the same test scenarios, a table and a bar chart with the failure-mode breakdown.
 
 Resumable at every level: the store is appended to by `collect`, a variant's training resumes
-from its `latest` checkpoint, and a variant with a `results.json` is not run again. Collection,
+from its `latest` checkpoint, and a variant with a `results.json` is not run again; the report's
+wall time adds up every invocation on the work directory. Collection,
 training and evaluation are the library's functions, called in this process (collection and
 rollouts spread over `workers` processes of their own).
 """
@@ -15,6 +16,7 @@ import multiprocessing
 import os
 import subprocess
 import time
+import uuid
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
@@ -469,6 +471,36 @@ def plot_learning_curves(
         fig.savefig(tmp, dpi=120)
 
 
+class WallClock:
+    """A study's wall time over every invocation on its work directory, so a study resumed or
+    extended in several invocations reports its whole time: each invocation's elapsed minutes
+    are kept in WORK/wall_time.json (rewritten atomically each time they are recorded)."""
+
+    def __init__(self, work: Path):
+        self.path = work / "wall_time.json"
+        self.start = time.time()
+        started = time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(self.start))
+        self.key = f"{started}Z pid {os.getpid()} {uuid.uuid4().hex[:6]}"  # one per invocation
+
+    def record(self) -> tuple[float, float, int]:
+        """Write this invocation's elapsed time; return (its minutes, the minutes of every
+        recorded invocation, how many there are)."""
+        ledger = {}
+        if self.path.exists():
+            try:
+                ledger = json.loads(self.path.read_text())
+                if not isinstance(ledger, dict) or not all(
+                    isinstance(v, (int, float)) for v in ledger.values()
+                ):
+                    raise ValueError("expected an object of invocation -> minutes")
+            except ValueError as e:
+                raise ConfigError(f"{self.path}: not a wall-time record ({e})") from None
+        ledger[self.key] = round((time.time() - self.start) / 60, 2)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        write_json_atomic(self.path, ledger)
+        return ledger[self.key], float(sum(ledger.values())), len(ledger)
+
+
 def ablate(
     task: str,
     size: str = DEFAULT_SIZE,
@@ -517,7 +549,7 @@ def ablate(
     out = Path(out_dir or Path("results") / task)
     demo_options = dict(demo_options or {})
     store = work / store_name(task, demos, demo_options)
-    t_start = time.time()
+    clock = WallClock(work)
     revision = git_revision()  # of the code that runs, not of the tree when the report is written
     if jobs < 1:
         raise ConfigError(f"jobs={jobs} must be >= 1")
@@ -538,6 +570,7 @@ def ablate(
         progress=progress,
         **demo_options,
     )
+    clock.record()
     files = {}
     if encoders == "pretrained":
         t0 = time.time()
@@ -553,6 +586,7 @@ def ablate(
             progress,
         )
         pretrain_minutes = (time.time() - t0) / 60
+        clock.record()
     plan: dict[str, list[tuple[Path, list[str]]]] = {}  # variant -> (run dir, overrides) per seed
     batches: dict[str, int] = {}
     for variant in variants:
@@ -580,6 +614,7 @@ def ablate(
         reported[:] = done
         rows.clear()
         curves = {}
+        minutes, total, invocations = clock.record()
         for variant in done:
             timings = [json.loads((d / "timing.json").read_text()) for d, _ in plan[variant]]
             per_seed = [results[(variant, k)][0] for k in range(seeds)]
@@ -602,7 +637,8 @@ def ablate(
                 if files
                 else "as the preset says"
             ),
-            "wall time of this invocation (min)": f"{(time.time() - t_start) / 60:.1f}",
+            "wall time (min)": f"{total:.1f} over {invocations} invocation(s) on this work "
+            f"directory ({minutes:.1f} in this one)",
         }
         write_report(out, rows, header)
         plot_learning_curves(curves, out / "learning_curves.png", f"{task} ({size})")

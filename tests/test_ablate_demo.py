@@ -105,6 +105,26 @@ def test_ablate_killed_and_rerun_skips_finished_variants(tmp_path):
     assert (out / "ablation.png").stat().st_size > 0
     assert "| gelfusion |" in (out / "ablation.md").read_text()
     assert all(r["own_episodes"]["trials"] == 1 for r in rows)  # the over-fit check, each run
+    # the report's wall time is both invocations', the killed one's included
+    ledger = json.loads((work / "wall_time.json").read_text())
+    assert len(ledger) == 2 and all(v > 0 for v in ledger.values())
+    total = re.search(
+        r"wall time \(min\): ([\d.]+) over 2 invocation", (out / "ablation.md").read_text()
+    )
+    assert total and float(total[1]) == pytest.approx(sum(ledger.values()), abs=0.06)
+
+
+def test_wall_clock_adds_up_invocations_and_refuses_a_damaged_record(tmp_path):
+    from gelfusion.ablation import WallClock
+
+    (tmp_path / "wall_time.json").write_text(json.dumps({"earlier": 30.0}))
+    minutes, total, n = WallClock(tmp_path).record()
+    assert n == 2 and total == pytest.approx(30.0 + minutes)
+    assert WallClock(tmp_path).record()[2] == 3  # each invocation its own entry
+    (tmp_path / "wall_time.json").write_text('{"earlier": "half an hour"}')
+    with pytest.raises(ConfigError, match="wall_time.json: not a wall-time record"):
+        WallClock(tmp_path).record()
+    assert json.loads((tmp_path / "wall_time.json").read_text()) == {"earlier": "half an hour"}
 
 
 def test_the_study_pretrains_with_the_task_recipes_noise(tmp_path, monkeypatch):
