@@ -13,6 +13,11 @@ carries the peg's tip 40 mm over the box top. `--hole` adds a row per trial that
 centre in xy, the steps spent within 3 cm of it, the lowest TCP there and the steps that rose by
 more than a millimetre (a back-off), as section 9 quotes them.
 
+"Closed at" is where the gripper first read closed (width under 30 mm): the median over the trials
+that closed of the TCP's xy gap to the peg's start and of its height, and how many closed. The
+expert closes within about 1 mm of the peg's axis at 72 mm; a close further off than the peg's
+radius (10 mm) closes a finger on the peg's side or beside it.
+
 "Carried to the hole" is the closest the TCP came in xy, holding the peg above 100 mm, to where it
 should put the peg in: the target hole's centre, or, with `--demos STORE` (the store whose episodes
 an over-fit check replays, `gelfusion eval --scenarios train`), to where that scenario's
@@ -88,6 +93,17 @@ def approach(trial: dict) -> tuple[float, float]:
     return float(gaps.min()), float(path[:, 2].min())
 
 
+def first_close(trial: dict) -> tuple[float, float] | None:
+    """(xy gap to the peg's start, TCP height) in mm where the gripper first read closed, or None."""
+    path = np.asarray(trial["tcp_path"], dtype=float)  # (T, 4): x, y, z, width in mm
+    closed = np.flatnonzero(path[:, 3] < HELD_MM)
+    if not closed.size:
+        return None
+    peg = np.asarray(trial["scenario"]["peg_xy"], dtype=float) * 1000.0
+    i = closed[0]
+    return float(np.linalg.norm(path[i, :2] - peg)), float(path[i, 2])
+
+
 def summary(results_dir: Path, goals: dict[int, np.ndarray] | None = None) -> dict:
     """The row of one evaluation directory (the phase funnel and failures as `gelfusion eval`
     counted them); `goals` (`demo_goals`) measures the carry to the demonstrations' holes."""
@@ -99,6 +115,7 @@ def summary(results_dir: Path, goals: dict[int, np.ndarray] | None = None) -> di
         raise SystemExit(f"{path}: task {results.get('task')!r}, expected 'insertion'")
     closest, lowest = np.array([approach(t) for t in results["per_trial"]]).T
     carries = [c for c in map(carry_height, results["per_trial"]) if c is not None]
+    closes = np.array([c for c in map(first_close, results["per_trial"]) if c is not None])
     to_hole = []
     for t in results["per_trial"]:
         if goals is None:
@@ -117,6 +134,8 @@ def summary(results_dir: Path, goals: dict[int, np.ndarray] | None = None) -> di
         "near": int((closest < NEAR_MM).sum()),
         "lowest_mm": float(np.median(lowest)),
         "carry_mm": float(np.median(carries)) if carries else None,
+        "close_mm": [float(v) for v in np.median(closes, axis=0)] if len(closes) else None,
+        "closed": len(closes),
         "carried": len(carries),
         "to_hole_mm": [float(np.median(to_hole)), min(to_hole), max(to_hole)] if to_hole else None,
         "to_hole_trials": len(to_hole),
@@ -174,21 +193,25 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     ref = "the demonstrations' hole" if goals is not None else "the hole"
     print(
-        "| eval | success | closest | within 10 mm | lowest TCP | carry (trials) "
+        "| eval | success | closest | within 10 mm | lowest TCP | closed at: gap, height (trials) "
+        "| carry (trials) "
         f"| carried to {ref} (range, trials) "
         "| transport / align | failures |"
     )
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         fails = ", ".join(f"{n} {k}" for k, n in sorted(r["failures"].items()))
         carry = f"{r['carry_mm']:.0f} mm ({r['carried']})" if r["carried"] else "-"
+        close = "-"
+        if r["closed"]:
+            close = f"{r['close_mm'][0]:.1f} mm, {r['close_mm'][1]:.0f} mm ({r['closed']})"
         to_hole = "-"
         if r["to_hole_mm"]:
             med, lo, hi = r["to_hole_mm"]
             to_hole = f"{med:.0f} mm ({lo:.0f}-{hi:.0f}, {r['to_hole_trials']})"
         print(
             f"| {r['dir']} | {r['success']}/{r['trials']} | {r['closest_mm']:.0f} mm | "
-            f"{r['near']}/{r['trials']} | {r['lowest_mm']:.0f} mm | {carry} | {to_hole} | "
+            f"{r['near']}/{r['trials']} | {r['lowest_mm']:.0f} mm | {close} | {carry} | {to_hole} | "
             f"{r['transport']} / {r['align']} | {fails} |"
         )
     for d, trials in holes.items():

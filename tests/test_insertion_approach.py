@@ -96,3 +96,24 @@ def test_demos_measure_to_the_demonstrations_release_and_refuse_a_foreign_scenar
 def test_a_missing_demos_store_is_one_line(tmp_path):
     with pytest.raises(SystemExit, match="--demos: .*nothing.zarr"):
         approach.demo_goals(tmp_path / "nothing.zarr")
+
+
+def test_the_close_is_read_where_the_width_first_drops_and_trials_that_never_close_are_left_out(
+    tmp_path,
+):
+    sc = insertion_test_scenarios()[0]
+    px, py = np.asarray(sc.peg_xy) * 1000.0
+    first = trial(
+        sc,
+        [
+            [px + 2, py, 90, 45],  # open, 2 mm off: the closest approach, not the close
+            [px + 12, py, 72, 19],  # first closed step: 12 mm off at 72 mm
+            [px, py, 72, 18],  # closed on the axis later: not the first close
+        ],
+    )
+    second = trial(sc, [[px, py + 4, 80, 45], [px, py + 6, 74, 18]])
+    never = trial(sc, [[px, py, 72, 45]])
+    row = approach.summary(write_eval(tmp_path, [first, second, never]))
+    assert row["closed"] == 2
+    assert row["close_mm"] == pytest.approx([9.0, 73.0])  # medians of (12, 6) mm and (72, 74) mm
+    assert row["closest_mm"] == pytest.approx(0.0)
