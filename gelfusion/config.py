@@ -233,6 +233,11 @@ class PolicyConfig:
     # of that component's spread over the batch, so the head reads touch's coarse state (contact,
     # where it sits) and cannot key on an imprint's fine detail; 0 = none.
     tactile_noise: float = 0.0
+    # m; training only: one Gaussian draw of this std per sample shifts the horizontal TCP position
+    # of every observed frame in the condition (the action targets keep the true pose), so the head
+    # cannot copy its own pose into a target and reads the target from the images (or any feature
+    # that tells it) instead; the height and the motion between the frames are kept. 0 = none.
+    proprio_noise: float = 0.0
     unet: UnetConfig = field(default_factory=UnetConfig)  # diffusion head
     diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)  # noise scheduler
     encoders: str = ""  # `gelfusion pretrain` file loaded into the wrist and GelSight encoders
@@ -297,6 +302,17 @@ class PolicyConfig:
         _check(
             _finite(self.tactile_noise) and self.tactile_noise >= 0.0,
             f"tactile_noise={self.tactile_noise!r} must be >= 0 (a share of each feature's spread)",
+        )
+        _check(
+            _finite(self.proprio_noise) and self.proprio_noise >= 0.0,
+            f"proprio_noise={self.proprio_noise!r} must be >= 0 metres (0 = none)",
+        )
+        _check(
+            self.proprio_noise == 0.0
+            or (self.use_proprio and (self.proprio_mode or self.action_mode) == "absolute"),
+            f"proprio_noise={self.proprio_noise!r} needs use_proprio=true and absolute poses in "
+            "the condition (action_mode=absolute or proprio_mode=absolute): poses relative to the "
+            "last one do not change under a shift",
         )
         downsamplings = len(self.unet.down_dims) - 1
         _check(

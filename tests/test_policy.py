@@ -437,6 +437,51 @@ def test_negative_tactile_noise_is_refused():
         make_policy("gelfusion", "small", [*TINY, "policy.tactile_noise=-0.1"])
 
 
+def test_proprio_noise_shifts_the_observed_tcp_xy_in_training_only_and_keeps_the_reference():
+    """One horizontal shift per sample, the same in every observed frame (the motion between the
+    frames survives), nothing else of the condition touched, and the pose the relative targets
+    are measured from is the true one."""
+    over = [*TINY, "policy.proprio_mode=absolute"]
+    clean = make_policy("vision_only", "small", over)
+    noisy = make_policy("vision_only", "small", [*over, "policy.proprio_noise=0.02"])
+    noisy.load_state_dict(clean.state_dict())
+    obs = synthetic_batch(clean.config, 64)["obs"]
+    with torch.no_grad():
+        reference, ref_pose, _ = clean.encode_observation(obs)
+        torch.testing.assert_close(noisy.encode_observation(obs)[0], reference, rtol=0, atol=0)
+        noisy.train()
+        cond, pose, _ = noisy.encode_observation(obs)
+    torch.testing.assert_close(pose.pose, ref_pose.pose, rtol=0, atol=0)
+    t_o = clean.config.n_obs_steps
+    diff = (cond - reference)[:, -t_o * 10 :].reshape(-1, t_o, 10)  # (B, T_o, 10) normalised
+    assert diff[..., :2].abs().min() > 0  # x and y moved in every frame of every sample
+    assert diff[..., 2:].abs().max() == 0  # the height, the rotation and the width did not
+    torch.testing.assert_close(diff[:, 0, :2], diff[:, 1, :2])  # one draw per sample
+    zeros = torch.zeros(4096, t_o, 10)
+    shift = noisy._proprio_noise(zeros)[:, 0, :2]
+    torch.testing.assert_close(shift.std(dim=0), torch.full((2,), 0.02), atol=0.001, rtol=0)
+
+
+@pytest.mark.parametrize(
+    "over, message",
+    [
+        (["policy.proprio_noise=-0.01"], "proprio_noise=-0.01 must be >= 0 metres"),
+        (["policy.proprio_noise=0.02"], "needs use_proprio=true and absolute poses"),
+        (
+            [
+                "policy.proprio_noise=0.02",
+                "policy.action_mode=absolute",
+                "policy.use_proprio=false",
+            ],
+            "needs use_proprio=true",
+        ),
+    ],
+)
+def test_proprio_noise_that_could_not_act_is_refused(over, message):
+    with pytest.raises(ConfigError, match=message):
+        make_policy("vision_only", "small", [*TINY, *over])
+
+
 def test_without_proprioception_the_condition_ignores_the_pose_and_actions_still_follow_it():
     """use_proprio=false: neither the height nor the motion between the observed steps reaches
     the condition (they do with proprioception), and relative chunks still start from the live

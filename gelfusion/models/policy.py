@@ -279,6 +279,7 @@ class GelFusionPolicy(nn.Module):
             if self.config.use_contact:
                 parts += [self._tactile_noise(f) for f in self.contact_features(obs)]
             proprio, reference = self._poses(obs)
+            proprio = self._proprio_noise(proprio)
             if self.config.use_proprio:
                 parts.append(self.normalizer.normalize("proprio", proprio).flatten(1))
         return torch.cat([p.float() for p in parts], dim=-1), reference, weights
@@ -293,6 +294,15 @@ class GelFusionPolicy(nn.Module):
         spread = features.detach().float().std(dim=dims, keepdim=True)
         noise = torch.randn(features.shape, device=features.device) * spread * scale
         return features + noise.to(features.dtype)
+
+    def _proprio_noise(self, proprio: torch.Tensor) -> torch.Tensor:
+        """`proprio` (B, T_o, 10) with, in training, one N(0, `proprio_noise`) shift per sample of
+        the TCP's world x and y in every observed frame (`PolicyConfig.proprio_noise`)."""
+        std = self.config.proprio_noise
+        if not self.training or std == 0.0:
+            return proprio
+        shift = torch.randn(proprio.shape[0], 1, 2, device=proprio.device) * std  # (B, 1, 2)
+        return torch.cat([proprio[..., :2] + shift, proprio[..., 2:]], dim=-1)
 
     def contact_features(self, obs) -> list[torch.Tensor]:
         """F_con of both GelSights, each (B, T_t * 3): cached by the training loop or computed."""
