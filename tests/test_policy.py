@@ -410,15 +410,24 @@ def test_constant_action_dimension_is_reproduced_whatever_the_network_outputs():
     assert (actions[..., 9] - 0.018).abs().max() <= 1.0001e-4
 
 
-def test_tactile_noise_perturbs_touch_in_training_only_by_its_share_of_the_spread():
-    clean = make_policy("gelfusion", "small", TINY)
-    noisy = make_policy("gelfusion", "small", [*TINY, "policy.tactile_noise=0.5"])
+def _clean_and_noisy(preset: str, over: list[str], noise: str, batch: int):
+    """Two policies with the same weights, the second with a training-only `noise` setting; the
+    observations, and the first's condition, which the second must reproduce outside training."""
+    clean = make_policy(preset, "small", over)
+    noisy = make_policy(preset, "small", [*over, noise])
     noisy.load_state_dict(clean.state_dict())
-    obs = synthetic_batch(clean.config, 4)["obs"]
+    obs = synthetic_batch(clean.config, batch)["obs"]
     with torch.no_grad():
-        reference, _, _ = clean.encode_observation(obs)
-        torch.testing.assert_close(noisy.encode_observation(obs)[0], reference, rtol=0, atol=0)
-        noisy.train()
+        reference = clean.encode_observation(obs)
+        torch.testing.assert_close(noisy.encode_observation(obs)[0], reference[0], rtol=0, atol=0)
+    return clean, noisy.train(), obs, reference
+
+
+def test_tactile_noise_perturbs_touch_in_training_only_by_its_share_of_the_spread():
+    clean, noisy, obs, (reference, _, _) = _clean_and_noisy(
+        "gelfusion", TINY, "policy.tactile_noise=0.5", 4
+    )
+    with torch.no_grad():
         first, second = noisy.encode_observation(obs)[0], noisy.encode_observation(obs)[0]
     proprio = clean.normalizer.normalize("proprio", clean._poses(obs)[0]).flatten(1).shape[1]
     threshold = clean.config.dynamic_threshold
@@ -442,14 +451,10 @@ def test_proprio_noise_shifts_the_observed_tcp_xy_in_training_only_and_keeps_the
     frames survives), nothing else of the condition touched, and the pose the relative targets
     are measured from is the true one."""
     over = [*TINY, "policy.proprio_mode=absolute"]
-    clean = make_policy("vision_only", "small", over)
-    noisy = make_policy("vision_only", "small", [*over, "policy.proprio_noise=0.02"])
-    noisy.load_state_dict(clean.state_dict())
-    obs = synthetic_batch(clean.config, 64)["obs"]
+    clean, noisy, obs, (reference, ref_pose, _) = _clean_and_noisy(
+        "vision_only", over, "policy.proprio_noise=0.02", 64
+    )
     with torch.no_grad():
-        reference, ref_pose, _ = clean.encode_observation(obs)
-        torch.testing.assert_close(noisy.encode_observation(obs)[0], reference, rtol=0, atol=0)
-        noisy.train()
         cond, pose, _ = noisy.encode_observation(obs)
     torch.testing.assert_close(pose.pose, ref_pose.pose, rtol=0, atol=0)
     t_o = clean.config.n_obs_steps
