@@ -279,8 +279,8 @@ class GelFusionPolicy(nn.Module):
             if self.config.use_contact:
                 parts += [self._tactile_noise(f) for f in self.contact_features(obs)]
             proprio, reference = self._poses(obs)
-            proprio = self._proprio_noise(proprio)
             if self.config.use_proprio:
+                proprio = self._proprio_noise(proprio)
                 parts.append(self.normalizer.normalize("proprio", proprio).flatten(1))
         return torch.cat([p.float() for p in parts], dim=-1), reference, weights
 
