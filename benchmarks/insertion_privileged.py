@@ -13,12 +13,19 @@ collect` for insertion); the evaluation side reads it from the env's info. Every
 GelSight features, proprioception, the head, the recipe) is the tool's. Evaluate with `--workers 1`:
 the replacement lives in this process.
 
+`train --answer tcp` / `eval --answer tcp` give the answer as a wrist camera would see it instead:
+per frame, the peg's start xy and the hole's xy minus the TCP's (world axes; companded at 5 mm,
+then linear in decimetres) and the TCP's height above the box top, in the first 9 dimensions. The
+map from it to a relative chunk is the same wherever the peg lies, so every frame of every episode
+is a sample of it, where the world answer offers one value per episode.
+
 `copy` measures how much of a shift of the proprioceptive TCP position passes into the first
 predicted action, on chosen frames of a stored episode (64 samples per frame). At these frames the
 demonstrated action is the peg's position, which the privileged feature states exactly, so a
 policy that reads it should not follow the shift at all; one that copies its own pose does. (With
 image features the probe means nothing: the camera moves with the TCP, so a shifted pose with the
-same image is a target shifted alike.)
+same image is a target shifted alike.) With `--answer tcp` the answer is recomputed from the
+shifted TCP, as a camera on it would see it: 0 % again means the head reads it.
 """
 
 from __future__ import annotations
@@ -33,12 +40,16 @@ from gelfusion.collect import store_scenarios
 from gelfusion.data.episodes import EpisodeStore
 from gelfusion.errors import DatasetError
 from gelfusion.eval.agents import PolicyAgent
+from gelfusion.models.normalizer import symlog
 from gelfusion.models.policy import FEATURES, GelFusionPolicy
 from gelfusion.schema import CAMERA, EEF_POS, IMAGE_KEYS
 from gelfusion.sim.tasks.insertion.judge import InsertionProgress
+from gelfusion.sim.tasks.insertion.scene import BOX_TOP
 
 DIMS = 4  # peg x, y and hole x, y
 SCALE = 10.0  # metres -> decimetres: about the range of the learned features
+TCP_DIMS = 9  # the egocentric answer: companded and linear peg, hole offsets; the height
+COMPAND = 0.005  # m: the offsets' companding scale (fine near the target)
 
 
 def privileged(scenario) -> np.ndarray:
@@ -47,7 +58,17 @@ def privileged(scenario) -> np.ndarray:
     return np.array([*scenario.peg_xy, *hole], dtype=np.float32) * SCALE
 
 
-def install() -> None:
+def egocentric(answer: torch.Tensor, tcp: torch.Tensor) -> torch.Tensor:
+    """`answer` (4,) from `privileged`, `tcp` (..., 3) world positions -> (..., 9) the peg's and
+    the hole's xy offsets from the TCP (companded at 5 mm, then in dm) and the TCP's height above
+    the box top (dm)."""
+    offsets = answer.view(2, 2) / SCALE - tcp[..., None, :2]  # (..., 2, 2) metres
+    offsets = offsets.flatten(-2)  # (..., 4)
+    height = (tcp[..., 2:3] - BOX_TOP) * SCALE
+    return torch.cat([symlog(offsets, COMPAND) / COMPAND, offsets * SCALE, height], -1).float()
+
+
+def install(answer: str = "world") -> None:
     """Replace the wrist features in training (the cached table) and in rollouts."""
     import gelfusion.train as train_module
 
@@ -58,21 +79,32 @@ def install() -> None:
         store = EpisodeStore(dataset.store_path)
         feats = torch.zeros_like(out[CAMERA + FEATURES])  # (N, frame_dim) or (views, N, d)
         start = 0
+        tcp = torch.as_tensor(store.read(EEF_POS)).double()  # (N, 3)
         for end, sc in zip(store.episode_ends, store_scenarios(store, task="insertion")):
-            feats[..., start:end, :DIMS] = torch.as_tensor(privileged(sc))
+            world = torch.as_tensor(privileged(sc))
+            if answer == "tcp":
+                feats[..., start:end, :TCP_DIMS] = egocentric(world.double(), tcp[start:end])
+            else:
+                feats[..., start:end, :DIMS] = world
             start = int(end)
         out[CAMERA + FEATURES] = feats
         return out
 
     train_module.frame_feature_tables = tables
     encode, plan = GelFusionPolicy.encode_frames, PolicyAgent.plan
+    tcp_answer = answer == "tcp"
 
     def encode_frames(self, key, images, obs=None):
         answer = getattr(self, "_privileged", None)
         if key != CAMERA or answer is None or (obs is not None and key + FEATURES in obs):
             return encode(self, key, images, obs)
         out = torch.zeros(*images.shape[:2], self.frame_encoder(key).frame_dim)  # (B, T, d)
-        out[..., :DIMS] = answer
+        if tcp_answer:
+            if obs is None or EEF_POS not in obs:
+                raise RuntimeError("the egocentric answer needs the observed TCP positions")
+            out[..., :TCP_DIMS] = egocentric(answer.double(), obs[EEF_POS].double())
+        else:
+            out[..., :DIMS] = answer
         return out
 
     def plan_with_answer(self, history, info):
@@ -96,12 +128,18 @@ def copy_probe(args) -> None:
         idx = np.array([max(t - 1, 0), t])  # the two observed frames
         base = None
         for shift in args.shifts:
-            feats = torch.zeros(n, 2, policy.vision.frame_dim)
-            feats[..., :DIMS] = torch.as_tensor(privileged(sc))
-            obs = {CAMERA + FEATURES: feats}
-            for k in lowdim:
-                obs[k] = torch.as_tensor(ep[k][idx]).float()[None].repeat(n, 1, 1)
+            obs = {k: torch.as_tensor(ep[k][idx]).float()[None].repeat(n, 1, 1) for k in lowdim}
             obs[EEF_POS][..., 0] += shift / 1000
+            obs_steps = policy.config.n_obs_steps
+            for k in lowdim:
+                obs[k] = obs[k][:, -obs_steps:]
+            feats = torch.zeros(n, obs_steps, policy.vision.frame_dim)
+            world = torch.as_tensor(privileged(sc))
+            if args.answer == "tcp":  # the answer as seen from the shifted TCP
+                feats[..., :TCP_DIMS] = egocentric(world.double(), obs[EEF_POS].double())
+            else:
+                feats[..., :DIMS] = world
+            obs[CAMERA + FEATURES] = feats
             with torch.no_grad():
                 cond, reference, _ = policy.encode_observation(obs)
                 sample = policy.denoise(cond, torch.Generator().manual_seed(0))
@@ -117,10 +155,17 @@ def copy_probe(args) -> None:
 
 def main() -> int:
     if len(sys.argv) > 1 and sys.argv[1] in ("train", "eval"):
-        install()
+        argv, answer = sys.argv[1:], "world"
+        if "--answer" in argv:
+            i = argv.index("--answer")
+            answer = argv[i + 1] if i + 1 < len(argv) else ""
+            if answer not in ("world", "tcp"):
+                raise SystemExit(f"error: --answer {answer!r}: expected 'world' or 'tcp'")
+            del argv[i : i + 2]
+        install(answer)
         from gelfusion.cli import main as gelfusion
 
-        return gelfusion(sys.argv[1:])
+        return gelfusion(argv)
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="cmd", required=True)
     c = sub.add_parser("copy", help="response of the first action to a shifted TCP position")
@@ -129,6 +174,9 @@ def main() -> int:
     c.add_argument("--episode", type=int, default=0)
     c.add_argument("--frames", type=int, nargs="+", default=[10, 18])
     c.add_argument("--shifts", type=float, nargs="+", default=[0.0, 10.0, 30.0], help="mm")
+    c.add_argument(
+        "--answer", choices=("world", "tcp"), default="world", help="the head's answer (train)"
+    )
     sub.add_parser("train", help="gelfusion train with the privileged wrist feature")
     sub.add_parser("eval", help="gelfusion eval with the privileged wrist feature")
     args = p.parse_args()
