@@ -177,8 +177,8 @@ def main() -> int:
     c.add_argument(
         "--answer", choices=("world", "tcp"), default="world", help="the head's answer (train)"
     )
-    sub.add_parser("train", help="gelfusion train with the privileged wrist feature")
-    sub.add_parser("eval", help="gelfusion eval with the privileged wrist feature")
+    sub.add_parser("train", help="gelfusion train with the privileged wrist feature [--answer tcp]")
+    sub.add_parser("eval", help="gelfusion eval with the privileged wrist feature [--answer tcp]")
     args = p.parse_args()
     torch.set_num_threads(1)
     try:
