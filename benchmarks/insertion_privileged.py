@@ -68,6 +68,15 @@ def egocentric(answer: torch.Tensor, tcp: torch.Tensor) -> torch.Tensor:
     return torch.cat([symlog(offsets, COMPAND) / COMPAND, offsets * SCALE, height], -1).float()
 
 
+def write_answer(out: torch.Tensor, world: torch.Tensor, tcp: torch.Tensor | None) -> None:
+    """Write the answer into the first dimensions of the features `out` (..., d): the world answer
+    (4,) as it is, or, given the TCP positions `tcp` (..., 3), the egocentric one."""
+    if tcp is None:
+        out[..., :DIMS] = world
+    else:
+        out[..., :TCP_DIMS] = egocentric(world.double(), tcp.double())
+
+
 def install(answer: str = "world") -> None:
     """Replace the wrist features in training (the cached table) and in rollouts."""
     import gelfusion.train as train_module
@@ -81,11 +90,8 @@ def install(answer: str = "world") -> None:
         start = 0
         tcp = torch.as_tensor(store.read(EEF_POS)).double()  # (N, 3)
         for end, sc in zip(store.episode_ends, store_scenarios(store, task="insertion")):
-            world = torch.as_tensor(privileged(sc))
-            if answer == "tcp":
-                feats[..., start:end, :TCP_DIMS] = egocentric(world.double(), tcp[start:end])
-            else:
-                feats[..., start:end, :DIMS] = world
+            seen_from = tcp[start:end] if answer == "tcp" else None
+            write_answer(feats[..., start:end, :], torch.as_tensor(privileged(sc)), seen_from)
             start = int(end)
         out[CAMERA + FEATURES] = feats
         return out
@@ -99,12 +105,9 @@ def install(answer: str = "world") -> None:
         if key != CAMERA or answer is None or (obs is not None and key + FEATURES in obs):
             return encode(self, key, images, obs)
         out = torch.zeros(*images.shape[:2], self.frame_encoder(key).frame_dim)  # (B, T, d)
-        if tcp_answer:
-            if obs is None or EEF_POS not in obs:
-                raise RuntimeError("the egocentric answer needs the observed TCP positions")
-            out[..., :TCP_DIMS] = egocentric(answer.double(), obs[EEF_POS].double())
-        else:
-            out[..., :DIMS] = answer
+        if tcp_answer and (obs is None or EEF_POS not in obs):
+            raise RuntimeError("the egocentric answer needs the observed TCP positions")
+        write_answer(out, answer, obs[EEF_POS] if tcp_answer else None)
         return out
 
     def plan_with_answer(self, history, info):
@@ -125,20 +128,15 @@ def copy_probe(args) -> None:
     print(f"episode {args.episode}: first action's xy minus the demonstrated one, mean of {n}")
     print("frame | TCP-peg mm | shift x mm | action offset x, y mm | passed on")
     for t in args.frames:
-        idx = np.array([max(t - 1, 0), t])  # the two observed frames
+        obs_steps = policy.config.n_obs_steps
+        idx = np.clip(np.arange(t - obs_steps + 1, t + 1), 0, None)  # the observed frames
         base = None
         for shift in args.shifts:
             obs = {k: torch.as_tensor(ep[k][idx]).float()[None].repeat(n, 1, 1) for k in lowdim}
             obs[EEF_POS][..., 0] += shift / 1000
-            obs_steps = policy.config.n_obs_steps
-            for k in lowdim:
-                obs[k] = obs[k][:, -obs_steps:]
             feats = torch.zeros(n, obs_steps, policy.vision.frame_dim)
-            world = torch.as_tensor(privileged(sc))
-            if args.answer == "tcp":  # the answer as seen from the shifted TCP
-                feats[..., :TCP_DIMS] = egocentric(world.double(), obs[EEF_POS].double())
-            else:
-                feats[..., :DIMS] = world
+            seen_from = obs[EEF_POS] if args.answer == "tcp" else None  # from the shifted TCP
+            write_answer(feats, torch.as_tensor(privileged(sc)), seen_from)
             obs[CAMERA + FEATURES] = feats
             with torch.no_grad():
                 cond, reference, _ = policy.encode_observation(obs)
