@@ -229,6 +229,11 @@ class PolicyConfig:
     # background fitted on the training episodes' first frames and saved with the policy.
     use_contact: bool = False
     contact_threshold: float = DEFAULT_RESIDUAL_THRESHOLD  # residual threshold in [0, 1] units
+    # F_con standardised per pad and component by its mean and spread over the training frames
+    # (fitted with the no-contact gel, saved with the policy). Raw, the centroid along the pads
+    # moves by about 0.1 for a carried peg's millimetres of in-hand offset, a tenth of the other
+    # condition inputs' scale.
+    contact_standardize: bool = False
     # Training only: Gaussian noise added to every GelSight frame feature and F_con value, in units
     # of that component's spread over the batch, so the head reads touch's coarse state (contact,
     # where it sits) and cannot key on an imprint's fine detail; 0 = none.

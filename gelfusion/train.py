@@ -401,6 +401,10 @@ class Trainer:
                 self.policy.fit_contact_background(
                     *(self.train_ds.first_frames(key) for key in TACTILE_KEYS)
                 )
+                if self.cfg.policy.contact_standardize:
+                    self.policy.fit_contact_statistics(
+                        *(self.train_ds.spread_frames(key) for key in TACTILE_KEYS)
+                    )
         if self.acc.num_processes > 1:
             buffers = [{k: v.cpu() for k, v in self.policy.named_buffers()}]
             broadcast_object_list(buffers)

@@ -145,6 +145,40 @@ def test_cached_contact_channel_is_the_images_against_the_fitted_gel(contact_tra
         )
 
 
+def test_standardised_contact_channel_reads_the_training_spread_at_unit_scale(tmp_path):
+    """`contact_standardize`: F_con minus its training mean over its training spread, fitted on
+    the split's frames, the same through the cache and the images, and saved with the policy."""
+    from gelfusion.tactile import contact_geometry
+
+    trainer = make_frozen_trainer(
+        tmp_path, ["policy.use_contact=true", "policy.contact_standardize=true"]
+    )
+    try:
+        policy, ds = trainer.policy, trainer.train_ds
+        for i, key in enumerate((GEL_LEFT, GEL_RIGHT)):
+            raw = contact_geometry(
+                ds.spread_frames(key), policy.contact_background[i], policy.config.contact_threshold
+            )  # (N, 3): every frame of the split (fewer than the cap)
+            assert len(raw) == sum(ds.episode_ends[e] - ds.episode_starts[e] for e in ds.episodes)
+            torch.testing.assert_close(policy.contact_mean[i], raw.mean(0))
+            torch.testing.assert_close(policy.contact_std[i], raw.std(0).clamp_min(1e-3))
+            # a pad reading the training mean is 0; one spread more along the pad is 1
+            at_mean = {key + CONTACT: policy.contact_mean[i].expand(1, 2, 3).clone()}
+            other = GEL_RIGHT if key == GEL_LEFT else GEL_LEFT
+            at_mean[other + CONTACT] = torch.zeros(1, 2, 3)
+            shifted = {k: v.clone() for k, v in at_mean.items()}
+            shifted[key + CONTACT][..., 1] += policy.contact_std[i, 1]
+            base, moved = policy.contact_features(at_mean)[i], policy.contact_features(shifted)[i]
+            torch.testing.assert_close(base, torch.zeros(1, 6))
+            torch.testing.assert_close(moved - base, torch.tensor([[0.0, 1, 0, 0, 1, 0]]))
+        assert_cache_matches_images(trainer, {GEL_LEFT + CONTACT, GEL_RIGHT + CONTACT})
+        exported = GelFusionPolicy.from_pretrained(trainer.fit().policy_dir)
+        torch.testing.assert_close(exported.contact_std, policy.contact_std)
+        torch.testing.assert_close(exported.contact_mean, policy.contact_mean)
+    finally:
+        trainer.close()
+
+
 def test_vision_only_reads_touch_through_the_contact_channel_alone(tmp_path):
     """No GelSight encoder, yet F_con of both pads is cached and in the condition."""
     trainer = make_frozen_trainer(tmp_path, ["policy.use_contact=true"], preset="vision_only")

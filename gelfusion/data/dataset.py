@@ -247,6 +247,15 @@ class SequenceDataset(Dataset):
         )
         return self.transforms[key](self._frames(key, starts[pick]), train=False)
 
+    def spread_frames(self, key: str, max_frames: int = 4096) -> torch.Tensor:
+        """(n, 3, h, w) float: up to `max_frames` frames evenly spaced over this split's
+        episodes, every phase alike, under the evaluation transform."""
+        starts = self.episode_starts[self.episodes]
+        ends = np.asarray(self.episode_ends)[self.episodes]
+        frames = np.concatenate([np.arange(a, b) for a, b in zip(starts, ends)])
+        pick = np.unique(np.linspace(0, len(frames) - 1, min(max_frames, len(frames))).astype(int))
+        return self.transforms[key](self._frames(key, frames[pick]), train=False)
+
     def attach_features(self, tables: Mapping[str, torch.Tensor]) -> None:
         """Serve windows of per-frame tables (`key:features`, `key:dynamic`, `key:contact`)
         instead of frames: a window of `key:dynamic` is its T-1 consecutive pairs. The image keys

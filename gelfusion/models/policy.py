@@ -43,6 +43,7 @@ WEIGHTS_FILE = "model.safetensors"
 FEATURES = ":features"  # obs[key + FEATURES]: (B, T, frame_dim) precomputed by frozen encoders
 DYNAMIC = ":dynamic"  # obs[key + DYNAMIC]: (B, T_t - 1, 2) precomputed F_dyn of a GelSight
 CONTACT = ":contact"  # obs[key + CONTACT]: (B, T_t, 3) precomputed F_con of a GelSight
+MIN_CONTACT_STD = 1e-3  # the smallest spread `contact_standardize` divides by
 CONFIG_FILE = "config.json"
 ROT6D = slice(3, 9)  # the 6D rotation inside a 10D pose: normalised as identity
 
@@ -103,6 +104,9 @@ class GelFusionPolicy(nn.Module):
         if c.use_contact:  # the no-contact gel of each sensor (3, H, W) in [0, 1]; fitted on data
             self.register_buffer("contact_background", torch.zeros(2, 3, *c.tactile_shape))
             self.register_buffer("contact_fitted", torch.zeros(1))
+            if c.contact_standardize:  # per pad: F_con's (area, u, v) mean and spread
+                self.register_buffer("contact_mean", torch.zeros(2, 3))
+                self.register_buffer("contact_std", torch.ones(2, 3))
         self.proprio_dim = c.n_obs_steps * ACTION_DIM if c.use_proprio else 0  # 10D per step
         self.cond_dim = fused_dim + self.dynamic_dim + self.contact_dim + self.proprio_dim
         u = c.unet
@@ -305,21 +309,24 @@ class GelFusionPolicy(nn.Module):
         return torch.cat([proprio[..., :2] + shift, proprio[..., 2:]], dim=-1)
 
     def contact_features(self, obs) -> list[torch.Tensor]:
-        """F_con of both GelSights, each (B, T_t * 3): cached by the training loop or computed."""
+        """F_con of both GelSights, each (B, T_t * 3): cached by the training loop or computed,
+        standardised with `policy.contact_standardize`."""
         out = []
         for i, key in enumerate((GEL_LEFT, GEL_RIGHT)):
             if key + CONTACT in obs:
-                out.append(obs[key + CONTACT].float().flatten(1))
-                continue
-            if not bool(self.contact_fitted):
-                raise ConfigError(
-                    "policy.use_contact: the no-contact GelSight background is not fitted "
-                    "(fit_contact_background before training or inference)"
+                geometry = obs[key + CONTACT].float()  # (B, T_t, 3)
+            else:
+                if not bool(self.contact_fitted):
+                    raise ConfigError(
+                        "policy.use_contact: the no-contact GelSight background is not fitted "
+                        "(fit_contact_background before training or inference)"
+                    )
+                frames = obs[key].float()  # (B, T_t, 3, H, W)
+                geometry = contact_geometry(
+                    frames, self.contact_background[i], self.config.contact_threshold
                 )
-            frames = obs[key].float()  # (B, T_t, 3, H, W)
-            geometry = contact_geometry(
-                frames, self.contact_background[i], self.config.contact_threshold
-            )
+            if self.config.contact_standardize:
+                geometry = (geometry - self.contact_mean[i]) / self.contact_std[i]
             out.append(geometry.flatten(1))  # (B, T_t * 3)
         return out
 
@@ -340,6 +347,22 @@ class GelFusionPolicy(nn.Module):
                 )
             self.contact_background[i] = frames.float().median(dim=0).values
         self.contact_fitted.fill_(1.0)
+
+    @torch.no_grad()
+    def fit_contact_statistics(self, left: torch.Tensor, right: torch.Tensor) -> None:
+        """`policy.contact_standardize`: each pad's F_con mean and spread over training frames
+        (N, 3, H, W) in [0, 1], against the fitted no-contact gel (a spread under `MIN_CONTACT_STD`
+        is taken as that: a component that never moves is centred, not blown up)."""
+        if not (self.config.use_contact and self.config.contact_standardize):
+            return
+        if not bool(self.contact_fitted):
+            raise ConfigError("fit_contact_statistics: fit the no-contact background first")
+        for i, frames in enumerate((left, right)):
+            geometry = contact_geometry(
+                frames.float(), self.contact_background[i], self.config.contact_threshold
+            )  # (N, 3)
+            self.contact_mean[i] = geometry.mean(0)
+            self.contact_std[i] = geometry.std(0).clamp_min(MIN_CONTACT_STD)
 
     @torch.no_grad()
     def fit_normalizer(self, lowdim_batch: dict) -> None:
