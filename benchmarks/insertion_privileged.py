@@ -26,6 +26,11 @@ policy that reads it should not follow the shift at all; one that copies its own
 image features the probe means nothing: the camera moves with the TCP, so a shifted pose with the
 same image is a target shifted alike.) With `--answer tcp` the answer is recomputed from the
 shifted TCP, as a camera on it would see it: 0 % again means the head reads it.
+
+`copy --touch` shifts, instead of the TCP, the in-hand offset that the contact channel F_con
+reads (the pads' centroids moved apart as a peg sitting further along the pads would move them;
+the GelSight images stay). Over the hole the demonstrations bring the peg's tip, not the TCP, over
+it, so a head that reads the offset from touch moves its TCP target against the shift: -100 %.
 """
 
 from __future__ import annotations
@@ -38,18 +43,23 @@ import torch
 
 from gelfusion.collect import store_scenarios
 from gelfusion.data.episodes import EpisodeStore
+from gelfusion.data.transforms import stack_observations
 from gelfusion.errors import DatasetError
-from gelfusion.eval.agents import PolicyAgent
+from gelfusion.eval.agents import PolicyAgent, exported_config
 from gelfusion.models.normalizer import symlog
-from gelfusion.models.policy import FEATURES, GelFusionPolicy
-from gelfusion.schema import CAMERA, EEF_POS, IMAGE_KEYS
+from gelfusion.models.policy import CONTACT, FEATURES, GelFusionPolicy
+from gelfusion.schema import CAMERA, EEF_POS, GEL_LEFT, GEL_RIGHT, IMAGE_KEYS
 from gelfusion.sim.tasks.insertion.judge import InsertionProgress
 from gelfusion.sim.tasks.insertion.scene import BOX_TOP
+from gelfusion.tactile import contact_geometry
 
 DIMS = 4  # peg x, y and hole x, y
 SCALE = 10.0  # metres -> decimetres: about the range of the learned features
 TCP_DIMS = 9  # the egocentric answer: companded and linear peg, hole offsets; the height
 COMPAND = 0.005  # m: the offsets' companding scale (fine near the target)
+# mm of in-hand offset along the pads per unit of F_con's (u_left - u_right) / 2: the line
+# `benchmarks/contact_offset.py` fits on the 500-demonstration offset store (r = -0.999)
+MM_PER_UNIT = -12.2
 
 
 def privileged(scenario) -> np.ndarray:
@@ -118,23 +128,65 @@ def install(answer: str = "world") -> None:
     PolicyAgent.plan = plan_with_answer
 
 
+def observed(policy: GelFusionPolicy, ep: dict, t: int, crop_ratio: float) -> dict:
+    """The head's observation (1, T, ...) at frame `t` of a stored episode, the wrist camera left
+    out (the probe writes the answer in its place), as `gelfusion eval` stacks it."""
+    shapes = policy.expected_shapes()
+    sizes = {k: tuple(s[-2:]) for k, s in shapes.items() if k in IMAGE_KEYS and k != CAMERA}
+    lowdim = [k for k in shapes if k not in IMAGE_KEYS]
+    history = [{k: ep[k][i] for k in (*sizes, *lowdim)} for i in range(t + 1)]
+    c = policy.config
+    return stack_observations(
+        history,
+        sizes,
+        lowdim,
+        n_obs_steps=c.n_obs_steps,
+        tactile_obs_steps=c.tactile_obs_steps,
+        obs_stride=c.obs_stride,
+        crop_ratio=crop_ratio,
+    )
+
+
+def shift_touch(policy: GelFusionPolicy, obs: dict, mm: float, mm_per_unit: float) -> None:
+    """Give the head's contact channel F_con an in-hand offset `mm` further along the pads: its
+    pads' centroids moved apart by `mm / mm_per_unit` in (u_left - u_right) / 2. The GelSight
+    images (and their learned features) are left as they are."""
+    du = mm / mm_per_unit
+    for i, (key, sign) in enumerate(((GEL_LEFT, 1.0), (GEL_RIGHT, -1.0))):
+        geometry = contact_geometry(
+            obs[key].float(), policy.contact_background[i], policy.config.contact_threshold
+        )  # (B, T_t, 3): area, u, v
+        geometry[..., 1] += sign * du
+        obs[key + CONTACT] = geometry
+
+
 def copy_probe(args) -> None:
     policy = GelFusionPolicy.from_pretrained(args.policy).eval()
+    if args.touch and not policy.config.use_contact:
+        raise SystemExit(
+            f"error: --touch: {args.policy} has no contact channel (policy.use_contact)"
+        )
+    crop_ratio = exported_config(args.policy).data.crop_ratio
     store = EpisodeStore(args.data)
     sc = store_scenarios(store, task="insertion")[args.episode]
     ep = store.get_episode(args.episode)
-    lowdim = [k for k in policy.expected_shapes() if k not in IMAGE_KEYS]
     n = 64
+    moved = "in-hand offset along the pads" if args.touch else "TCP x"
     print(f"episode {args.episode}: first action's xy minus the demonstrated one, mean of {n}")
-    print("frame | TCP-peg mm | shift x mm | action offset x, y mm | passed on")
+    print(
+        f"frame | TCP-peg mm | TCP-hole mm | {moved} shift mm | action offset x, y mm | passed on"
+    )
+    hole = np.asarray(InsertionProgress.start(sc).target)
     for t in args.frames:
-        obs_steps = policy.config.n_obs_steps
-        idx = np.clip(np.arange(t - obs_steps + 1, t + 1), 0, None)  # the observed frames
+        one = observed(policy, ep, t, crop_ratio)
         base = None
         for shift in args.shifts:
-            obs = {k: torch.as_tensor(ep[k][idx]).float()[None].repeat(n, 1, 1) for k in lowdim}
-            obs[EEF_POS][..., 0] += shift / 1000
-            feats = torch.zeros(n, obs_steps, policy.vision.frame_dim)
+            obs = {k: v.repeat(n, *([1] * (v.dim() - 1))) for k, v in one.items()}
+            if args.touch:
+                shift_touch(policy, obs, shift, args.mm_per_unit)
+            else:
+                obs[EEF_POS][..., 0] += shift / 1000
+            feats = torch.zeros(n, policy.config.n_obs_steps, policy.vision.frame_dim)
             seen_from = obs[EEF_POS] if args.answer == "tcp" else None  # from the shifted TCP
             write_answer(feats, torch.as_tensor(privileged(sc)), seen_from)
             obs[CAMERA + FEATURES] = feats
@@ -147,8 +199,12 @@ def copy_probe(args) -> None:
             off = (action[:, 0, :2].numpy() - ep["action"][t, :2]).mean(0) * 1000
             base = off if base is None else base
             gap = np.linalg.norm(ep[EEF_POS][t, :2] - np.asarray(sc.peg_xy)) * 1000
+            to_hole = np.linalg.norm(ep[EEF_POS][t, :2] - hole) * 1000
             passed = "" if shift == 0 else f"{(off[0] - base[0]) / shift:.0%}"
-            print(f"{t:5d} | {gap:10.1f} | {shift:10.1f} | {off[0]:9.1f}, {off[1]:6.1f} | {passed}")
+            print(
+                f"{t:5d} | {gap:10.1f} | {to_hole:11.1f} | {shift:10.1f} | "
+                f"{off[0]:9.1f}, {off[1]:6.1f} | {passed}"
+            )
 
 
 def main() -> int:
@@ -174,6 +230,19 @@ def main() -> int:
     c.add_argument("--shifts", type=float, nargs="+", default=[0.0, 10.0, 30.0], help="mm")
     c.add_argument(
         "--answer", choices=("world", "tcp"), default="world", help="the head's answer (train)"
+    )
+    c.add_argument(
+        "--touch",
+        action="store_true",
+        help="shift the in-hand offset that the contact channel F_con reads (mm along the pads, "
+        "world x) instead of the TCP",
+    )
+    c.add_argument(
+        "--mm-per-unit",
+        type=float,
+        default=MM_PER_UNIT,
+        help="in-hand offset along the pads per unit of F_con's (u_left - u_right) / 2 "
+        "(benchmarks/contact_offset.py on the policy's store; default %(default)s)",
     )
     sub.add_parser("train", help="gelfusion train with the privileged wrist feature [--answer tcp]")
     sub.add_parser("eval", help="gelfusion eval with the privileged wrist feature [--answer tcp]")

@@ -41,3 +41,35 @@ def test_unknown_answer_is_refused(monkeypatch):
     monkeypatch.setattr(sys, "argv", ["insertion_privileged.py", "train", "--answer", "camera"])
     with pytest.raises(SystemExit, match="--answer 'camera': expected 'world' or 'tcp'"):
         privileged.main()
+
+
+def test_touch_shift_moves_the_read_in_hand_offset_and_nothing_else():
+    """`copy --touch`: the pads' centroids move apart so that the offset read off them, mm per unit
+    times (u_left - u_right) / 2, changes by the shift; area, height and the images stay."""
+    from test_train import TINY
+
+    from gelfusion.config import load_preset
+    from gelfusion.models.policy import CONTACT, GelFusionPolicy
+    from gelfusion.schema import GEL_LEFT, GEL_RIGHT
+    from gelfusion.tactile import contact_geometry
+
+    cfg = load_preset("gelfusion", "small", [*TINY, "policy.use_contact=true"]).policy
+    policy = GelFusionPolicy(cfg)
+    h, w = cfg.tactile_shape
+    policy.fit_contact_background(torch.zeros(1, 3, h, w), torch.zeros(1, 3, h, w))
+    obs = {}
+    for key, col in ((GEL_LEFT, w // 4), (GEL_RIGHT, w // 2)):
+        frames = torch.zeros(1, 2, 3, h, w)
+        frames[..., h // 3 : h // 2, col : col + 3] = 1.0  # a press left of / at the pad's centre
+        obs[key] = frames
+    before = [contact_geometry(obs[k], torch.zeros(3, h, w)) for k in (GEL_LEFT, GEL_RIGHT)]
+    privileged.shift_touch(policy, obs, mm=6.1, mm_per_unit=-12.2)
+    after = [obs[k + CONTACT] for k in (GEL_LEFT, GEL_RIGHT)]
+    read = [
+        -12.2 * (g[..., 1] - f[..., 1]) / 2
+        for g, f in ((before[0], before[1]), (after[0], after[1]))
+    ]
+    torch.testing.assert_close(read[1] - read[0], torch.full((1, 2), 6.1))
+    for b, a in zip(before, after):
+        torch.testing.assert_close(a[..., [0, 2]], b[..., [0, 2]])  # area and height unchanged
+    assert torch.equal(obs[GEL_LEFT][..., h // 3, w // 4], torch.ones(1, 2, 3))  # images kept
