@@ -231,8 +231,9 @@ class PolicyConfig:
     contact_threshold: float = DEFAULT_RESIDUAL_THRESHOLD  # residual threshold in [0, 1] units
     # F_con standardised per pad and component by its mean and spread over the training frames
     # (fitted with the no-contact gel, saved with the policy). Raw, the centroid along the pads
-    # moves by about 0.1 for a carried peg's millimetres of in-hand offset, a tenth of the other
-    # condition inputs' scale.
+    # moves by 0.08 per millimetre of a carried peg's in-hand offset (insertion). Measured there
+    # (results/insertion/investigation.md, section 29): no change in how much of the offset the
+    # head reads, nor in the closed loop, so off by default.
     contact_standardize: bool = False
     # Training only: Gaussian noise added to every GelSight frame feature and F_con value, in units
     # of that component's spread over the batch, so the head reads touch's coarse state (contact,
