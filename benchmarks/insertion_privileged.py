@@ -43,12 +43,11 @@ import torch
 
 from gelfusion.collect import store_scenarios
 from gelfusion.data.episodes import EpisodeStore
-from gelfusion.data.transforms import stack_observations
 from gelfusion.errors import DatasetError
-from gelfusion.eval.agents import PolicyAgent, exported_config
+from gelfusion.eval.agents import PolicyAgent
 from gelfusion.models.normalizer import symlog
 from gelfusion.models.policy import CONTACT, FEATURES, GelFusionPolicy
-from gelfusion.schema import CAMERA, EEF_POS, GEL_LEFT, GEL_RIGHT, IMAGE_KEYS
+from gelfusion.schema import CAMERA, EEF_POS, GEL_LEFT, GEL_RIGHT
 from gelfusion.sim.tasks.insertion.judge import InsertionProgress
 from gelfusion.sim.tasks.insertion.scene import BOX_TOP
 from gelfusion.tactile import contact_geometry
@@ -128,23 +127,13 @@ def install(answer: str = "world") -> None:
     PolicyAgent.plan = plan_with_answer
 
 
-def observed(policy: GelFusionPolicy, ep: dict, t: int, crop_ratio: float) -> dict:
-    """The head's observation (1, T, ...) at frame `t` of a stored episode, the wrist camera left
-    out (the probe writes the answer in its place), as `gelfusion eval` stacks it."""
-    shapes = policy.expected_shapes()
-    sizes = {k: tuple(s[-2:]) for k, s in shapes.items() if k in IMAGE_KEYS and k != CAMERA}
-    lowdim = [k for k in shapes if k not in IMAGE_KEYS]
-    history = [{k: ep[k][i] for k in (*sizes, *lowdim)} for i in range(t + 1)]
-    c = policy.config
-    return stack_observations(
-        history,
-        sizes,
-        lowdim,
-        n_obs_steps=c.n_obs_steps,
-        tactile_obs_steps=c.tactile_obs_steps,
-        obs_stride=c.obs_stride,
-        crop_ratio=crop_ratio,
-    )
+def observed(agent: PolicyAgent, ep: dict, t: int) -> dict:
+    """The head's observation (1, T, ...) at frame `t` of a stored episode, stacked as `gelfusion
+    eval` stacks it; the wrist images left out (the probe writes the answer in their place)."""
+    keys = (*agent.image_sizes, *agent.lowdim_keys)
+    obs = agent.observation([{k: ep[k][i] for k in keys} for i in range(t + 1)])
+    del obs[CAMERA]
+    return obs
 
 
 def shift_touch(policy: GelFusionPolicy, obs: dict, mm: float, mm_per_unit: float) -> None:
@@ -161,12 +150,12 @@ def shift_touch(policy: GelFusionPolicy, obs: dict, mm: float, mm_per_unit: floa
 
 
 def copy_probe(args) -> None:
-    policy = GelFusionPolicy.from_pretrained(args.policy).eval()
+    agent = PolicyAgent.from_pretrained(args.policy)
+    policy = agent.policy
     if args.touch and not policy.config.use_contact:
         raise SystemExit(
             f"error: --touch: {args.policy} has no contact channel (policy.use_contact)"
         )
-    crop_ratio = exported_config(args.policy).data.crop_ratio
     store = EpisodeStore(args.data)
     sc = store_scenarios(store, task="insertion")[args.episode]
     ep = store.get_episode(args.episode)
@@ -178,7 +167,7 @@ def copy_probe(args) -> None:
     )
     hole = np.asarray(InsertionProgress.start(sc).target)
     for t in args.frames:
-        one = observed(policy, ep, t, crop_ratio)
+        one = observed(agent, ep, t)
         base = None
         for shift in args.shifts:
             obs = {k: v.repeat(n, *([1] * (v.dim() - 1))) for k, v in one.items()}
