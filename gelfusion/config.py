@@ -306,6 +306,10 @@ class PolicyConfig:
             f"contact_threshold={self.contact_threshold!r} must be in (0, 1) intensity units",
         )
         _check(
+            self.use_contact or not self.contact_standardize,
+            "contact_standardize=true standardises the contact channel: it needs use_contact=true",
+        )
+        _check(
             _finite(self.tactile_noise) and self.tactile_noise >= 0.0,
             f"tactile_noise={self.tactile_noise!r} must be >= 0 (a share of each feature's spread)",
         )

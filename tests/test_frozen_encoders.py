@@ -177,6 +177,8 @@ def test_standardised_contact_channel_reads_the_training_spread_at_unit_scale(tm
         torch.testing.assert_close(exported.contact_mean, policy.contact_mean)
     finally:
         trainer.close()
+    with pytest.raises(ConfigError, match="contact_standardize=true .* needs use_contact=true"):
+        tiny_config(extra=["policy.contact_standardize=true"])
 
 
 def test_vision_only_reads_touch_through_the_contact_channel_alone(tmp_path):

@@ -248,8 +248,8 @@ class SequenceDataset(Dataset):
         return self.transforms[key](self._frames(key, starts[pick]), train=False)
 
     def spread_frames(self, key: str, max_frames: int = 4096) -> torch.Tensor:
-        """(n, 3, h, w) float: up to `max_frames` frames evenly spaced over this split's
-        episodes, every phase alike, under the evaluation transform."""
+        """(n, 3, h, w) float: up to `max_frames` frames evenly spaced over all of this split's
+        episodes' frames, under the evaluation transform."""
         starts = self.episode_starts[self.episodes]
         ends = np.asarray(self.episode_ends)[self.episodes]
         frames = np.concatenate([np.arange(a, b) for a, b in zip(starts, ends)])
