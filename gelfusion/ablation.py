@@ -106,6 +106,7 @@ DEMONSTRATION_OPTIONS = {
         lambda v, o: f"offset{v * 1000:g}mm",
         lambda v, o: f"close up to {v * 1000:g} mm off the peg's centre",
     ),
+    "dart_over_hole": (lambda v, o: "overhole", lambda v, o: "bursts over the hole too"),
 }
 
 

@@ -17,6 +17,8 @@ before it backs off, so the press a policy stalls in is demonstrated with its re
 the grasp height, so the correction a policy that arrives beside the peg needs is demonstrated.
 `grasp_offset` (insertion) has it close up to that far beside the peg's centre, so the carried
 peg sits off the TCP, as in a policy's grasps, and the demonstrations bring its tip over the hole.
+`dart_over_hole` (insertion) has the bursts act sideways over the hole too, so the tip is shown
+brought back over the hole from beside it, whatever the peg's place in the hand.
 """
 
 from __future__ import annotations
@@ -51,12 +53,14 @@ RECORD_DEFAULTS = {
     "rim_dwell": 0,
     "grasp_miss": 0.0,
     "grasp_offset": 0.0,
+    "dart_over_hole": False,
 }
 # What each insertion-only option is and what another task lacks for it (the one-line refusal).
 INSERTION_OPTIONS = {
     "rim_dwell": ("steps pressed on the rim", "rim"),
     "grasp_miss": ("the descent beside the peg", "peg"),
     "grasp_offset": ("the close beside the peg's centre", "peg"),
+    "dart_over_hole": ("noise bursts while the peg is brought over the hole", "hole"),
 }
 log = logging.getLogger(__name__)
 
@@ -127,6 +131,13 @@ def store_scenarios(store: EpisodeStore, task: str | None = None) -> list:
     return out
 
 
+def burst_gate(expert) -> tuple[bool, bool]:
+    """(active, planar) of the DART bursts in the expert's current phase: on in its
+    `FREE_SPACE_PHASES`, and sideways only in its `planar_phases` (insertion's `dart_over_hole`)."""
+    planar = expert.phase in getattr(expert, "planar_phases", ())
+    return planar or expert.phase in expert.FREE_SPACE_PHASES, planar
+
+
 def record_episode(env, expert, scenario, perturb: Perturbation | None = None) -> tuple[dict, dict]:
     """Run the expert once; (episode arrays in the store's layout, final info). With `perturb`,
     the env executes the noisy action in the expert's free-space phases, the store keeps the
@@ -150,7 +161,8 @@ def finish_episode(
         actions.append(action)
         executed = action
         if perturb is not None:
-            executed = perturb(action, active=expert.phase in expert.FREE_SPACE_PHASES)
+            active, planar = burst_gate(expert)
+            executed = perturb(action, active=active, planar=planar)
         obs, _, terminated, truncated, info = env.step(executed)
         if terminated or truncated:
             break
@@ -260,7 +272,11 @@ def _open_store(
 
 
 def expert_options(
-    task: str, rim_dwell: int = 0, grasp_miss: float = 0.0, grasp_offset: float = 0.0
+    task: str,
+    rim_dwell: int = 0,
+    grasp_miss: float = 0.0,
+    grasp_offset: float = 0.0,
+    dart_over_hole: bool = False,
 ) -> dict:
     """The scripted expert's keyword arguments for insertion's demonstration options (module
     doc), checked; only those that differ from the default. Another task refuses them."""
@@ -274,6 +290,8 @@ def expert_options(
             raise ConfigError(f"{flag}={value} must be in [0, {limit}] m")
     given = {"rim_dwell": rim_dwell, "grasp_miss": grasp_miss, "grasp_offset": grasp_offset}
     given = {k: v if k == "rim_dwell" else float(v) for k, v in given.items() if v}
+    if dart_over_hole:
+        given["dart_over_hole"] = True
     if given and task != "insertion":
         name = next(iter(given))
         what, lacks = INSERTION_OPTIONS[name]
@@ -298,6 +316,7 @@ def collect(
     rim_dwell: int = 0,
     grasp_miss: float = 0.0,
     grasp_offset: float = 0.0,
+    dart_over_hole: bool = False,
 ) -> dict:
     """Fill `out` up to `episodes` successful demonstrations; returns a summary dict.
     `dart_noise` (m) and `dart_rate`: the noise bursts of the executed actions (module doc).
@@ -306,7 +325,8 @@ def collect(
     holds the peg pressed on the rim before it backs off (0: it backs off at once). `grasp_miss`
     (insertion, m): how far beside the peg the expert's descent may land before it slides on.
     `grasp_offset` (insertion, m): how far beside the peg's centre the expert may close (the peg
-    then sits off-centre along the pads)."""
+    then sits off-centre along the pads). `dart_over_hole` (insertion): the bursts also act, sideways,
+    while the carried peg is brought down over the hole (`Expert.OVER_HOLE_PHASES`)."""
     if episodes < 1 or workers < 1:
         raise ConfigError(f"--episodes={episodes} and --workers={workers} must be >= 1")
     if not (math.isfinite(dart_noise) and 0 <= dart_noise <= 0.05):
@@ -314,7 +334,9 @@ def collect(
     if not (math.isfinite(dart_rate) and 0 < dart_rate <= 1):
         raise ConfigError(f"--dart-rate={dart_rate} must be in (0, 1]")
     contact_fraction = check_contact_fraction(task, contact_fraction)
-    expert_kwargs = expert_options(task, rim_dwell, grasp_miss, grasp_offset)
+    expert_kwargs = expert_options(task, rim_dwell, grasp_miss, grasp_offset, dart_over_hole)
+    if dart_over_hole and not dart_noise:
+        raise ConfigError("--dart-over-hole adds phases to the DART bursts; give --dart-noise > 0")
     dart = (float(dart_noise), float(dart_rate))
     options = plan_options(contact_fraction)
     module = task_module(task)

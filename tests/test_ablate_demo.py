@@ -378,6 +378,14 @@ def test_ablate_collects_its_demonstrations_as_asked_into_a_store_named_for_it(t
     )
     said = ablation.describe_demonstrations(500, {"grasp_offset": 0.006})
     assert said == "500 (close up to 6 mm off the peg's centre)"
+    over = {"dart_noise": 0.01, "dart_over_hole": True}
+    assert (
+        ablation.store_name("insertion", 200, over) == "insertion_200demos_dart10mm_overhole.zarr"
+    )
+    assert "over the hole" in ablation.describe_demonstrations(200, over)
+    assert ablation.store_name("insertion", 200, {"dart_over_hole": False}) == (
+        "insertion_200demos.zarr"
+    )
     argv = ["ablate", "--task", "chip_pick", "--variants", "vision_only", "--encoders", "preset"]
     argv += ["--demos", "2", "--trials", "1", "--steps", "2", "--dart-noise", "0.004"]
     argv += ["--dart-rate", "0.5", "--work", tmp_path / "work", "--out", tmp_path / "out"]

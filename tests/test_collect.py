@@ -211,8 +211,8 @@ def test_insertion_noise_stops_while_the_arm_settles_before_the_close():
     noise = Perturbation(np.random.default_rng(0), 0.01, 0.0, 1.0)  # a burst wherever allowed
     seen = []
 
-    def perturb(action, active):
-        out = noise(action, active=active)
+    def perturb(action, active, planar):
+        out = noise(action, active=active, planar=planar)
         seen.append((expert.phase, bool(np.any(out[:3] != action[:3]))))
         return out
 
@@ -223,6 +223,48 @@ def test_insertion_noise_stops_while_the_arm_settles_before_the_close():
     assert len(settle) >= 3 and not any(settle)
     assert any(shifted for p, shifted in seen if p == "descend")
     assert phases[phases.index("settle") + len(settle)] == "close"  # it leads into the close
+
+
+@pytest.mark.parametrize("over_hole", [False, True])
+def test_bursts_over_the_hole_are_sideways_and_only_with_the_option(over_hole):
+    """`dart_over_hole`: bursts while the carried peg comes down over the hole ("lower",
+    "align") move the executed TCP sideways, never down onto the box, and stop for the
+    insertion; without it nothing is shifted over the hole."""
+    env = make_env("insertion")
+    expert = insertion.Expert(grasp_offset=0.006, dart_over_hole=over_hole)
+    noise = Perturbation(np.random.default_rng(1), 0.01, 0.0, 1.0)  # a burst wherever allowed
+    seen = []
+
+    def perturb(action, active, planar):
+        out = noise(action, active=active, planar=planar)
+        seen.append((expert.phase, out[:2] != action[:2], out[2] != action[2]))
+        return out
+
+    collect_lib.record_episode(env, expert, insertion.train_scenarios(1, seed=0)[0], perturb)
+    env.close()
+    over = [(xy.any(), z) for p, xy, z in seen if p in insertion.Expert.OVER_HOLE_PHASES]
+    assert len(over) >= 5 and not any(z for _, z in over)
+    assert any(xy for xy, _ in over) == over_hole
+    assert not any(xy.any() or z for p, xy, z in seen if p == "insert")
+    assert any(z for p, _, z in seen if p == "transport")  # in free space, bursts go down too
+    with pytest.raises(ValueError, match="dart_over_hole"):
+        insertion.Expert(dart_over_hole=1)
+
+
+def test_dart_over_hole_is_recorded_and_refused_where_it_cannot_act(tmp_path, capsys):
+    out = tmp_path / "h.zarr"
+    argv = ["collect", "--out", str(out), "--no-progress", "--dart-over-hole"]
+    assert main([*argv, "--task", "insertion"]) == 2  # no bursts to extend
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--dart-noise" in err and not out.exists()
+    assert main([*argv, "--task", "wipe", "--dart-noise", "0.01"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "hole" in err and not out.exists()
+    ins = [*argv, "--task", "insertion", "--episodes", "1", "--dart-noise", "0.01"]
+    assert main(ins) == 0
+    assert EpisodeStore(out).root.attrs["gelfusion_collect"]["dart_over_hole"] is True
+    with pytest.raises(DatasetError, match="dart_over_hole"):  # resumed without it
+        collect_lib.collect("insertion", out, episodes=2, progress=False, dart_noise=0.01)
 
 
 def test_a_missed_descent_lands_beside_the_peg_and_slides_onto_it_before_the_close():
@@ -324,6 +366,8 @@ def test_a_gated_perturbation_passes_steps_clean_and_ends_its_burst():
     assert p.left == 0
     shifted = p(action)  # a new burst, with a new offset
     assert np.all(shifted[3:] == action[3:])
+    planar = p(action, planar=True)  # the same burst, its height as planned
+    assert np.array_equal(planar[:2], shifted[:2]) and planar[2] == action[2]
 
 
 @pytest.mark.parametrize("flag, value", [("--dart-noise", "0.5"), ("--dart-rate", "0")])

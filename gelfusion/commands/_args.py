@@ -156,6 +156,12 @@ def add_demonstration_options(p: argparse.ArgumentParser) -> None:
         f" (default {BURST_RATE})",
     )
     p.add_argument(
+        "--dart-over-hole",
+        action="store_true",
+        help="insertion: the bursts also act, sideways only, while the expert brings the carried"
+        " peg's tip down over the hole (default: free space only)",
+    )
+    p.add_argument(
         "--contact-fraction",
         type=float,
         default=None,
@@ -203,4 +209,5 @@ def demonstration_options(args) -> dict:
         "rim_dwell": args.rim_dwell,
         "grasp_miss": args.grasp_miss,
         "grasp_offset": args.grasp_offset,
+        "dart_over_hole": args.dart_over_hole,
     }

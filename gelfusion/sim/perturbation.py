@@ -21,13 +21,15 @@ class Perturbation:
     offset (std `noise`, `width_noise` m). Between bursts the expert's own settling checks pass
     (i.i.d. noise on every step of a few mm stalls the scripted experts in their
     wait-until-settled phases). `__call__(action, active=False)` passes a step through clean and
-    ends a running burst: the gate for phases where an offset would wreck the episode."""
+    ends a running burst: the gate for phases where an offset would wreck the episode;
+    `planar=True` executes the step with the burst's sideways offset only (its height as planned):
+    for phases near a surface that a burst downward would press on."""
 
     def __init__(self, rng: np.random.Generator, noise: float, width_noise: float, rate: float):
         self.rng, self.noise, self.width_noise, self.rate = rng, noise, width_noise, rate
         self.left, self.offset = 0, np.zeros(4)
 
-    def __call__(self, action: np.ndarray, active: bool = True) -> np.ndarray:
+    def __call__(self, action: np.ndarray, active: bool = True, planar: bool = False) -> np.ndarray:
         a = np.array(action, dtype=np.float32, copy=True)
         if not active:
             self.left = 0
@@ -39,6 +41,8 @@ class Perturbation:
             self.offset = self.rng.normal(0.0, 1.0, 4) * scale
         if self.left > 0:
             self.left -= 1
-            a[:3] += self.offset[:3]
+            a[:2] += self.offset[:2]
+            if not planar:
+                a[2] += self.offset[2]
             a[9] = max(0.0, a[9] + self.offset[3])
         return a

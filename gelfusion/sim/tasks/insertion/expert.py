@@ -72,6 +72,14 @@ class Expert:
     # the close anywhere from the next step to beyond the chunk at every settling frame
     # (results/insertion/investigation.md, section 13) and it closes early.
     FREE_SPACE_PHASES = frozenset({"approach", "descend", "transport"})
+    # With `dart_over_hole`, also while the carried peg is brought down over the hole and its tip
+    # put over the estimate ("lower", "align": the tip 4-12 mm above the box top), sideways only
+    # (a burst down would press the peg on the box). The demonstrations then show the peg's tip
+    # brought back over the hole from beside it, wherever it sits in the hand: without them the
+    # TCP's offset from the hole and the in-hand offset touch reads are nearly the same number in
+    # every frame over the hole (slope -0.91, results/insertion/investigation.md, section 29), and a
+    # head cannot tell which of the two it should correct for.
+    OVER_HOLE_PHASES = frozenset({"lower", "align"})
 
     def __init__(
         self,
@@ -80,7 +88,13 @@ class Expert:
         rim_dwell: int = 0,
         grasp_miss: float = 0.0,
         grasp_offset: float = 0.0,
+        dart_over_hole: bool = False,
     ):
+        if not isinstance(dart_over_hole, bool):
+            raise ValueError(f"dart_over_hole={dart_over_hole!r} must be True or False")
+        self.dart_over_hole = dart_over_hole
+        # the phases beyond FREE_SPACE_PHASES where collect's bursts act, sideways only
+        self.planar_phases = self.OVER_HOLE_PHASES if dart_over_hole else frozenset()
         if not (np.isfinite(grasp_miss) and 0.0 <= grasp_miss <= MAX_GRASP_MISS):
             raise ValueError(f"grasp_miss={grasp_miss!r} must be in [0, {MAX_GRASP_MISS}] m")
         if not (np.isfinite(grasp_offset) and 0.0 <= grasp_offset <= MAX_GRASP_OFFSET):
