@@ -31,12 +31,23 @@ shifted TCP, as a camera on it would see it: 0 % again means the head reads it.
 reads (the pads' centroids moved apart as a peg sitting further along the pads would move them;
 the GelSight images stay). Over the hole the demonstrations bring the peg's tip, not the TCP, over
 it, so a head that reads the offset from touch moves its TCP target against the shift: -100 %.
+
+`rim --policy RUN/policy --results RUN/eval_test/results.json` rolls the evaluated trials out
+again (the same agent, seeds and scenarios; it says where an outcome differs) and prints, per
+trial that carried the peg to the hole, where the peg sat in the hand and where its tip and the
+TCP were, relative to the hole's centre, when the tip first came down to the rim's height: a
+head that reads the in-hand offset puts the tip on the centre, one that ignores it the TCP.
+
+`dagger --answer tcp --policy RUN/policy ... --workers 1` runs `gelfusion dagger` with such a head
+acting before the take-over (e.g. `--gates hole`: the expert places the tip from the head's own
+grasps).
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -196,8 +207,96 @@ def copy_probe(args) -> None:
             )
 
 
+RIM_HEIGHT = 0.002  # m above the box top: the tip this low over the hole meets the rim or drops in
+
+
+class _InfoLog:
+    """Wraps an env and keeps the info of every step (`rim`)."""
+
+    def __init__(self, env):
+        self.env, self.infos = env, []
+
+    def __getattr__(self, name):
+        return getattr(self.env, name)
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self.infos = [info]
+        return obs, info
+
+    def step(self, action):
+        out = self.env.step(action)
+        self.infos.append(out[-1])
+        return out
+
+
+def at_the_rim(infos: list[dict], tcp_mm: np.ndarray) -> dict | None:
+    """mm, world xy: the peg's tip and the TCP relative to the hole's centre at the first step the
+    held tip comes within `RIM_HEIGHT` of the box top near the hole, and the tip's offset from the
+    TCP there (the in-hand offset); None if it never did."""
+    for i, info in enumerate(infos):
+        tip, hole = np.asarray(info["peg_tip"]), np.asarray(info["target_hole"])
+        near = np.linalg.norm(tip[:2] - hole) < 0.02
+        if info["held"] and near and tip[2] < BOX_TOP + RIM_HEIGHT:
+            tcp = tcp_mm[i, :2] / 1000.0
+            axis = np.asarray(info["peg_axis"])  # unit, world; -z for an upright peg
+            return {
+                "tip": (tip[:2] - hole) * 1000,
+                "tcp": (tcp - hole) * 1000,
+                "in_hand": (tip[:2] - tcp) * 1000,
+                "tilt": np.degrees(np.arccos(min(1.0, abs(float(axis[2]))))),
+            }
+    return None
+
+
+def rim_replay(args) -> None:
+    import json
+
+    from gelfusion.eval import AgentSpec, run_trial
+    from gelfusion.sim import make_env
+    from gelfusion.sim.tasks.insertion.scenarios import Scenario
+
+    saved = json.loads(Path(args.results).read_text())
+    agent_kw = saved["agent"] if args.policy is None else {**saved["agent"], "policy": args.policy}
+    spec = AgentSpec(**agent_kw)
+    env = _InfoLog(make_env("insertion", size=saved["size"]))
+    agent = spec.build("insertion", env)
+    print(f"{args.policy or spec.kind}: at the rim's height (world xy, mm from the hole's centre)")
+    print(
+        "trial | outcome | in-hand offset x, y | peg tilt deg | TCP x, y | tip x, y | tip off centre"
+    )
+    tips = []
+    try:
+        for i in args.trials or range(len(saved["per_trial"])):
+            rec = saved["per_trial"][i]
+            sc = Scenario(**rec["scenario"])
+            result = run_trial(env, agent, rec["seed"], sc)
+            outcome = "success" if result.success else result.failure_mode
+            if result.success != rec["success"] or result.failure_mode != rec["failure_mode"]:
+                outcome += f" (saved: {rec['failure_mode'] or 'success'})"
+            rim = at_the_rim(env.infos, np.asarray(result.tcp_path))
+            if rim is None:
+                print(f"{i:5d} | {outcome} | never at the rim's height")
+                continue
+            (ox, oy), (cx, cy), (tx, ty) = rim["in_hand"], rim["tcp"], rim["tip"]
+            tips.append((np.hypot(tx, ty), np.hypot(cx, cy), result.success))
+            print(
+                f"{i:5d} | {outcome} | {ox:6.1f}, {oy:5.1f} | {rim['tilt']:4.1f} | {cx:6.1f}, {cy:5.1f} | "
+                f"{tx:6.1f}, {ty:5.1f} | {np.hypot(tx, ty):.1f}"
+            )
+    finally:
+        env.close()
+    if tips:
+        t = np.asarray(tips)
+        print(
+            f"median off the hole's centre at the rim: tip {np.median(t[:, 0]):.1f} mm, TCP "
+            f"{np.median(t[:, 1]):.1f} mm ({len(t)} trials; inserted: tip "
+            f"{np.median(t[t[:, 2] > 0, 0]) if t[:, 2].any() else float('nan'):.1f} mm)"
+        )
+
+
 def main() -> int:
-    if len(sys.argv) > 1 and sys.argv[1] in ("train", "eval"):
+    if len(sys.argv) > 1 and sys.argv[1] in ("train", "eval", "dagger"):
         argv, answer = sys.argv[1:], "world"
         if "--answer" in argv:
             i = argv.index("--answer")
@@ -233,10 +332,22 @@ def main() -> int:
         help="in-hand offset along the pads per unit of F_con's (u_left - u_right) / 2 "
         "(benchmarks/contact_offset.py on the policy's store; default %(default)s)",
     )
+    r = sub.add_parser("rim", help="where the tip and the TCP were as the peg met the rim")
+    r.add_argument("--policy", help="the evaluated policy (default: the results' own agent)")
+    r.add_argument("--results", required=True, help="the evaluation's results.json")
+    r.add_argument("--trials", type=int, nargs="*", help="trial indices (default: all)")
+    r.add_argument("--answer", choices=("world", "tcp"), default="tcp", help="the head's answer")
     sub.add_parser("train", help="gelfusion train with the privileged wrist feature [--answer tcp]")
     sub.add_parser("eval", help="gelfusion eval with the privileged wrist feature [--answer tcp]")
+    sub.add_parser(
+        "dagger", help="gelfusion dagger with the privileged wrist feature (--workers 1)"
+    )
     args = p.parse_args()
     torch.set_num_threads(1)
+    if args.cmd == "rim":
+        install(args.answer)
+        rim_replay(args)
+        return 0
     try:
         copy_probe(args)
     except DatasetError as e:

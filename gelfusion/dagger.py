@@ -198,7 +198,7 @@ def dagger(
     progress: bool = True,
 ) -> dict:
     """Play `slots` gated rollouts of `agent` on `train_scenarios(slots, seed)` into `out`
-    (module doc); returns a summary dict. `gates`: the task's gate names (None: all of them);
+    (module doc); returns a summary dict. `gates`: the task's gate names (None: its default ones);
     `rim_steps`: pressed steps before the rim gate fires; `contact_fraction`: the scenario mix as
     in `gelfusion collect`; `workers` > 1 plays slots in that many spawned processes (one torch
     thread each) and still appends in slot order, so resuming stays exact."""
@@ -207,7 +207,10 @@ def dagger(
         raise ConfigError(
             f"task {task!r} has no take-over gates; gelfusion dagger supports insertion"
         )
-    names = tuple(available) if gates is None else tuple(gates)
+    if gates is None:  # a gate may be opt-in (`default = False`)
+        names = tuple(n for n, g in available.items() if getattr(g, "default", True))
+    else:
+        names = tuple(gates)
     unknown = [g for g in names if g not in available]
     if unknown or not names:
         raise ConfigError(

@@ -15,7 +15,7 @@ from gelfusion.eval.agents import AgentSpec, ExpertAgent, hold_action
 from gelfusion.sim import make_env
 from gelfusion.sim.tasks import insertion
 from gelfusion.sim.tasks.insertion.expert import OPEN_WIDTH
-from gelfusion.sim.tasks.insertion.gates import OffPegClose, OpenPush, RimPress
+from gelfusion.sim.tasks.insertion.gates import OffPegClose, OpenPush, OverHole, RimPress
 
 VISION = AgentSpec(kind="expert_vision")  # presses on the rim until the slip shows: the rim gate
 
@@ -100,6 +100,33 @@ def test_pressing_on_the_rim_is_taken_over_with_a_back_off(env):
     agent.reset()
     episode, (gate, result) = _gated(agent, env, sc, [OffPegClose()])
     assert episode is None and result == "policy continuous_collision"
+
+
+def test_the_hole_gate_takes_over_before_the_rim_and_puts_the_tip_over_the_hole(env):
+    # A contact-corrected scenario: the demonstrator's visual estimate of the hole is off, so it
+    # would land the tip on the rim. The gate fires as the tip comes down over the hole, before
+    # any press, and the expert's next actions (after one step of backing off) move the TCP by
+    # the estimate's error.
+    sc = insertion.train_scenarios(3, seed=0, contact_fraction=1.0)[0]
+    assert np.linalg.norm(sc.align_error) > 0.002
+    agent = ExpertAgent("insertion", env.unwrapped)
+    episode, (gate, result) = _gated(agent, env, sc, [RimPress(steps=2), OverHole()])
+    assert (gate, result) == ("hole", "expert success")
+    shift = episode[schema.ACTION][2, :2] - episode[schema.EEF_POS][0, :2]
+    np.testing.assert_allclose(shift, -np.asarray(sc.align_error), atol=0.0015)
+    assert len(episode[schema.ACTION]) < 60  # align, insert, release: not a whole demonstration
+    # the rim gate alone waits for the press, which comes later
+    agent.reset()
+    _, (gate, _) = _gated(agent, env, sc, [RimPress(steps=2)])
+    assert gate == "rim"
+
+
+def test_the_hole_gate_is_opt_in(tmp_path):
+    kwargs = dict(contact_fraction=1.0, progress=False)
+    s = dagger_lib.dagger("insertion", VISION, tmp_path / "a.zarr", 1, **kwargs)
+    with EpisodeStore(tmp_path / "a.zarr") as store:
+        assert "hole" not in store.root.attrs[dagger_lib.RECORD_KEY]["gates"]
+    assert "hole" not in {gate for gate, _ in s["outcomes"]}
 
 
 def test_dagger_appends_to_a_copy_of_the_base_and_resumes_after_the_last_slot(tmp_path):

@@ -73,3 +73,33 @@ def test_touch_shift_moves_the_read_in_hand_offset_and_nothing_else():
     for b, a in zip(before, after):
         torch.testing.assert_close(a[..., [0, 2]], b[..., [0, 2]])  # area and height unchanged
     assert torch.equal(obs[GEL_LEFT][..., h // 3, w // 4], torch.ones(1, 2, 3))  # images kept
+
+
+def test_at_the_rim_reads_the_tip_and_the_tcp_where_the_held_tip_first_comes_down():
+    import numpy as np
+
+    hole = np.array([0.2, -0.1])
+
+    def info(tip_xy, tip_z, held=True):
+        return {
+            "peg_tip": np.array([*tip_xy, tip_z]),
+            "target_hole": hole,
+            "held": held,
+            "peg_axis": np.array([0.0, np.sin(0.05), np.cos(0.05)]),
+        }
+
+    infos = [
+        info(hole + [0.003, 0.0], BOX_TOP + 0.001, held=False),  # not held: not yet
+        info(hole + [0.05, 0.0], BOX_TOP + 0.001),  # held, but 5 cm off the hole
+        info(hole + [0.003, -0.001], BOX_TOP + 0.010),  # over the hole, still high
+        info(hole + [0.002, -0.001], BOX_TOP + 0.001),  # this one
+        info(hole, BOX_TOP - 0.010),
+    ]
+    tcp_mm = np.zeros((len(infos), 4))
+    tcp_mm[:, :2] = (hole + [-0.001, 0.0]) * 1000  # the TCP 1 mm short of the centre in x
+    rim = privileged.at_the_rim(infos, tcp_mm)
+    np.testing.assert_allclose(rim["tip"], [2.0, -1.0], atol=1e-9)
+    np.testing.assert_allclose(rim["tcp"], [-1.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(rim["in_hand"], [3.0, -1.0], atol=1e-9)
+    assert rim["tilt"] == pytest.approx(np.degrees(0.05))
+    assert privileged.at_the_rim(infos[:3], tcp_mm[:3]) is None

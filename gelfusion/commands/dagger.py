@@ -36,7 +36,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--gates",
         default=None,
-        help="comma-separated gates (insertion: grasp, knock, rim; default: all of the task's)",
+        help="comma-separated gates (insertion: grasp, knock, rim, and the opt-in hole; default:"
+        " grasp, knock, rim)",
     )
     p.add_argument(
         "--rim-steps",

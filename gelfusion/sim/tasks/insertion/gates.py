@@ -6,6 +6,8 @@ or above the grasp height, pushing the standing peg with the open gripper (the t
 their trials, at the grasp), and pressing the peg on the box short of the hole (they stall on
 the rim instead of backing off). The expert's `take_over` then
 finishes the episode from that state, so the recovery is recorded from where the policy went.
+`OverHole` (opt-in) takes over just before the carried peg meets the box at the hole, so the
+placement of the tip is shown from the policy's own grasps.
 """
 
 from __future__ import annotations
@@ -26,6 +28,8 @@ GRASP_Z_TOL = 0.005  # m: ... or this far above the expert's grasp height is tak
 RIM_ZONE = 0.004  # m: the peg's tip above BOX_TOP - RIM_ZONE is on the box, not down the hole
 CLOSING = (OPEN_WIDTH + CLOSE_WIDTH) / 2  # a commanded width below this closes the gripper
 KNOCK_FORCE = 0.2  # N the open gripper may push on the standing peg (its weight is 0.3 N)
+HOLE_XY = 0.015  # m: the carried tip this close to the hole's centre (xy) ...
+HOLE_Z = 0.010  # m: ... and this low over the box top is about to go in or meet the rim
 
 
 class OffPegClose:
@@ -89,4 +93,26 @@ class RimPress:
         return self.count >= self.steps
 
 
-GATES = {gate.name: gate for gate in (OffPegClose, OpenPush, RimPress)}
+class OverHole:
+    """The lifted peg's tip comes down to within `HOLE_Z` of the box top, within `HOLE_XY` of the
+    hole's centre, before it presses on the box: the expert then puts the tip over the hole
+    from the peg's place in the policy's own grasp (tilted, off-centre: offsets no demonstration's
+    clean grasp shows) and inserts it. Not among the default gates: it takes over trials that
+    would have gone in as well."""
+
+    name = "hole"
+    default = False  # `gelfusion dagger` without --gates leaves it out
+
+    def reset(self) -> None:
+        pass
+
+    def __call__(self, env, info: dict, action: np.ndarray) -> bool:
+        tip, hole = np.asarray(info["peg_tip"]), np.asarray(info["target_hole"])
+        near = float(np.linalg.norm(tip[:2] - hole)) < HOLE_XY
+        low = tip[2] < BOX_TOP + HOLE_Z
+        return bool(
+            info["progress"]["lifted"] and near and low and info["peg_box_force"] < TOUCH_DETECT
+        )
+
+
+GATES = {gate.name: gate for gate in (OffPegClose, OpenPush, RimPress, OverHole)}
