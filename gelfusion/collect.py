@@ -106,7 +106,8 @@ def slot_scenario(module, planned: list, i: int, attempt: int, seed: int, option
 
 def store_scenarios(store: EpisodeStore, task: str | None = None) -> list:
     """The scenario of every episode of a store `collect` wrote, in store order: each episode's
-    seed matched to its slot's plan (the planned scenario or a replacement of the same kind).
+    seed matched to its slot's plan (the planned scenario or a replacement of the same kind); a
+    `gelfusion dagger` take-over's from the dagger run's plan (`dagger.takeover_scenario`).
     With `task`, a store of another task is refused in one line."""
     record = store.root.attrs.get("gelfusion_collect")
     if not record:
@@ -118,7 +119,13 @@ def store_scenarios(store: EpisodeStore, task: str | None = None) -> list:
     planned = module.train_scenarios(int(record["episodes"]), seed=seed, **options)
     out = []
     for i in range(store.n_episodes):
-        want = int(store.episode_meta(i)["seed"])
+        meta = store.episode_meta(i)
+        if str(meta.get("source", "")).startswith("dagger:"):  # a take-over: the dagger's plan
+            from gelfusion.dagger import takeover_scenario
+
+            out.append(takeover_scenario(store, i))
+            continue
+        want = int(meta["seed"])
         for attempt in range(MAX_ATTEMPTS):
             scenario = slot_scenario(module, planned, i, attempt, seed, options)
             if scenario.seed == want:

@@ -38,6 +38,9 @@ from gelfusion.sim.tasks import make_env, task_module
 
 RECORD_KEY = "gelfusion_dagger"
 BASE_KEY = "gelfusion_dagger_base"  # episodes copied from --base; this run's own come after them
+# [{"first_slot", "slots"}] of every call on the store: slot i played scenario i of
+# `train_scenarios(slots)` of the call whose range holds it (a plan depends on its length)
+PLANS_KEY = "gelfusion_dagger_plans"
 SOURCE = "dagger"  # episode meta source: "dagger:<gate>:<slot>"
 
 
@@ -130,6 +133,32 @@ def _open_output(out: Path, base: Path | None, record: dict) -> EpisodeStore:
         copy.root.attrs[BASE_KEY] = copy.n_episodes  # a base may hold another run's take-overs
     tmp.rename(out)  # atomic: the output is the whole copy or absent
     return EpisodeStore(out, mode="a")
+
+
+def takeover_scenario(store: EpisodeStore, i: int):
+    """The scenario that take-over episode `i` of a dagger output played: its slot's scenario in
+    the plan of the call that played the slot (`PLANS_KEY`), checked against its stored seed."""
+    slot = int(str(store.episode_meta(i)["source"]).split(":")[2])
+    record = store.root.attrs.get(RECORD_KEY)
+    plans = store.root.attrs.get(PLANS_KEY)
+    first = int(store.root.attrs.get(BASE_KEY, 0))
+    if record is None or plans is None or i < first:
+        raise DatasetError(
+            f"{store.path}: episode {i} is a take-over whose scenario plan the store does not "
+            "keep (an earlier dagger run's, or a store from before plans were recorded)"
+        )
+    plan = next((p for p in reversed(plans) if p["first_slot"] <= slot < p["slots"]), None)
+    if plan is None:
+        raise DatasetError(f"{store.path}: episode {i}: slot {slot} is in no recorded plan")
+    options = plan_options(record.get("contact_fraction"))
+    module = task_module(record["task"])
+    scenario = module.train_scenarios(int(plan["slots"]), seed=int(record["seed"]), **options)[slot]
+    if int(scenario.seed) != int(store.episode_meta(i)["seed"]):
+        raise DatasetError(
+            f"{store.path}: episode {i} (seed {store.episode_meta(i)['seed']}) is not slot "
+            f"{slot}'s scenario (seed {scenario.seed})"
+        )
+    return scenario
 
 
 def _resume_slot(store: EpisodeStore) -> int:
@@ -228,6 +257,9 @@ def dagger(
     store = _open_output(out, None if base is None else Path(base), record)
     try:
         start = _resume_slot(store)
+        if start < slots:
+            plans = list(store.root.attrs.get(PLANS_KEY, []))
+            store.root.attrs[PLANS_KEY] = [*plans, {"first_slot": start, "slots": slots}]
         outcomes: Counter = Counter()
         frames = 0
         t0 = time.perf_counter()

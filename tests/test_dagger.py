@@ -149,6 +149,11 @@ def test_dagger_appends_to_a_copy_of_the_base_and_resumes_after_the_last_slot(tm
     assert again["resumed_at"] == 2 and again["slots"] == 1 and again["episodes"] == 4
     with EpisodeStore(out) as store:
         np.testing.assert_array_equal(store.get_episode(1)[schema.ACTION], first)
+        # each take-over's scenario, from the plan of the call that played its slot
+        scenarios = collect_lib.store_scenarios(store, task="insertion")
+        assert [sc.seed for sc in scenarios] == [store.episode_meta(i)["seed"] for i in range(4)]
+        assert scenarios[1] == insertion.train_scenarios(2, seed=0, contact_fraction=1.0)[0]
+        assert scenarios[3] == insertion.train_scenarios(3, seed=0, contact_fraction=1.0)[2]
     # a run on top of that output (another gate set or seed) plays its own slots from 0: the
     # take-overs its base holds are not its own
     chained = tmp_path / "chained.zarr"
@@ -156,6 +161,9 @@ def test_dagger_appends_to_a_copy_of_the_base_and_resumes_after_the_last_slot(tm
     assert s["resumed_at"] == 0 and s["slots"] == 2 and s["episodes"] == 6
     again = dagger_lib.dagger("insertion", VISION, chained, 2, **{**kwargs, "base": out, "seed": 1})
     assert again["resumed_at"] == 2 and again["slots"] == 0 and again["episodes"] == 6
+    # the base's take-overs came with another run's plan, which the chained store does not keep
+    with EpisodeStore(chained) as store, pytest.raises(DatasetError, match="1 is a take-over"):
+        collect_lib.store_scenarios(store, task="insertion")
 
 
 def test_two_workers_store_the_same_episodes_in_slot_order(tmp_path):
