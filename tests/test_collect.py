@@ -276,7 +276,7 @@ def test_a_missed_descent_lands_beside_the_peg_and_slides_onto_it_before_the_clo
     sc = insertion.train_scenarios(1, seed=0)[0]
     tcp_at, seen = {}, []
 
-    def watch(action, active):
+    def watch(action, active, planar):
         seen.append((expert.phase, active))
         tcp_at.setdefault(expert.phase, env.unwrapped.tcp_pose()[0].copy())
         return action

@@ -76,9 +76,10 @@ class Expert:
     # put over the estimate ("lower", "align": the tip 4-12 mm above the box top), sideways only
     # (a burst down would press the peg on the box). The demonstrations then show the peg's tip
     # brought back over the hole from beside it, wherever it sits in the hand: without them the
-    # TCP's offset from the hole and the in-hand offset touch reads are nearly the same number in
-    # every frame over the hole (slope -0.91, results/insertion/investigation.md, section 29), and a
-    # head cannot tell which of the two it should correct for.
+    # TCP's offset from the hole and the in-hand offset touch reads go together over the hole
+    # (correlation 0.71 on 200 demonstrations, 0.51 with them; results/insertion/investigation.md,
+    # section 30, where a head trained on them reads 4x more of the in-hand offset and, with the
+    # tilted grasps of its own that no demonstration shows, still lands the tip on the rim).
     OVER_HOLE_PHASES = frozenset({"lower", "align"})
 
     def __init__(
