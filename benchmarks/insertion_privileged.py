@@ -49,6 +49,7 @@ import argparse
 import sys
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import torch
 
@@ -210,14 +211,8 @@ def copy_probe(args) -> None:
 RIM_HEIGHT = 0.002  # m above the box top: the tip this low over the hole meets the rim or drops in
 
 
-class _InfoLog:
-    """Wraps an env and keeps the info of every step (`rim`)."""
-
-    def __init__(self, env):
-        self.env, self.infos = env, []
-
-    def __getattr__(self, name):
-        return getattr(self.env, name)
+class _InfoLog(gym.Wrapper):
+    """Keeps the info of every step since the last reset (`rim`)."""
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
@@ -239,7 +234,7 @@ def at_the_rim(infos: list[dict], tcp_mm: np.ndarray) -> dict | None:
         near = np.linalg.norm(tip[:2] - hole) < 0.02
         if info["held"] and near and tip[2] < BOX_TOP + RIM_HEIGHT:
             tcp = tcp_mm[i, :2] / 1000.0
-            axis = np.asarray(info["peg_axis"])  # unit, world; -z for an upright peg
+            axis = np.asarray(info["peg_axis"])  # unit, tip to top: +z for an upright peg
             return {
                 "tip": (tip[:2] - hole) * 1000,
                 "tcp": (tcp - hole) * 1000,

@@ -117,12 +117,12 @@ def store_scenarios(store: EpisodeStore, task: str | None = None) -> list:
     module, seed = task_module(record["task"]), int(record["seed"])
     options = plan_options(record.get("contact_fraction"))
     planned = module.train_scenarios(int(record["episodes"]), seed=seed, **options)
+    from gelfusion.dagger import takeover_scenario, takeover_slot  # dagger imports this module
+
     out = []
     for i in range(store.n_episodes):
         meta = store.episode_meta(i)
-        if str(meta.get("source", "")).startswith("dagger:"):  # a take-over: the dagger's plan
-            from gelfusion.dagger import takeover_scenario
-
+        if takeover_slot(meta.get("source", "")) is not None:  # a take-over: the dagger's plan
             out.append(takeover_scenario(store, i))
             continue
         want = int(meta["seed"])

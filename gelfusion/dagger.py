@@ -135,10 +135,16 @@ def _open_output(out: Path, base: Path | None, record: dict) -> EpisodeStore:
     return EpisodeStore(out, mode="a")
 
 
+def takeover_slot(source) -> int | None:
+    """The slot of a take-over episode's meta source `dagger:<gate>:<slot>`; None for another's."""
+    parts = str(source).split(":")
+    return int(parts[2]) if len(parts) == 3 and parts[0] == SOURCE else None
+
+
 def takeover_scenario(store: EpisodeStore, i: int):
     """The scenario that take-over episode `i` of a dagger output played: its slot's scenario in
     the plan of the call that played the slot (`PLANS_KEY`), checked against its stored seed."""
-    slot = int(str(store.episode_meta(i)["source"]).split(":")[2])
+    slot = takeover_slot(store.episode_meta(i)["source"])
     record = store.root.attrs.get(RECORD_KEY)
     plans = store.root.attrs.get(PLANS_KEY)
     first = int(store.root.attrs.get(BASE_KEY, 0))
@@ -168,9 +174,9 @@ def _resume_slot(store: EpisodeStore) -> int:
     first = int(store.root.attrs.get(BASE_KEY, 0))  # stores of older versions: scan them all
     if "source" in store.meta_keys:
         for source in store.root["meta"]["source"][first : store.n_episodes]:
-            parts = str(source).split(":")
-            if len(parts) == 3 and parts[0] == SOURCE:
-                last = max(last, int(parts[2]))
+            slot = takeover_slot(source)
+            if slot is not None:
+                last = max(last, slot)
     return last + 1
 
 

@@ -93,7 +93,6 @@ class Expert:
     ):
         if not isinstance(dart_over_hole, bool):
             raise ValueError(f"dart_over_hole={dart_over_hole!r} must be True or False")
-        self.dart_over_hole = dart_over_hole
         # the phases beyond FREE_SPACE_PHASES where collect's bursts act, sideways only
         self.planar_phases = self.OVER_HOLE_PHASES if dart_over_hole else frozenset()
         if not (np.isfinite(grasp_miss) and 0.0 <= grasp_miss <= MAX_GRASP_MISS):
