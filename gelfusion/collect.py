@@ -54,6 +54,7 @@ RECORD_DEFAULTS = {
     "grasp_miss": 0.0,
     "grasp_offset": 0.0,
     "dart_over_hole": False,
+    "camera_size": None,  # (H, W) the wrist camera rendered at; None: the size's own
 }
 # What each insertion-only option is and what another task lacks for it (the one-line refusal).
 INSERTION_OPTIONS = {
@@ -188,12 +189,13 @@ def finish_episode(
 
 
 def _worker(
-    task: str, size: str, seed: int, n: int, dart: tuple, options, expert_kwargs, jobs, results
+    task: str, sim: dict, seed: int, n: int, dart: tuple, options, expert_kwargs, jobs, results
 ) -> None:
-    """Worker process: build one env, run slots from `jobs` until a None arrives."""
+    """Worker process: build one env (`sim`: make_env's size and camera_size), run slots from
+    `jobs` until a None arrives."""
     module = task_module(task)
     planned = module.train_scenarios(n, seed=seed, **options)
-    env = make_env(task, size=size)
+    env = make_env(task, **sim)
     try:
         for i in iter(jobs.get, None):
             results.put(run_slot(env, module, planned, i, seed, dart, options, expert_kwargs))
@@ -324,6 +326,7 @@ def collect(
     grasp_miss: float = 0.0,
     grasp_offset: float = 0.0,
     dart_over_hole: bool = False,
+    camera_size: tuple[int, int] | None = None,
 ) -> dict:
     """Fill `out` up to `episodes` successful demonstrations; returns a summary dict.
     `dart_noise` (m) and `dart_rate`: the noise bursts of the executed actions (module doc).
@@ -333,7 +336,8 @@ def collect(
     (insertion, m): how far beside the peg the expert's descent may land before it slides on.
     `grasp_offset` (insertion, m): how far beside the peg's centre the expert may close (the peg
     then sits off-centre along the pads). `dart_over_hole` (insertion): the bursts also act, sideways,
-    while the carried peg is brought down over the hole (`Expert.OVER_HOLE_PHASES`)."""
+    while the carried peg is brought down over the hole (`Expert.OVER_HOLE_PHASES`). `camera_size`
+    (H, W): the wrist camera's render size in place of the size's (recorded in the store)."""
     if episodes < 1 or workers < 1:
         raise ConfigError(f"--episodes={episodes} and --workers={workers} must be >= 1")
     if not (math.isfinite(dart_noise) and 0 <= dart_noise <= 0.05):
@@ -342,13 +346,21 @@ def collect(
         raise ConfigError(f"--dart-rate={dart_rate} must be in (0, 1]")
     contact_fraction = check_contact_fraction(task, contact_fraction)
     expert_kwargs = expert_options(task, rim_dwell, grasp_miss, grasp_offset, dart_over_hole)
+    if camera_size is not None and not all(8 <= int(v) <= 1024 for v in camera_size):
+        raise ConfigError(
+            f"--camera-size={' '.join(map(str, camera_size))} must be H W in [8, 1024] px"
+        )
     if dart_over_hole and not dart_noise:
         raise ConfigError("--dart-over-hole adds phases to the DART bursts; give --dart-noise > 0")
     dart = (float(dart_noise), float(dart_rate))
     options = plan_options(contact_fraction)
     module = task_module(task)
     planned = module.train_scenarios(episodes, seed=seed, **options)
-    store = _open_store(Path(out), task, size, seed, episodes, dart, {**options, **expert_kwargs})
+    sim = {"size": size, "camera_size": None if camera_size is None else tuple(camera_size)}
+    recorded = {**options, **expert_kwargs}
+    if camera_size is not None:
+        recorded["camera_size"] = list(sim["camera_size"])
+    store = _open_store(Path(out), task, size, seed, episodes, dart, recorded)
     try:  # the store's writer lock is held only while this call appends
         start = store.n_episodes
         todo = list(range(start, episodes))
@@ -384,7 +396,7 @@ def collect(
         pending: dict = {}
         try:
             if workers == 1 or len(todo) <= 1:
-                env = make_env(task, size=size)
+                env = make_env(task, **sim)
                 try:
                     for i in todo:
                         result = run_slot(
@@ -396,7 +408,7 @@ def collect(
             else:
                 _run_parallel(
                     task,
-                    size,
+                    sim,
                     (seed, episodes, dart, options, expert_kwargs),
                     todo,
                     workers,
@@ -421,12 +433,13 @@ def collect(
         store.close()
 
 
-def _run_parallel(task, size, plan: tuple, todo, workers, consume) -> None:
-    """`plan`: (seed, episodes, dart, options, expert_kwargs) as `collect` has them."""
+def _run_parallel(task, sim: dict, plan: tuple, todo, workers, consume) -> None:
+    """`sim`: make_env's size and camera_size; `plan`: (seed, episodes, dart, options,
+    expert_kwargs) as `collect` has them."""
     ctx = mp.get_context("spawn")  # fresh interpreters: GL contexts and MuJoCo do not survive fork
     jobs, results = ctx.Queue(), ctx.Queue()
     procs = [
-        ctx.Process(target=_worker, args=(task, size, *plan, jobs, results), daemon=True)
+        ctx.Process(target=_worker, args=(task, sim, *plan, jobs, results), daemon=True)
         for _ in range(min(workers, len(todo)))
     ]
     for p in procs:

@@ -47,6 +47,15 @@ SIZES: dict[str, Size] = {
 DEFAULT_SIZE = "small"  # what every command uses when no size is given
 
 
+def wrist_render_size(size: str, camera_shape) -> tuple[int, int] | None:
+    """The wrist camera's render size for a network that reads `camera_shape` (H, W) at `size`:
+    that shape where it holds more pixels than the size renders (frames are rendered, never
+    upsampled), else None (the size's own, resized down as its stores are)."""
+    h, w = (int(v) for v in camera_shape)
+    default = SIZES[size].camera_shape
+    return (h, w) if h * w > default[0] * default[1] else None
+
+
 def _check(ok: bool, message: str) -> None:
     if not ok:
         raise ConfigError(message)

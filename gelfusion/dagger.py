@@ -80,9 +80,11 @@ def gated_episode(env, agent: Agent, expert, gates: list, scenario, policy_steps
 
 
 def _record(task, size, agent: AgentSpec, seed, gate_names, rim_steps, contact_fraction) -> dict:
+    camera = agent.camera_size(size)
     return {
         "task": task,
         "size": size,
+        "camera_size": None if camera is None else list(camera),  # None: the size's own
         "agent": asdict(agent),
         "seed": seed,
         "gates": list(gate_names),
@@ -91,13 +93,14 @@ def _record(task, size, agent: AgentSpec, seed, gate_names, rim_steps, contact_f
     }
 
 
-def _store_task(store: EpisodeStore) -> tuple[str | None, str | None]:
-    """(task, size) a store was collected for, from its collect record or its episodes' meta."""
-    found = store.root.attrs.get("gelfusion_collect") or {}
+def _store_task(store: EpisodeStore) -> tuple[str | None, str | None, list | None]:
+    """(task, size, wrist camera size) a store was collected for, from its collect record (or
+    the dagger record of a store that a dagger run wrote) or its episodes' meta."""
+    found = store.root.attrs.get("gelfusion_collect") or store.root.attrs.get(RECORD_KEY) or {}
     task = found.get("task")
     if task is None and store.n_episodes and "task" in store.meta_keys:
         task = store.episode_meta(0)["task"]
-    return task, found.get("size")
+    return task, found.get("size"), found.get("camera_size")
 
 
 def _open_output(out: Path, base: Path | None, record: dict) -> EpisodeStore:
@@ -118,11 +121,18 @@ def _open_output(out: Path, base: Path | None, record: dict) -> EpisodeStore:
     if not base.is_dir():
         raise DatasetError(f"--base {base}: expected an episode store directory")
     with EpisodeStore(base) as src:
-        task, size = _store_task(src)
+        task, size, camera = _store_task(src)
     if task not in (None, record["task"]) or size not in (None, record["size"]):
         raise DatasetError(
             f"--base {base}: collected for task {task!r} at size {size!r}, not "
             f"{record['task']!r} at {record['size']!r}"
+        )
+    if camera != record["camera_size"]:
+        px = lambda c: "the size's own" if c is None else "x".join(map(str, c))  # noqa: E731
+        raise DatasetError(
+            f"--base {base}: its wrist frames are {px(camera)} px, the take-overs' would be"
+            f" {px(record['camera_size'])} px (the policy's camera_shape); collect the base"
+            " with --camera-size H W of the policy's"
         )
     tmp = out.with_name(f".{out.name}.partial")
     if tmp.exists():  # a copy that a kill interrupted
@@ -190,7 +200,12 @@ class _Player:
         self.module = task_module(task)
         self.planned = self.module.train_scenarios(slots, seed=seed, **plan)
         # The expert needs room to finish after a late take-over; the policy keeps the task's limit.
-        self.env = make_env(task, size=size, max_episode_steps=2 * self.module.MAX_STEPS)
+        self.env = make_env(
+            task,
+            size=size,
+            camera_size=agent.camera_size(size),
+            max_episode_steps=2 * self.module.MAX_STEPS,
+        )
         self.agent = agent.build(task, self.env)
 
     def play(self, i: int) -> tuple[int, int, dict | None, tuple]:

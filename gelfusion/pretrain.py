@@ -41,6 +41,7 @@ from gelfusion.config import (
     PolicyConfig,
     load_preset,
     recipe_pretrain,
+    wrist_render_size,
 )
 from gelfusion.data.transforms import Augmentation, ImageTransform, resize_frames
 from gelfusion.errors import ConfigError
@@ -190,8 +191,11 @@ def _episode(env, cfg: PretrainConfig, planned: list, i: int) -> dict:
 
 
 def _make_env(cfg: PretrainConfig):
+    """The task's env; its wrist camera renders at the encoder's input where that is larger."""
     kwargs = {} if cfg.max_steps is None else {"max_episode_steps": cfg.max_steps}
-    return make_env(cfg.task, size=cfg.size, **kwargs)
+    policy = load_preset(cfg.preset, cfg.size, cfg.overrides, task=cfg.task).policy
+    camera = wrist_render_size(cfg.size, policy.camera_shape)
+    return make_env(cfg.task, size=cfg.size, camera_size=camera, **kwargs)
 
 
 _WORKER: dict = {}

@@ -454,3 +454,22 @@ def test_collect_records_the_rim_dwell_and_refuses_it_where_it_means_nothing(tmp
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "--rim-dwell" in err
     assert not any((tmp_path / n).exists() for n in ("w.zarr", "i.zarr", "c.zarr"))
+
+
+def test_a_camera_size_renders_the_wrist_at_it_and_is_recorded(tmp_path, capsys):
+    """`--camera-size` renders the wrist camera (not a resize of the size's frames): the store
+    holds frames of that shape, records it, and a resume at another size is refused."""
+    out = tmp_path / "w.zarr"
+    collect_lib.collect("wipe", out, episodes=1, seed=0, progress=False, camera_size=(40, 56))
+    store = EpisodeStore(out)
+    ep = store.get_episode(0)
+    assert ep[schema.CAMERA].shape[1:] == (40, 56, 3) and ep[schema.GEL_LEFT].shape[1:3] == (64, 64)
+    assert store.root.attrs["gelfusion_collect"]["camera_size"] == [40, 56]
+    store.close()
+    with pytest.raises(DatasetError, match="camera_size"):
+        collect_lib.collect("wipe", out, episodes=2, seed=0, progress=False)
+    argv = ["collect", "--task", "wipe", "--out", str(tmp_path / "b.zarr"), "--no-progress"]
+    assert main([*argv, "--camera-size", "4", "96"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--camera-size=4 96" in err
+    assert not (tmp_path / "b.zarr").exists()

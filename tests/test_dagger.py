@@ -202,6 +202,16 @@ def test_dagger_refuses_what_it_cannot_do_in_one_line(tmp_path):
         dagger_lib.dagger("insertion", VISION, out, 2, gates=("rim",), seed=1, progress=False)
 
 
+def test_a_base_rendered_at_another_camera_size_than_the_take_overs_is_refused(tmp_path):
+    """Take-overs render the wrist at the policy's size: a base of other frames would mix two
+    image sizes in one store, so it is refused before anything is copied."""
+    base = tmp_path / "demos.zarr"
+    collect_lib.collect("insertion", base, episodes=1, seed=0, progress=False, camera_size=(40, 56))
+    with pytest.raises(DatasetError, match="wrist frames are 40x56 px, the take-overs' would be"):
+        dagger_lib.dagger("insertion", VISION, tmp_path / "o.zarr", 1, base=base, progress=False)
+    assert not (tmp_path / "o.zarr").exists()
+
+
 def test_cli_prints_the_gates_table_and_refuses_a_task_without_gates(tmp_path, capsys):
     out = tmp_path / "d.zarr"
     argv = ["dagger", "--task", "insertion", "--agent", "expert_vision", "--slots", "1"]

@@ -357,3 +357,35 @@ def test_eval_command_rolls_the_expert_out_on_a_stores_episodes(tmp_path, wipe_s
     first = store_scenarios(EpisodeStore(wipe_store))[0]
     assert data["store"] == str(wipe_store.resolve()) and data["per_trial"][0]["seed"] == first.seed
     assert data["per_trial"][0]["scenario"]["board_height"] == pytest.approx(first.board_height)
+
+
+def test_a_policy_that_reads_more_pixels_than_the_size_renders_is_given_them(tmp_path):
+    """The wrist camera renders at a policy's camera_shape where it is larger than the size's
+    (never an upsampled 96 px frame); smaller policies read the size's frames resized down."""
+    import unittest.mock as mock
+
+    from conftest import TINY, make_policy
+
+    import gelfusion.eval as eval_lib
+    from gelfusion.config import wrist_render_size
+
+    assert wrist_render_size("small", (96, 96)) is None
+    assert wrist_render_size("small", (32, 32)) is None
+    assert wrist_render_size("small", (160, 160)) == (160, 160)
+    assert wrist_render_size("paper", (160, 160)) is None
+    wide = make_policy("vision_only", "small", [*TINY, "policy.camera_shape=[112,112]"])
+    wide.save_pretrained(tmp_path / "wide")
+    make_policy("vision_only", "small", TINY).save_pretrained(tmp_path / "tiny")
+    assert AgentSpec("policy", str(tmp_path / "wide")).camera_size("small") == (112, 112)
+    assert AgentSpec("policy", str(tmp_path / "tiny")).camera_size("small") is None
+    assert AgentSpec("expert").camera_size("small") is None
+    seen = []
+
+    def observe(env, agent, seed, scenario, video_path=None):
+        obs, info = env.reset(seed=seed)
+        seen.append((obs["camera0_rgb"].shape, agent.plan([obs, obs], info).shape))
+
+    with mock.patch.object(eval_lib, "run_trial", observe):
+        wide_spec = AgentSpec("policy", str(tmp_path / "wide"))
+        eval_lib.run_trials("wipe", "small", wide_spec, [(0, 0, None, None)])
+    assert seen == [((112, 112, 3), (6, 10))]

@@ -13,6 +13,7 @@ import pytest
 import torch
 from conftest import TINY
 
+from gelfusion import schema
 from gelfusion.cli import main
 from gelfusion.config import load_preset
 from gelfusion.errors import CheckpointError, ConfigError
@@ -355,6 +356,16 @@ def test_training_is_deterministic_under_a_seed():
     assert a.report["vision"] == b.report["vision"]
     c = train_encoders(PretrainConfig(**{**TINY_CFG, "seed": 1}), episodes, False)
     assert not _same(a.vision, c.vision)
+
+
+def test_an_encoder_larger_than_the_size_is_pretrained_on_frames_rendered_at_its_input():
+    """A policy.camera_shape above the size's 96 px renders the wrist at that shape (the frames
+    an evaluation at that shape sees), not 96 px frames upsampled; smaller shapes are resized."""
+    short = {**TINY_CFG, "max_steps": 3}
+    wide = PretrainConfig(**{**short, "overrides": [*TINY, "policy.camera_shape=[112,112]"]})
+    assert collect_frames(wide, progress=False)[0][schema.CAMERA].shape[1:3] == (112, 112)
+    base = collect_frames(PretrainConfig(**short), progress=False)
+    assert base[0][schema.CAMERA].shape[1:3] == (96, 96)  # TINY's 32 px: the size's frames
 
 
 def test_companded_labels_weigh_the_last_centimetres_and_invert_exactly():

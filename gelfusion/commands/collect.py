@@ -43,6 +43,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--size", choices=["small", "paper"], default="small", help="image sizes (small: 96/64 px)"
     )
     p.add_argument(
+        "--camera-size",
+        type=positive_int,
+        nargs=2,
+        metavar=("H", "W"),
+        default=None,
+        help="render the wrist camera at H x W px in place of the size's (a policy with a larger"
+        " policy.camera_shape reads them; evaluation renders at that shape too)",
+    )
+    p.add_argument(
         "--workers", type=positive_int, default=1, help="parallel simulation processes (default 1)"
     )
     add_demonstration_options(p)
@@ -64,6 +73,7 @@ def run(args) -> int:
         args.size,
         args.workers,
         progress=not args.no_progress,
+        camera_size=args.camera_size,
         **demonstration_options(args),
     )
     kept, failed = summary["kept"], summary["failed"]

@@ -51,7 +51,7 @@ def run_trials(
     task: str, size: str, spec: AgentSpec, jobs: list[Job], on_result=None
 ) -> list[tuple[int, TrialResult]]:
     """Roll out `jobs` with one env and one agent; [(job index, result)] in the given order."""
-    env = make_env(task, size=size)
+    env = make_env(task, size=size, camera_size=spec.camera_size(size))
     try:
         agent = spec.build(task, env)
         results = []

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from gelfusion import schema
-from gelfusion.config import ExperimentConfig
+from gelfusion.config import ExperimentConfig, wrist_render_size
 from gelfusion.data.transforms import stack_observations
 from gelfusion.errors import ConfigError
 from gelfusion.geometry import axis_angle_to_rot6d
@@ -217,6 +217,14 @@ class AgentSpec:
             )
         if self.kind == "policy" and not self.policy:
             raise ConfigError("an agent of kind 'policy' needs the exported policy directory")
+
+    def camera_size(self, size: str) -> tuple[int, int] | None:
+        """The wrist camera's render size for this agent at `size` (`wrist_render_size`): a
+        policy's input where it is larger than the size's; None for the size's own."""
+        if self.kind != "policy":
+            return None
+        policy = read_yaml(Path(self.policy) / CONFIG_FILE, "policy config")["policy"]
+        return wrist_render_size(size, policy["camera_shape"])
 
     def build(self, task: str, env) -> Agent:
         """The agent, for `env` (an env of `task`)."""

@@ -13,6 +13,7 @@ Observations follow the dataset schema; `info` holds privileged state (never for
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -140,12 +141,19 @@ class GelSightGripperEnv(gym.Env):
         size: str = "small",
         render: bool = True,
         max_episode_steps: int | None = None,
+        camera_size: tuple[int, int] | None = None,
     ):
-        """`config` wins; without it the preset `size` (wrist and pad image sizes) is used."""
+        """`config` wins; without it the preset `size` (wrist and pad image sizes) is used.
+        `camera_size` (H, W) renders the wrist camera at another size than either gives."""
         if config is None:
             config = SimConfig.for_size(
                 size, render=render, max_episode_steps=max_episode_steps or self.default_max_steps
             )
+        if camera_size is not None:
+            h, w = (int(v) for v in camera_size)
+            if not (8 <= h <= 1024 and 8 <= w <= 1024):
+                raise SimError(f"camera_size={tuple(camera_size)} must be (H, W) in [8, 1024] px")
+            config = dataclasses.replace(config, camera_size=(h, w))
         self.config = config
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": self.config.control_hz}
