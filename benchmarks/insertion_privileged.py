@@ -57,9 +57,10 @@ from gelfusion.collect import store_scenarios
 from gelfusion.data.episodes import EpisodeStore
 from gelfusion.errors import DatasetError
 from gelfusion.eval.agents import PolicyAgent
+from gelfusion.geometry import axis_angle_to_matrix
 from gelfusion.models.normalizer import symlog
 from gelfusion.models.policy import CONTACT, FEATURES, GelFusionPolicy
-from gelfusion.schema import CAMERA, EEF_POS, GEL_LEFT, GEL_RIGHT
+from gelfusion.schema import CAMERA, EEF_POS, EEF_ROT, GEL_LEFT, GEL_RIGHT
 from gelfusion.sim.tasks.insertion.judge import InsertionProgress
 from gelfusion.sim.tasks.insertion.scene import BOX_TOP
 from gelfusion.tactile import contact_geometry
@@ -212,23 +213,31 @@ RIM_HEIGHT = 0.002  # m above the box top: the tip this low over the hole meets 
 
 
 class _InfoLog(gym.Wrapper):
-    """Keeps the info of every step since the last reset (`rim`)."""
+    """Keeps the info and the TCP's rotation of every step since the last reset (`rim`)."""
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
-        self.infos = [info]
+        self.infos, self.rotvecs = [info], [obs[EEF_ROT]]
         return obs, info
 
     def step(self, action):
         out = self.env.step(action)
         self.infos.append(out[-1])
+        self.rotvecs.append(out[0][EEF_ROT])
         return out
 
 
-def at_the_rim(infos: list[dict], tcp_mm: np.ndarray) -> dict | None:
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    """Angle between two unit vectors, degrees."""
+    return float(np.degrees(np.arccos(np.clip(float(a @ b), -1.0, 1.0))))
+
+
+def at_the_rim(infos: list[dict], tcp_mm: np.ndarray, rotvecs=None) -> dict | None:
     """mm, world xy: the peg's tip and the TCP relative to the hole's centre at the first step the
     held tip comes within `RIM_HEIGHT` of the box top near the hole, and the tip's offset from the
-    TCP there (the in-hand offset); None if it never did."""
+    TCP there (the in-hand offset); None if it never did. The peg's tilt from the vertical, and
+    with the TCP's axis-angle per step (`rotvecs`) how much of it is the gripper's own (its
+    approach axis off world down) and how much the peg's in the hand (off the approach axis)."""
     for i, info in enumerate(infos):
         tip, hole = np.asarray(info["peg_tip"]), np.asarray(info["target_hole"])
         near = np.linalg.norm(tip[:2] - hole) < 0.02
@@ -240,8 +249,19 @@ def at_the_rim(infos: list[dict], tcp_mm: np.ndarray) -> dict | None:
                 "tcp": (tcp - hole) * 1000,
                 "in_hand": (tip[:2] - tcp) * 1000,
                 "tilt": np.degrees(np.arccos(min(1.0, abs(float(axis[2]))))),
+                **({} if rotvecs is None else _tilts(axis, rotvecs[i])),
             }
     return None
+
+
+def _tilts(peg_axis: np.ndarray, rotvec) -> dict:
+    """Degrees: the TCP's approach axis (its +z, world down for an upright gripper) off world
+    down, and the peg's axis (tip to top) off the approach axis reversed."""
+    approach = np.asarray(axis_angle_to_matrix(np.asarray(rotvec, dtype=np.float64)))[:, 2]
+    return {
+        "gripper_tilt": _angle_deg(approach, np.array([0.0, 0.0, -1.0])),
+        "in_hand_tilt": _angle_deg(np.asarray(peg_axis, dtype=float), -approach),
+    }
 
 
 def rim_replay(args) -> None:
@@ -258,7 +278,8 @@ def rim_replay(args) -> None:
     agent = spec.build("insertion", env)
     print(f"{args.policy or spec.kind}: at the rim's height (world xy, mm from the hole's centre)")
     print(
-        "trial | outcome | in-hand offset x, y | peg tilt deg | TCP x, y | tip x, y | tip off centre"
+        "trial | outcome | in-hand offset x, y | peg tilt deg: from vertical, gripper's, in the hand"
+        " | TCP x, y | tip x, y | tip off centre"
     )
     tips = []
     try:
@@ -269,15 +290,16 @@ def rim_replay(args) -> None:
             outcome = "success" if result.success else result.failure_mode
             if result.success != rec["success"] or result.failure_mode != rec["failure_mode"]:
                 outcome += f" (saved: {rec['failure_mode'] or 'success'})"
-            rim = at_the_rim(env.infos, np.asarray(result.tcp_path))
+            rim = at_the_rim(env.infos, np.asarray(result.tcp_path), env.rotvecs)
             if rim is None:
                 print(f"{i:5d} | {outcome} | never at the rim's height")
                 continue
             (ox, oy), (cx, cy), (tx, ty) = rim["in_hand"], rim["tcp"], rim["tip"]
-            tips.append((np.hypot(tx, ty), np.hypot(cx, cy), result.success))
+            tilts = rim["tilt"], rim["gripper_tilt"], rim["in_hand_tilt"]
+            tips.append((np.hypot(tx, ty), np.hypot(cx, cy), result.success, *tilts))
             print(
-                f"{i:5d} | {outcome} | {ox:6.1f}, {oy:5.1f} | {rim['tilt']:4.1f} | {cx:6.1f}, {cy:5.1f} | "
-                f"{tx:6.1f}, {ty:5.1f} | {np.hypot(tx, ty):.1f}"
+                f"{i:5d} | {outcome} | {ox:6.1f}, {oy:5.1f} | {tilts[0]:4.1f}, {tilts[1]:4.1f}, "
+                f"{tilts[2]:4.1f} | {cx:6.1f}, {cy:5.1f} | {tx:6.1f}, {ty:5.1f} | {np.hypot(tx, ty):.1f}"
             )
     finally:
         env.close()
@@ -287,6 +309,10 @@ def rim_replay(args) -> None:
             f"median off the hole's centre at the rim: tip {np.median(t[:, 0]):.1f} mm, TCP "
             f"{np.median(t[:, 1]):.1f} mm ({len(t)} trials; inserted: tip "
             f"{np.median(t[t[:, 2] > 0, 0]) if t[:, 2].any() else float('nan'):.1f} mm)"
+        )
+        print(
+            "median tilt: the peg's from the vertical {:.1f} deg, the gripper's {:.1f}, the peg's in"
+            " the hand {:.1f}".format(*np.median(t[:, 3:], axis=0))
         )
 
 

@@ -103,3 +103,13 @@ def test_at_the_rim_reads_the_tip_and_the_tcp_where_the_held_tip_first_comes_dow
     np.testing.assert_allclose(rim["in_hand"], [3.0, -1.0], atol=1e-9)
     assert rim["tilt"] == pytest.approx(np.degrees(0.05))
     assert privileged.at_the_rim(infos[:3], tcp_mm[:3]) is None
+    # at that step the gripper leans 0.02 rad the peg's way (its reversed approach axis toward
+    # +y): of the peg's 0.05 rad from the vertical, 0.02 are the gripper's, 0.03 the peg's in hand
+    rotvecs = np.tile([np.pi, 0.0, 0.0], (len(infos), 1))
+    rotvecs[3, 0] = np.pi - 0.02
+    rim = privileged.at_the_rim(infos, tcp_mm, rotvecs)
+    assert rim["gripper_tilt"] == pytest.approx(np.degrees(0.02), abs=1e-6)
+    assert rim["in_hand_tilt"] == pytest.approx(np.degrees(0.03), abs=1e-6)
+    upright = privileged.at_the_rim(infos, tcp_mm, np.tile([np.pi, 0.0, 0.0], (len(infos), 1)))
+    assert upright["gripper_tilt"] == pytest.approx(0.0, abs=1e-6)
+    assert upright["in_hand_tilt"] == pytest.approx(np.degrees(0.05), abs=1e-6)

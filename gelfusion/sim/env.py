@@ -24,6 +24,7 @@ import numpy as np
 from gymnasium import spaces
 
 from gelfusion import schema
+from gelfusion.config import SIZES  # the one table of image sizes
 from gelfusion.errors import SimError
 from gelfusion.geometry import matrix_to_axis_angle, rot6d_to_matrix
 from gelfusion.sim.contract import CONTROL_HZ, Outcome
@@ -36,7 +37,6 @@ SIDES = ("left", "right")
 MAX_WIDTH = 0.09  # m, gap between the gel surfaces when fully open
 # Gripper pointing down (+z of the TCP frame along world -z), fingers opening along world -+y.
 DOWN = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
-SIZES = {"small": ((96, 96), (64, 64)), "paper": ((224, 224), (224, 224))}
 
 
 @dataclass
@@ -79,8 +79,9 @@ class SimConfig:
         """Image sizes of a preset size: small (wrist 96, pads 64) or paper (224, 224)."""
         if size not in SIZES:
             raise SimError(f"unknown sim size {size!r}; expected one of {sorted(SIZES)}")
-        cam, gel = SIZES[size]
-        return cls(**{"camera_size": cam, "gel_size": gel, **overrides})
+        shapes = SIZES[size]
+        sizes = {"camera_size": shapes.camera_shape, "gel_size": shapes.tactile_shape}
+        return cls(**{**sizes, **overrides})
 
 
 @dataclass
