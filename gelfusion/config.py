@@ -227,6 +227,11 @@ class PolicyConfig:
     # observed TCP (companded by position_symlog), so a carry keeps the height the task fixes in
     # the world while the approach stays relative to where the wrist camera looks from.
     action_height: str = "relative"
+    # 'relative' = action_mode's; 'absolute' (with action_mode=relative): the chunk's rotation is
+    # the TCP's world orientation, not a turn from the last observed one. With relative
+    # proprioception a head cannot see how far a contact has tipped the gripper, so a relative
+    # turn back is not learnable, and an orientation a task holds fixed in the world is.
+    action_rotation: str = "relative"
     obs_stride: int = 1  # frames between observation steps (the dataset samples with it)
     vision: VitConfig = field(default_factory=VitConfig)  # wrist encoder (CLS per frame)
     tactile: TactileEncoderConfig = field(default_factory=TactileEncoderConfig)  # geometric channel
@@ -301,6 +306,12 @@ class PolicyConfig:
             self.action_height == "relative" or self.action_mode == "relative",
             f"action_height={self.action_height!r} needs action_mode=relative (absolute actions "
             "hold the world height already)",
+        )
+        _one_of("action_rotation", self.action_rotation, ("relative", "absolute"))
+        _check(
+            self.action_rotation == "relative" or self.action_mode == "relative",
+            f"action_rotation={self.action_rotation!r} needs action_mode=relative (absolute "
+            "actions hold the world orientation already)",
         )
         _check(
             not self.use_dynamic or self.tactile_obs_steps >= 2,

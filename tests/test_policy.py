@@ -4,6 +4,7 @@ import pytest
 import torch
 from conftest import TINY, lowdim_of, make_policy, synthetic_batch
 
+from gelfusion import geometry
 from gelfusion.config import available_presets
 from gelfusion.errors import CheckpointError, ConfigError, ObservationError
 from gelfusion.models.normalizer import symlog
@@ -159,6 +160,11 @@ ACTION_MODES = {
         "policy.action_height=absolute",
         "policy.position_symlog=0.005",
     ],
+    "world_rotation": [
+        "policy.action_mode=relative",
+        "policy.action_rotation=absolute",
+        "policy.position_symlog=0.005",
+    ],
 }
 
 
@@ -265,6 +271,40 @@ def test_world_height_keeps_the_carry_height_and_moves_xy_with_the_arm():
         )
     with pytest.raises(ConfigError, match="action_height='up' must be one of"):
         make_policy("gelfusion", "small", [*world[:-1], "policy.action_height=up"])
+
+
+def test_world_rotation_keeps_the_orientation_a_task_holds_whatever_the_gripper_leans():
+    """action_rotation=absolute: a chunk that holds the world orientation is the same model-space
+    chunk whether the last observed TCP leans by 2 degrees or not (plain relative actions turn
+    it, so a head that cannot see the lean cannot learn the turn back); decoded, the chunk keeps
+    that world orientation and the translation the relative mode gives."""
+    rel = [*TINY, "policy.action_mode=relative"]
+    world = make_policy("gelfusion", "small", [*rel, "policy.action_rotation=absolute"])
+    plain = make_policy("gelfusion", "small", rel)
+    batch = synthetic_batch(world.config, 4)
+    leaning = {**batch["obs"], EEF_ROT: batch["obs"][EEF_ROT] + torch.tensor([0.035, 0.0, 0.0])}
+
+    def model_space(p, obs):
+        _, reference = p._poses(obs)
+        return p._actions_to_model(batch["action"], reference), reference
+
+    upright, _ = model_space(world, batch["obs"])
+    leant, reference = model_space(world, leaning)
+    torch.testing.assert_close(leant[..., 3:9], upright[..., 3:9])
+    assert not torch.allclose(leant[..., :3], upright[..., :3])  # the translation stays relative
+    plain_upright, _ = model_space(plain, batch["obs"])
+    plain_leant, plain_reference = model_space(plain, leaning)
+    assert (plain_leant[..., 3:9] - plain_upright[..., 3:9]).abs().max() > 0.01
+    decoded = world._actions_from_model(leant, reference)
+    torch.testing.assert_close(decoded, plain._actions_from_model(plain_leant, plain_reference))
+    R, _ = geometry.pose10_to_matrix(batch["action"])
+    torch.testing.assert_close(decoded[..., 3:9], geometry.matrix_to_rot6d(R[..., :3, :3]))
+    with pytest.raises(ConfigError, match="action_rotation='absolute' needs action_mode=relative"):
+        make_policy(
+            "gelfusion",
+            "small",
+            [*TINY, "policy.action_mode=absolute", "policy.action_rotation=absolute"],
+        )
 
 
 @pytest.mark.parametrize("proprio", [None, "absolute"])

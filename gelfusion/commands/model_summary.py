@@ -55,6 +55,7 @@ def summarize(policy) -> dict:
         "action_shape": [c.action_horizon, 10],
         "action_mode": c.action_mode,
         "action_height": c.action_height if c.action_mode == "relative" else "absolute",
+        "action_rotation": c.action_rotation if c.action_mode == "relative" else "absolute",
         "proprio_mode": c.proprio_mode or c.action_mode,
     }
 
@@ -83,7 +84,8 @@ def run(args) -> int:
         print(f"obs {key:<28} (B, {', '.join(map(str, shape))})")
     print(f"proprioception {summary['proprio_mode']}")
     mode = config.policy.action_mode
-    if mode == "relative" and summary["action_height"] == "absolute":
-        mode = "relative, world height"
+    if mode == "relative":
+        world = [k for k in ("height", "rotation") if summary[f"action_{k}"] == "absolute"]
+        mode = ", world ".join(["relative", *world]) if world else mode
     print(f"action ({mode}) (B, {summary['action_shape'][0]}, 10)")
     return 0

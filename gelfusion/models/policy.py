@@ -186,7 +186,10 @@ class GelFusionPolicy(nn.Module):
                 position = torch.cat([symlog(shift, c.position_symlog), T[..., 2:3, 3]], -1)
             else:
                 position = symlog(relative[..., :3], c.position_symlog)
-            action = torch.cat([position, relative[..., 3:]], -1)
+            rotation = relative[..., 3:9]
+            if c.action_rotation == "absolute":
+                rotation = geometry.matrix_to_rot6d(T[..., :3, :3])  # (B, H, 6) world
+            action = torch.cat([position, rotation, relative[..., 9:]], -1)
         if c.gripper_mode == "relative":
             squeeze = action[..., 9:] - reference.width[:, None]
             action = torch.cat([action[..., :9], symlog(squeeze, c.gripper_symlog)], -1)
@@ -210,7 +213,10 @@ class GelFusionPolicy(nn.Module):
             action = torch.cat([position, action[..., 3:]], -1)
         T, gripper = geometry.pose10_to_matrix(action)
         if c.action_mode == "relative":
+            world_rotation = T[..., :3, :3] if c.action_rotation == "absolute" else None
             T = geometry.absolute_transform(T, reference.pose[:, None])
+            if world_rotation is not None:  # the position composes with the reference's rotation
+                T = torch.cat([torch.cat([world_rotation, T[..., :3, 3:]], -1), T[..., 3:, :]], -2)
         pose = geometry.matrix_to_pose10(T, gripper)
         if world_position is not None:  # the rotation composed as above, the position in the world
             pose = torch.cat([world_position, pose[..., 3:]], -1)
