@@ -1,11 +1,13 @@
-"""`benchmarks/hole_occlusion.py`: rays from the wrist camera to the hole's opening see it from
-high above, and find the carried peg in front of it once the expert holds the peg over it."""
+"""`benchmarks/hole_occlusion.py`: rays from the wrist camera to the hole's opening find the
+carried peg in front of it once the expert holds the peg over it, and see past where the peg was
+once it is moved away; another camera mount is the one `gripper.xml` writes as xyaxes."""
 
 from __future__ import annotations
 
 import importlib.util
 from pathlib import Path
 
+import mujoco
 import numpy as np
 
 from gelfusion.sim import make_env
@@ -21,6 +23,9 @@ def test_the_carried_peg_hides_the_opening_it_is_held_over():
     env = make_env("insertion")
     raw = env.unwrapped
     try:
+        quat = raw.model.cam_quat[raw.wrist_cam].copy()
+        occlusion.mount_camera(raw, raw.model.cam_pos[raw.wrist_cam].copy(), 20.0)
+        np.testing.assert_allclose(raw.model.cam_quat[raw.wrist_cam], quat, atol=1e-4)
         sc = insertion.train_scenarios(1, seed=0)[0]
         obs, info = env.reset(seed=sc.seed, options={"scenario": sc})
         expert = insertion.Expert(seed=0)
@@ -28,15 +33,17 @@ def test_the_carried_peg_hides_the_opening_it_is_held_over():
         points = occlusion.opening_points(np.asarray(info["target_hole"]))
         assert len(points) == 1 + 3 * occlusion.ANGLES
         np.testing.assert_allclose(points[0, :2], info["target_hole"])
-        lower = []
-        while expert.phase not in ("align", "insert"):
+        while expert.phase != "align":
             obs, _, terminated, truncated, info = env.step(expert.act(obs, info))
             assert not (terminated or truncated)
-            if expert.phase == "lower":
-                lower.append(occlusion.seen_by_camera(raw, points)[0].mean())
-        seen, blockers = occlusion.seen_by_camera(raw, points)
+        held, blockers = occlusion.seen_by_camera(raw, points)
+        assert held.mean() < 0.6 and set(blockers) == {"peg"}  # the peg stands in front of it
+        assert len(blockers) == (~held).sum()
+        # the same camera with the peg lifted out of the way, 1 m up: the opening in plain view
+        adr = raw.model.jnt_qposadr[raw.model.body("peg").jntadr[0]]
+        raw.data.qpos[adr + 2] += 1.0
+        mujoco.mj_forward(raw.model, raw.data)
+        free, blockers = occlusion.seen_by_camera(raw, points)
     finally:
         env.close()
-    assert max(lower) > 0.9  # coming down toward it, the opening comes into plain view
-    assert seen.mean() < 0.6 and "peg" in blockers  # over it, the peg stands in front of it
-    assert len(blockers) == (~seen).sum()
+    assert free.mean() > 0.9 and "peg" not in blockers
