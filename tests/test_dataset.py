@@ -290,3 +290,15 @@ def test_colour_jitter_gives_every_frame_of_a_window_the_same_map():
     y = ColorJitter(0.3, 0.4, 0.5, 0.08)(frame.expand(2, 3, 8, 8).clone())
     torch.testing.assert_close(y[0], y[1])
     assert (y[0] - frame[0]).abs().max() > 1e-3
+
+
+def test_a_store_smaller_than_the_policy_reads_is_named_in_a_warning(indexed, caplog):
+    """Training upsamples frames stored below the policy's shape while evaluation renders that
+    shape, so the store and the command that records it at the right size are named."""
+    with caplog.at_level("WARNING", logger="gelfusion.data.dataset"):
+        dataset(indexed)
+        assert not caplog.records
+        dataset(indexed, image_sizes={**SIZES, CAMERA: (PX + 4, PX + 4)})
+    (record,) = caplog.records
+    assert f"{CAMERA} frames are {PX}x{PX} px" in record.getMessage()
+    assert f"--camera-size {PX + 4} {PX + 4}" in record.getMessage()

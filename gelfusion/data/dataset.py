@@ -118,6 +118,20 @@ class SequenceDataset(Dataset):
 
         st = store if isinstance(store, EpisodeStore) else EpisodeStore(self.store_path)
         st.validate(required=tuple(self.image_sizes) + tuple(self.lowdim_keys))
+        for key, (h, w) in self.image_sizes.items():
+            stored = tuple(st.array(key).shape[1:3])
+            if stored[0] * stored[1] < h * w:  # evaluation renders the larger shape instead
+                log.warning(
+                    "%s: %s frames are %dx%d px, upsampled to the policy's %dx%d (collect with"
+                    " --camera-size %d %d to record them at that size)",
+                    self.store_path,
+                    key,
+                    *stored,
+                    h,
+                    w,
+                    h,
+                    w,
+                )
         if st.n_episodes == 0:
             raise DatasetError(f"{st.name}: the store has no episodes")
         self.episode_ends = st.episode_ends.copy()
