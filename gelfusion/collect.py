@@ -40,6 +40,7 @@ from gelfusion.data.episodes import EpisodeStore
 from gelfusion.errors import ConfigError, DatasetError, SimError
 from gelfusion.geometry import matrix_to_axis_angle, pose10_to_matrix
 from gelfusion.sim import make_env
+from gelfusion.sim.env import CAMERA_PX
 from gelfusion.sim.perturbation import BURST_RATE, Perturbation
 from gelfusion.sim.tasks import task_module
 from gelfusion.sim.tasks.insertion.expert import MAX_GRASP_MISS, MAX_GRASP_OFFSET
@@ -346,9 +347,10 @@ def collect(
         raise ConfigError(f"--dart-rate={dart_rate} must be in (0, 1]")
     contact_fraction = check_contact_fraction(task, contact_fraction)
     expert_kwargs = expert_options(task, rim_dwell, grasp_miss, grasp_offset, dart_over_hole)
-    if camera_size is not None and not all(8 <= int(v) <= 1024 for v in camera_size):
+    lo, hi = CAMERA_PX
+    if camera_size is not None and not all(lo <= int(v) <= hi for v in camera_size):
         raise ConfigError(
-            f"--camera-size={' '.join(map(str, camera_size))} must be H W in [8, 1024] px"
+            f"--camera-size={' '.join(map(str, camera_size))} must be H W in [{lo}, {hi}] px"
         )
     if dart_over_hole and not dart_noise:
         raise ConfigError("--dart-over-hole adds phases to the DART bursts; give --dart-noise > 0")

@@ -34,6 +34,7 @@ from gelfusion.sim.render import MultiCameraRenderer
 ASSETS = Path(__file__).parent / "assets"
 GRIPPER_XML = ASSETS / "gripper.xml"
 SIDES = ("left", "right")
+CAMERA_PX = (8, 1024)  # the wrist camera sizes a camera_size may ask for, per side
 MAX_WIDTH = 0.09  # m, gap between the gel surfaces when fully open
 # Gripper pointing down (+z of the TCP frame along world -z), fingers opening along world -+y.
 DOWN = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
@@ -152,8 +153,10 @@ class GelSightGripperEnv(gym.Env):
             )
         if camera_size is not None:
             h, w = (int(v) for v in camera_size)
-            if not (8 <= h <= 1024 and 8 <= w <= 1024):
-                raise SimError(f"camera_size={tuple(camera_size)} must be (H, W) in [8, 1024] px")
+            if not all(CAMERA_PX[0] <= v <= CAMERA_PX[1] for v in (h, w)):
+                raise SimError(
+                    f"camera_size={tuple(camera_size)} must be (H, W) in {list(CAMERA_PX)} px"
+                )
             config = dataclasses.replace(config, camera_size=(h, w))
         self.config = config
         self.render_mode = render_mode
