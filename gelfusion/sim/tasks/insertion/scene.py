@@ -87,13 +87,19 @@ def holed_cell(
     return boxes
 
 
+def puzzle_box_cells() -> list[tuple[str | None, np.ndarray, np.ndarray, float]]:
+    """All top-plate boxes of the puzzle box in its own frame, with the hole whose cell each
+    tiles (None: the solid cell): (hole, centre xy, half sizes xy, yaw)."""
+    geoms = [(None, np.array(SOLID_CELL), np.array([CELL_HALF, CELL_HALF]), 0.0)]
+    for hole, (centre, (sides, inradius, rotation), frame_half) in HOLES.items():
+        for c, half, yaw in holed_cell(regular_polygon(sides, inradius, rotation), frame_half):
+            geoms.append((hole, c + np.asarray(centre), half, yaw))
+    return geoms
+
+
 def puzzle_box_geoms() -> list[tuple[np.ndarray, np.ndarray, float]]:
     """All top-plate boxes of the puzzle box in its own frame: (centre xy, half sizes xy, yaw)."""
-    geoms = [(np.array(SOLID_CELL), np.array([CELL_HALF, CELL_HALF]), 0.0)]
-    for centre, (sides, inradius, rotation), frame_half in HOLES.values():
-        for c, half, yaw in holed_cell(regular_polygon(sides, inradius, rotation), frame_half):
-            geoms.append((c + np.asarray(centre), half, yaw))
-    return geoms
+    return [(c, half, yaw) for _, c, half, yaw in puzzle_box_cells()]
 
 
 def yaw_matrix(yaw: float) -> np.ndarray:
@@ -113,10 +119,20 @@ BOX_CONTACT = dict(
     contype=1, conaffinity=1, friction=[0.3, 0.005, 0.0001], solref=[0.004, 1], condim=3
 )
 BOX_RGBA = [0.78, 0.62, 0.42, 1]
+# Each hole's cell in a colour of its own, as on a child's shape sorter (`build(spec,
+# colours=True)`; off by default; `benchmarks/hole_colours.py`). At the small size's 96 px a 23 mm
+# hole is 3-4 px wide, too few to tell a circle from a square; an 8 cm cell's colour can be told
+# from across the table. Only the colour changes: no contact and no GelSight depth image does.
+CELL_RGBA = {
+    "round": [0.80, 0.22, 0.18, 1],
+    "square": [0.22, 0.38, 0.80, 1],
+    "triangle": [0.90, 0.80, 0.22, 1],
+}
 
 
-def add_puzzle_box(spec: mujoco.MjSpec, name: str = "puzzle_box") -> None:
-    """The box (a mocap body) and its geoms, in the box class of geom defaults."""
+def add_puzzle_box(spec: mujoco.MjSpec, name: str = "puzzle_box", colours: bool = False) -> None:
+    """The box (a mocap body) and its geoms, in the box class of geom defaults; with `colours`,
+    each hole's cell in its own colour (`CELL_RGBA`)."""
     default = spec.add_default(name, spec.default)
     for key, value in BOX_CONTACT.items():
         setattr(default.geom, key, value)
@@ -132,8 +148,8 @@ def add_puzzle_box(spec: mujoco.MjSpec, name: str = "puzzle_box") -> None:
         rgba=[0.18, 0.14, 0.10, 1],
     )
     z = round(BOX_TOP - PLATE_HALF_THICK, 5)
-    for i, (c, half, yaw) in enumerate(puzzle_box_geoms()):
-        body.add_geom(
+    for i, (hole, c, half, yaw) in enumerate(puzzle_box_cells()):
+        geom = body.add_geom(
             name=f"{name}_top{i}",
             default=default,
             type=mujoco.mjtGeom.mjGEOM_BOX,
@@ -141,6 +157,8 @@ def add_puzzle_box(spec: mujoco.MjSpec, name: str = "puzzle_box") -> None:
             size=[round(float(half[0]), 6), round(float(half[1]), 6), PLATE_HALF_THICK],
             quat=[round(float(np.cos(yaw / 2)), 8), 0, 0, round(float(np.sin(yaw / 2)), 8)],
         )
+        if colours and hole is not None:
+            geom.rgba = CELL_RGBA[hole]
 
 
 def add_peg(spec: mujoco.MjSpec, name: str = "peg") -> None:
@@ -159,7 +177,8 @@ def add_peg(spec: mujoco.MjSpec, name: str = "peg") -> None:
     )
 
 
-def build(spec: mujoco.MjSpec) -> None:
-    """Add the puzzle box and the peg to the gripper's spec."""
-    add_puzzle_box(spec)
+def build(spec: mujoco.MjSpec, colours: bool = False) -> None:
+    """Add the puzzle box (its holes' cells coloured if `colours`) and the peg to the gripper's
+    spec."""
+    add_puzzle_box(spec, colours=colours)
     add_peg(spec)
