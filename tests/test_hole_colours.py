@@ -67,8 +67,8 @@ def test_only_the_colour_changes_and_the_wrist_camera_sees_the_target_cell(scene
         np.testing.assert_array_equal(plain[key], painted[key])
     img = painted["camera0_rgb"].astype(int)
     red = (img[..., 0] > 140) & (img[..., 1] < 90) & (img[..., 2] < 90)
-    blue = (img[..., 2] > 140) & (img[..., 0] < 90)
-    assert red.sum() >= 4 and blue.sum() >= 4, "the coloured cells are not in the wrist frame"
+    green = (img[..., 1] > 140) & (img[..., 0] < 100) & (img[..., 2] < 100)
+    assert red.sum() >= 4 and green.sum() >= 4, "the coloured cells are not in the wrist frame"
     plain_img = plain["camera0_rgb"].astype(int)
     assert not ((plain_img[..., 0] > 140) & (plain_img[..., 1] < 90)).any()
 

@@ -125,7 +125,7 @@ BOX_RGBA = [0.78, 0.62, 0.42, 1]
 # from across the table. Only the colour changes: no contact and no GelSight depth image does.
 CELL_RGBA = {
     "round": [0.80, 0.22, 0.18, 1],
-    "square": [0.22, 0.38, 0.80, 1],
+    "square": [0.25, 0.68, 0.30, 1],  # green: the peg is blue
     "triangle": [0.90, 0.80, 0.22, 1],
 }
 
