@@ -97,6 +97,9 @@ class PretrainConfig:
     # `policy.position_symlog` models the chunk, so a target's last centimetres weigh as much as the
     # decimetres of a far one; 0: in metres. Metrics are in metres either way.
     label_symlog: float = 0.0
+    # ask each vision label only in the expert phases whose frames can show it (the task's
+    # `LabelSpec.vision_phases`: insertion's hole once the peg is carried); validation scores all
+    label_phases: bool = False
 
     def __post_init__(self):
         get_task(self.task)  # a one-line SimError for an unknown task
@@ -459,6 +462,10 @@ def train_encoders(
     modules.train()
     bar = tqdm(total=total, desc=f"pretrain {cfg.task}", unit="step", disable=not progress)
     weights = phase_weights(train.phase) if cfg.balance_phases else None
+    if cfg.label_phases:
+        asked = torch.from_numpy(label_spec.asked(train.phase)).float()  # (N, V)
+    else:
+        asked = torch.ones(len(train), len(label_spec.vision))
     for _ in range(cfg.epochs):
         # an epoch is len(train) frames either way; balanced: drawn with replacement
         order = (
@@ -480,7 +487,9 @@ def train_encoders(
             t_target = tstd(
                 np.where(right[:, None], train.tactile["right"][idx], train.tactile["left"][idx])
             )
-            v_loss = nn.functional.mse_loss(vhead(vision.encode_frames(cam)), v_target)
+            v_err = (vhead(vision.encode_frames(cam)) - v_target).square()  # (B, V)
+            v_mask = asked[idx]
+            v_loss = (v_err * v_mask).sum() / v_mask.sum().clamp(min=1.0)
             t_loss = nn.functional.mse_loss(thead(encode(tactile, gels)), t_target)
             opt.zero_grad(set_to_none=True)
             (v_loss + t_loss).backward()

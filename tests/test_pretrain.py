@@ -358,6 +358,36 @@ def test_training_is_deterministic_under_a_seed():
     assert not _same(a.vision, c.vision)
 
 
+def test_label_phases_ask_the_hole_only_of_frames_that_can_show_it():
+    """With `label_phases`, a hole label in a phase before the carry (the wrist and palm hide the
+    hole there) gives no gradient: shuffling those labels among themselves leaves the trained
+    weights bit for bit; without it they move."""
+    spec = get_task("insertion").labels()[1]
+    asked = spec.asked(np.array(["approach", "lift", "transport", "align"]))
+    hole = [spec.vision_names.index(f"hole_{a}") for a in "xyz"]
+    assert asked[:, hole].tolist() == [[False] * 3, [False] * 3, [True] * 3, [True] * 3]
+    assert asked[:, [spec.vision_names.index("peg_tip_x")]].all()
+
+    cfg = PretrainConfig(**TINY_CFG)
+    episodes = collect_frames(cfg, progress=False)
+    for e in episodes:  # the second half of each episode stands for the carry
+        e["expert_phase"] = e["expert_phase"].copy()
+        e["expert_phase"][len(e["expert_phase"]) // 2 :] = "transport"
+    shuffled = [dict(e) for e in episodes]
+    rng = np.random.default_rng(0)
+    for e in shuffled:
+        early = np.flatnonzero(e["expert_phase"] != "transport")
+        v = e["vision"].copy()
+        v[np.ix_(early, hole)] = v[np.ix_(rng.permutation(early), hole)]
+        e["vision"] = v
+    assert any(not np.array_equal(a["vision"], b["vision"]) for a, b in zip(episodes, shuffled))
+    masked = PretrainConfig(**{**TINY_CFG, "label_phases": True})
+    a, b = train_encoders(masked, episodes, False), train_encoders(masked, shuffled, False)
+    assert _same(a.vision, b.vision) and _same(a.tactile, b.tactile)
+    c, d = train_encoders(cfg, episodes, False), train_encoders(cfg, shuffled, False)
+    assert not _same(c.vision, d.vision)
+
+
 def test_an_encoder_larger_than_the_size_is_pretrained_on_frames_rendered_at_its_input():
     """A policy.camera_shape above the size's 96 px renders the wrist at that shape (the frames
     an evaluation at that shape sees), not 96 px frames upsampled; smaller shapes are resized."""

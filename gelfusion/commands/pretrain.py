@@ -120,6 +120,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "metres, so a target's last centimetres weigh as much as a far one's decimetres "
         "(default 0: in metres)",
     )
+    p.add_argument(
+        "--label-phases",
+        action="store_true",
+        help="ask each wrist label only in the expert phases whose frames can show it (the "
+        "task's; insertion: the hole once the peg is carried, the wrist and palm hide it before)",
+    )
     add_grasp_options(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument(
@@ -168,6 +174,7 @@ def run(args) -> int:
         grasp_miss=args.grasp_miss,
         grasp_offset=args.grasp_offset,
         label_symlog=args.label_symlog,
+        label_phases=args.label_phases,
     )
     result = pretrain(cfg, args.out, progress=not args.no_progress)
     r = result.report

@@ -32,6 +32,9 @@ class LabelSpec:
 
     vision: tuple[tuple[str, str], ...]
     tactile: tuple[tuple[str, str], ...]
+    # (vision label, the expert phases whose frames can show it): what `gelfusion pretrain
+    # --label-phases` asks of each frame; a label not named here is asked in every phase
+    vision_phases: tuple[tuple[str, tuple[str, ...]], ...] = ()
 
     @property
     def vision_names(self) -> list[str]:
@@ -40,6 +43,15 @@ class LabelSpec:
     @property
     def tactile_names(self) -> list[str]:
         return [n for n, _ in self.tactile]
+
+    def asked(self, phase: np.ndarray) -> np.ndarray:
+        """(N, V) bool: which vision labels each frame (of expert phase `phase`, (N,)) is asked."""
+        phase = np.asarray(phase)
+        mask = np.ones((len(phase), len(self.vision)), bool)
+        names = self.vision_names
+        for label, phases in self.vision_phases:
+            mask[:, names.index(label)] = np.isin(phase, phases)
+        return mask
 
 
 @dataclass(frozen=True)

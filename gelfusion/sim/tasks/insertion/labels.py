@@ -32,6 +32,13 @@ SPEC = LabelSpec(
         ("held", "flag"),
     ),
     tactile=(*PAD_LABELS, ("peg_force", "log1p N"), ("peg_box_force", "log1p N")),
+    # the hole only once the peg is carried: until the lift ends the gripper's own wrist and palm
+    # hide it from the wrist camera (benchmarks/hole_occlusion.py: a median 0 % of its opening
+    # seen while the expert grasps and lifts, 88 % in the carry)
+    vision_phases=tuple(
+        (f"hole_{a}", ("transport", "lower", "align", "insert", "release", "back_off", "retreat"))
+        for a in "xyz"
+    ),
 )
 
 
