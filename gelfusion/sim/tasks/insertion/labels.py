@@ -32,9 +32,11 @@ SPEC = LabelSpec(
         ("held", "flag"),
     ),
     tactile=(*PAD_LABELS, ("peg_force", "log1p N"), ("peg_box_force", "log1p N")),
-    # the hole only once the peg is carried: until the lift ends the gripper's own wrist and palm
-    # hide it from the wrist camera (benchmarks/hole_occlusion.py: a median 0 % of its opening
-    # seen while the expert grasps and lifts, 88 % in the carry)
+    # the hole only once the peg is carried: while the expert grasps and lifts, the gripper's own
+    # wrist and palm hide it (benchmarks/hole_occlusion.py: a median 0 % of its opening seen, 88 %
+    # in the carry). Measured, 300 episodes at 96 px: the hole no better where it is asked
+    # (transport RMSE 128 / 141 mm, lower 31 / 23) than asked everywhere, where the approach's
+    # frames, which often show the box, teach it too (results/insertion/investigation.md, section 32)
     vision_phases=tuple(
         (f"hole_{a}", ("transport", "lower", "align", "insert", "release", "back_off", "retreat"))
         for a in "xyz"

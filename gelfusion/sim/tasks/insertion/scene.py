@@ -123,6 +123,9 @@ BOX_RGBA = [0.78, 0.62, 0.42, 1]
 # colours=True)`; off by default; `benchmarks/hole_colours.py`). At the small size's 96 px a 23 mm
 # hole is 3-4 px wide, too few to tell a circle from a square; an 8 cm cell's colour can be told
 # from across the table. Only the colour changes: no contact and no GelSight depth image does.
+# Measured (300 pretraining episodes at 96 px): the hole placed better only as the peg is lowered
+# toward it (RMSE 16-17 mm against 22-24 at 160 px plain), not in the carry nor over the hole
+# (results/insertion/investigation.md, section 32).
 CELL_RGBA = {
     "round": [0.80, 0.22, 0.18, 1],
     "square": [0.25, 0.68, 0.30, 1],  # green: the peg is blue
