@@ -8,8 +8,8 @@ apart at the small size let the image features place it?
 
 At 96 px the 23 mm holes are 3-4 px wide: a circle, a square and a triangle look alike, and the
 target is known only from where it lies on the box. `scene.build(spec, colours=True)` paints each
-hole's 8 cm cell in a colour of its own (red round, green square, yellow triangle; the peg is blue), as on a
-child's shape sorter; contacts and the GelSight depth images are unchanged. Every command after
+hole's 8 cm cell in a colour of its own (red round, green square, yellow triangle; the peg is
+blue), as on a child's shape sorter; contacts and the GelSight depth images are unchanged. Every command after
 the subcommand is `gelfusion`'s, run in this process with the colours installed; its simulation
 workers would be fresh interpreters without them, so `--workers` is 1 (another value is
 refused). `show` renders the wrist camera at a few of the expert's steps plain and coloured,

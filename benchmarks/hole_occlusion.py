@@ -9,9 +9,9 @@ anything stands in front of it. The scripted expert (privileged contact) plays t
 within 600 mm (xy) of the hole's centre, rays are cast (`mujoco.mj_ray`) from the wrist camera to
 points spread over the hole's opening (a disc of its inradius just above the box top). A point is
 seen when it lies in the camera's field of view and nothing is hit before it; a point behind the
-peg, a finger or the gripper's own body (its wrist and palm) is hidden. Per bin of the TCP's distance to the hole and per
-expert phase: the median share of the opening seen, the share of steps that see less than a
-quarter of it, and what hides the rest. `--camera-pos` (m, in the gripper's body frame) and
+peg, a finger or the gripper's own body (its wrist and palm) is hidden. Per bin of the TCP's
+distance to the hole and per expert phase: the median share of the opening seen, the share of
+steps that see less than a quarter of it, and what hides the rest. `--camera-pos` (m, in the gripper's body frame) and
 `--camera-tilt` (degrees: the view axis turned from the approach axis toward the gripper's axis)
 ask the same of another camera mount; `gripper.xml`'s is (0.062, 0, -0.095) and 20 degrees.
 """

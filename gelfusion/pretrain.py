@@ -462,10 +462,8 @@ def train_encoders(
     modules.train()
     bar = tqdm(total=total, desc=f"pretrain {cfg.task}", unit="step", disable=not progress)
     weights = phase_weights(train.phase) if cfg.balance_phases else None
-    if cfg.label_phases:
-        asked = torch.from_numpy(label_spec.asked(train.phase)).float()  # (N, V)
-    else:
-        asked = torch.ones(len(train), len(label_spec.vision))
+    # (N, V) 0/1: which labels each training frame is asked; None: all of them (plain MSE)
+    asked = torch.from_numpy(label_spec.asked(train.phase)).float() if cfg.label_phases else None
     for _ in range(cfg.epochs):
         # an epoch is len(train) frames either way; balanced: drawn with replacement
         order = (
@@ -487,9 +485,12 @@ def train_encoders(
             t_target = tstd(
                 np.where(right[:, None], train.tactile["right"][idx], train.tactile["left"][idx])
             )
-            v_err = (vhead(vision.encode_frames(cam)) - v_target).square()  # (B, V)
-            v_mask = asked[idx]
-            v_loss = (v_err * v_mask).sum() / v_mask.sum().clamp(min=1.0)
+            v_pred = vhead(vision.encode_frames(cam))  # (B, V)
+            if asked is None:
+                v_loss = nn.functional.mse_loss(v_pred, v_target)
+            else:
+                v_mask = asked[idx]
+                v_loss = ((v_pred - v_target).square() * v_mask).sum() / v_mask.sum().clamp(min=1)
             t_loss = nn.functional.mse_loss(thead(encode(tactile, gels)), t_target)
             opt.zero_grad(set_to_none=True)
             (v_loss + t_loss).backward()
