@@ -43,50 +43,64 @@ def install() -> None:
     scene.build = coloured
 
 
-def one_worker(argv: list[str]) -> list[str]:
-    """`argv` with `--workers 1` (added when absent); another worker count is refused."""
+def one_worker(argv: list[str], installed: str = "the colours are installed") -> list[str]:
+    """`argv` with `--workers 1` (added when absent); another worker count is refused, saying
+    what is `installed` in this process only."""
     if argv and argv[0] in SIMULATING:
         if "--workers" not in argv:
             return [*argv, "--workers", "1"]
         i = argv.index("--workers")
         if argv[i + 1 : i + 2] != ["1"]:
             raise SystemExit(
-                f"error: --workers {' '.join(argv[i + 1 : i + 2])!r}: the colours are installed in "
-                "this process only; expected --workers 1"
+                f"error: --workers {' '.join(argv[i + 1 : i + 2])!r}: {installed} in this "
+                "process only; expected --workers 1"
             )
     return argv
+
+
+def expert_frames(scenario: int, steps: list[int], size: tuple[int, int] | None) -> np.ndarray:
+    """The wrist frames at `steps` of the expert on training scenario `scenario`, side by side,
+    in the scene this process builds."""
+    from gelfusion.sim import make_env
+    from gelfusion.sim.tasks import insertion
+
+    env = make_env("insertion", camera_size=size)
+    try:
+        sc = insertion.train_scenarios(scenario + 1, seed=0)[scenario]
+        expert = insertion.Expert(seed=0)
+        obs, info = env.reset(seed=sc.seed, options={"scenario": sc})
+        expert.reset(env.unwrapped)
+        frames = {}
+        for t in range(max(steps) + 1):
+            if t in steps:
+                frames[t] = np.asarray(obs["camera0_rgb"])
+            obs, _, terminated, truncated, info = env.step(expert.act(obs, info))
+            if terminated or truncated:
+                break
+    finally:
+        env.close()
+    return np.concatenate([frames[t] for t in steps if t in frames], axis=1)
+
+
+def save_rows(out: Path, rows: list[np.ndarray]) -> None:
+    """Rows of frames, one above the other, into one PNG."""
+    from PIL import Image
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    Image.fromarray(np.concatenate(rows, axis=0)).save(out)
 
 
 def show(out: Path, scenario: int, steps: list[int], size: tuple[int, int] | None) -> None:
     """Wrist frames at `steps` of the expert on training scenario `scenario`: plain above,
     coloured below."""
-    from PIL import Image
-
-    from gelfusion.sim import make_env
-    from gelfusion.sim.tasks import insertion
-
     rows = []
     for colours in (False, True):
         scene.build = coloured if colours else _plain_build
-        env = make_env("insertion", camera_size=size)
         try:
-            sc = insertion.train_scenarios(scenario + 1, seed=0)[scenario]
-            expert = insertion.Expert(seed=0)
-            obs, info = env.reset(seed=sc.seed, options={"scenario": sc})
-            expert.reset(env.unwrapped)
-            frames = {}
-            for t in range(max(steps) + 1):
-                if t in steps:
-                    frames[t] = np.asarray(obs["camera0_rgb"])
-                obs, _, terminated, truncated, info = env.step(expert.act(obs, info))
-                if terminated or truncated:
-                    break
+            rows.append(expert_frames(scenario, steps, size))
         finally:
-            env.close()
             scene.build = _plain_build
-        rows.append(np.concatenate([frames[t] for t in steps if t in frames], axis=1))
-    out.parent.mkdir(parents=True, exist_ok=True)
-    Image.fromarray(np.concatenate(rows, axis=0)).save(out)
+    save_rows(out, rows)
     print(f"wrote {out}: wrist frames at steps {steps} of training scenario {scenario}")
 
 

@@ -31,10 +31,16 @@ sys.path.insert(0, str(ROOT))
 
 from gelfusion.machine import describe  # noqa: E402
 from gelfusion.sim import make_env  # noqa: E402
+from gelfusion.sim.env import wrist_camera_quat  # noqa: E402
 from gelfusion.sim.tasks import insertion  # noqa: E402
-from gelfusion.sim.tasks.insertion.scene import BOX_TOP, HOLE_INRADIUS  # noqa: E402
+from gelfusion.sim.tasks.insertion.scene import (  # noqa: E402
+    BOX_TOP,
+    HOLE_INRADIUS,
+    PEG_HALF_LENGTH,
+)
 
 BINS_MM = (0, 5, 10, 20, 40, 60, 100, 150, 250, 600)
+PEG_PHASES = ("approach", "descend", "settle", "close")  # the expert's phases before the grasp
 RADII = (0.0, 0.35, 0.7, 0.95)  # of the inradius: the opening's sample rings
 ANGLES = 12  # samples per ring
 
@@ -52,18 +58,14 @@ def opening_points(centre_xy: np.ndarray) -> np.ndarray:
 def mount_camera(raw, pos, tilt_deg: float) -> None:
     """Move the wrist camera to `pos` (gripper body frame, m), its view axis turned `tilt_deg`
     from the approach axis toward the gripper's axis (`gripper.xml`'s xyaxes at 20 degrees)."""
-    t = np.deg2rad(tilt_deg)
-    x, y = np.array([0.0, 1.0, 0.0]), np.array([np.cos(t), 0.0, np.sin(t)])
-    R = np.stack([x, y, np.cross(x, y)], axis=1)  # columns: the camera's x, y, z
-    quat = np.zeros(4)
-    mujoco.mju_mat2Quat(quat, R.flatten())
     raw.model.cam_pos[raw.wrist_cam] = pos
-    raw.model.cam_quat[raw.wrist_cam] = quat
+    raw.model.cam_quat[raw.wrist_cam] = wrist_camera_quat(tilt_deg)
 
 
-def seen_by_camera(raw, points: np.ndarray) -> tuple[np.ndarray, list[str]]:
-    """(N,) bool: each point in the wrist camera's view with nothing in front of it; and, per
-    hidden point in view, the body that hides it ("" for points out of view)."""
+def seen_by_camera(raw, points: np.ndarray, own: str | None = None) -> tuple[np.ndarray, list[str]]:
+    """(N,) bool: each point in the wrist camera's view with nothing in front of it (a point of
+    body `own` may be hit on that body's surface); and, per hidden point in view, the body that
+    hides it ("" for points out of view)."""
     m, d, cam = raw.model, raw.data, raw.wrist_cam
     pos, R = d.cam_xpos[cam].copy(), d.cam_xmat[cam].reshape(3, 3)
     h, w = raw.config.camera_size
@@ -81,12 +83,22 @@ def seen_by_camera(raw, points: np.ndarray) -> tuple[np.ndarray, list[str]]:
             continue
         dist = np.linalg.norm(p - pos)
         hit = mujoco.mj_ray(m, d, pos, (p - pos) / dist, None, 1, -1, geom)
-        if hit < 0 or hit > dist - 1e-5:
+        body = (
+            ""
+            if hit < 0
+            else mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, m.geom_bodyid[geom[0]])
+        )
+        if hit < 0 or hit > dist - 1e-5 or (own is not None and body == own):
             seen[k] = True
         else:
-            body = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, m.geom_bodyid[geom[0]])
             blockers.append(body or "world")
     return seen, blockers
+
+
+def peg_points(info: dict) -> np.ndarray:
+    """(5, 3) points on the peg's axis, from its lower end to its upper end."""
+    tip, axis = np.asarray(info["peg_tip"]), np.asarray(info["peg_axis"])
+    return tip + np.linspace(0.0, 2 * PEG_HALF_LENGTH, 5)[:, None] * axis
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -122,6 +134,7 @@ def main(argv: list[str] | None = None) -> int:
     cam = raw.wrist_cam
     mount = (raw.model.cam_pos[cam].round(4).tolist(), raw.model.cam_quat[cam].round(4).tolist())
     rows = []  # (distance mm, phase, share seen, Counter of blockers)
+    peg_rows = []  # before the grasp: (phase, share of the peg seen, Counter of blockers)
     successes = 0
     try:
         for i, sc in enumerate(insertion.train_scenarios(args.episodes, seed=args.seed)):
@@ -139,6 +152,9 @@ def main(argv: list[str] | None = None) -> int:
                     rows.append(
                         (near, expert.phase, seen.mean(), Counter(b for b in blockers if b))
                     )
+                elif not info["held"] and expert.phase in PEG_PHASES:
+                    seen, blockers = seen_by_camera(raw, peg_points(info), own="peg")
+                    peg_rows.append((expert.phase, seen.mean(), Counter(b for b in blockers if b)))
                 if terminated or truncated:
                     successes += bool(info.get("success"))
                     break
@@ -186,6 +202,22 @@ def main(argv: list[str] | None = None) -> int:
         m = np.zeros(len(rows), bool)
         m[ks] = True
         line(phase, m)
+    print()
+    print("The peg before the grasp (5 points on its axis; hits on the peg itself count as seen)")
+    print()
+    print("| expert phase | steps | peg seen, median | steps seeing < 60 % | hidden by |")
+    print("|---|---|---|---|---|")
+    for phase in PEG_PHASES:
+        got = [r for r in peg_rows if r[0] == phase]
+        if not got:
+            continue
+        hidden = Counter()
+        for r in got:
+            hidden.update(r[2])
+        total = sum(hidden.values()) or 1
+        what = ", ".join(f"{b} {c / total:.0%}" for b, c in hidden.most_common(3)) or "-"
+        s = np.array([r[1] for r in got])
+        print(f"| {phase} | {len(got)} | {np.median(s):.0%} | {(s < 0.6).mean():.0%} | {what} |")
     return 0
 
 

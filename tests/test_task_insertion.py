@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import gymnasium as gym
+import mujoco
 import numpy as np
 import pytest
 
 from gelfusion.errors import SimError
 from gelfusion.geometry import matrix_to_rot6d
 from gelfusion.sim import Outcome, SimConfig
-from gelfusion.sim.env import DOWN
+from gelfusion.sim.env import DOWN, GRIPPER_XML, wrist_camera_quat
 from gelfusion.sim.tasks.insertion import InsertionEnv, judge, scenarios, scene
 from gelfusion.sim.tasks.insertion import expert as ex
 from gelfusion.sim.tasks.insertion.expert import Expert
@@ -358,6 +359,73 @@ def test_wrist_camera_sees_the_target_hole_while_the_peg_is_carried():
     assert u.model.cam_fovy[u.wrist_cam] == 90.0  # the override wins over the task's lens
     assert seen[None][1] > 100 and seen[None][0] >= 0.9 * seen[None][1]
     assert seen[90.0][0] < 0.7 * seen[90.0][1]
+
+
+def _unhidden(u, point) -> bool:
+    """`point` in the wrist camera's view with no geom between the camera and it."""
+    if not _in_wrist_view(u, point):
+        return False
+    cam, geom = u.wrist_cam, np.zeros(1, np.int32)
+    start = u.data.cam_xpos[cam].copy()
+    ray = np.asarray(point, float) - start
+    dist = float(np.linalg.norm(ray))
+    hit = mujoco.mj_ray(u.model, u.data, start, ray / dist, None, 1, -1, geom)
+    return hit < 0 or hit > dist - 1e-5
+
+
+def test_a_wrist_camera_turned_from_the_gripper_sees_the_hole_past_it_as_the_peg_is_lifted():
+    """gripper.xml's camera looks 20 degrees back toward the gripper's axis, and its wrist and palm
+    stand in front of the hole while the peg is lifted; turned 20 degrees the other way it sees
+    the hole in more of the lift's steps (benchmarks/hole_occlusion.py)."""
+    seen = {}
+    for tilt in (None, -20.0):
+        e = gym.make(
+            "gelfusion/Insertion-v0",
+            render=False,
+            config=SimConfig(render=False, max_episode_steps=150, wrist_tilt_deg=tilt),
+        )
+        u = e.unwrapped
+        expert = Expert()
+        counts = [0, 0]
+        top = scene.BOX_TOP + 1e-4
+        for sc in scenarios.train_scenarios(50, 0)[::5]:  # every box rotation and corner
+            obs, info = e.reset(options={"scenario": sc})
+            expert.reset(e)
+            for _ in range(150):
+                if expert.phase == "lift":
+                    ring = 0.7 * scene.HOLE_INRADIUS * np.exp(1j * np.arange(8) * np.pi / 4)
+                    points = [(*(info["target_hole"] + [z.real, z.imag]), top) for z in [0, *ring]]
+                    counts[0] += sum(_unhidden(u, q) for q in points) >= 3  # a third of the opening
+                    counts[1] += 1
+                obs, _, term, trunc, info = e.step(expert.act(obs, info))
+                if term or trunc:
+                    break
+        seen[tilt] = counts
+        e.close()
+    assert seen[None][1] == seen[-20.0][1] > 100  # the same expert steps (the camera is not felt)
+    assert seen[-20.0][0] >= seen[None][0] + 8  # measured: 39 and 29 of 130
+
+
+def _xml_wrist_quat() -> np.ndarray:
+    m = mujoco.MjModel.from_xml_path(str(GRIPPER_XML))
+    return m.cam_quat[m.camera("wrist").id]
+
+
+def test_wrist_camera_tilt_is_the_tasks_unless_configured():
+    e = gym.make("gelfusion/Insertion-v0", render=False)
+    u = e.unwrapped  # the task's tilt is gripper.xml's own mount, left as compiled
+    assert InsertionEnv.wrist_tilt_deg is None
+    np.testing.assert_array_equal(u.model.cam_quat[u.wrist_cam], _xml_wrist_quat())
+    np.testing.assert_allclose(u.model.cam_quat[u.wrist_cam], wrist_camera_quat(20.0), atol=1e-4)
+    e.close()
+    e = gym.make(
+        "gelfusion/Insertion-v0", render=False, config=SimConfig(render=False, wrist_tilt_deg=-20.0)
+    )
+    u = e.unwrapped
+    np.testing.assert_allclose(u.model.cam_quat[u.wrist_cam], wrist_camera_quat(-20.0))
+    e.close()
+    with pytest.raises(SimError, match="wrist_tilt_deg=95"):
+        InsertionEnv(config=SimConfig(render=False, wrist_tilt_deg=95.0))
 
 
 def test_wrist_field_of_view_is_the_tasks_unless_configured():

@@ -51,6 +51,10 @@ class SimConfig:
     # Vertical field of view of the wrist camera (degrees); None: the task's own (each task env's
     # `wrist_fovy_deg`). The paper's lens is a 150-degree (diagonal) fisheye; MuJoCo renders pinhole.
     wrist_fovy_deg: float | None = None
+    # The wrist camera's view axis, turned this many degrees from the approach axis toward the
+    # gripper's axis (negative: away from it); None: the task's own (`wrist_tilt_deg`), where
+    # None is gripper.xml's mount (20 degrees).
+    wrist_tilt_deg: float | None = None
     coupling_timeconst: float = 0.1  # s: weld solref time constant; ~2 kN/m (stiffness ~ 1/tc^2)
     coupling_dampratio: float = 1.0
     gripper_kp: float = 2000.0  # N/m on the width command (the pads add compliance in series)
@@ -127,6 +131,17 @@ def _nlerp(q0: np.ndarray, q1: np.ndarray, a: float) -> np.ndarray:
     return q / np.linalg.norm(q)
 
 
+def wrist_camera_quat(tilt_deg: float) -> np.ndarray:
+    """(4,) the wrist camera's orientation in the gripper's frame: image x along the fingers'
+    opening axis, the view axis `tilt_deg` from the approach axis toward the gripper's axis."""
+    t = np.deg2rad(tilt_deg)
+    x, y = np.array([0.0, 1.0, 0.0]), np.array([np.cos(t), 0.0, np.sin(t)])
+    R = np.stack([x, y, np.cross(x, y)], axis=1)  # columns: the camera's x, y, z
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, R.flatten())
+    return quat
+
+
 class GelSightGripperEnv(gym.Env):
     """Floating GelSight gripper; a task is a subclass overriding the hooks below."""
 
@@ -134,6 +149,7 @@ class GelSightGripperEnv(gym.Env):
     task_name = "base"
     default_max_steps = 300  # a task's episode limit when no config is given
     wrist_fovy_deg = 90.0  # the task's wrist camera (vertical, degrees) unless the config sets one
+    wrist_tilt_deg: float | None = None  # its tilt (degrees); None: gripper.xml's mount (20)
     scenario_type: type | None = None  # the task's Scenario class: what options["scenario"] takes
 
     def __init__(
@@ -289,6 +305,11 @@ class GelSightGripperEnv(gym.Env):
         if not 0.0 < fovy < 180.0:
             raise SimError(f"SimConfig: wrist_fovy_deg={fovy} must be in (0, 180) degrees")
         m.cam_fovy[self.wrist_cam] = fovy
+        tilt = self.wrist_tilt_deg if c.wrist_tilt_deg is None else c.wrist_tilt_deg
+        if tilt is not None:
+            if not -90.0 < tilt < 90.0:
+                raise SimError(f"SimConfig: wrist_tilt_deg={tilt} must be in (-90, 90) degrees")
+            m.cam_quat[self.wrist_cam] = wrist_camera_quat(tilt)
         # Scene options: the wrist camera sees groups 0-4 (not the group-5 helper sites); each
         # depth camera sees colliding geoms (groups 0, 2) and the other finger, never its own
         # finger (group 3 left, 4 right) nor visual-only geoms (group 1).
