@@ -133,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
         mount_camera(raw, args.camera_pos, args.camera_tilt)
     cam = raw.wrist_cam
     mount = (raw.model.cam_pos[cam].round(4).tolist(), raw.model.cam_quat[cam].round(4).tolist())
-    rows = []  # (distance mm, phase, share seen, Counter of blockers)
+    rows = []  # (distance mm, phase, share seen, Counter of blockers, scenario category)
     peg_rows = []  # before the grasp: (phase, share of the peg seen, Counter of blockers)
     successes = 0
     try:
@@ -150,7 +150,13 @@ def main(argv: list[str] | None = None) -> int:
                 if info["held"] and near < BINS_MM[-1]:
                     seen, blockers = seen_by_camera(raw, opening_points(hole))
                     rows.append(
-                        (near, expert.phase, seen.mean(), Counter(b for b in blockers if b))
+                        (
+                            near,
+                            expert.phase,
+                            seen.mean(),
+                            Counter(b for b in blockers if b),
+                            sc.category,
+                        )
                     )
                 elif not info["held"] and expert.phase in PEG_PHASES:
                     seen, blockers = seen_by_camera(raw, peg_points(info), own="peg")
@@ -202,6 +208,21 @@ def main(argv: list[str] | None = None) -> int:
         m = np.zeros(len(rows), bool)
         m[ks] = True
         line(phase, m)
+    print()
+    print("By scenario category (the box's corner and rotation), lift / transport")
+    print()
+    print(
+        "| category | box xy (m) | lift steps | lift: seeing < 25 % | transport steps | transport: seeing < 25 % |"
+    )
+    print("|---|---|---|---|---|---|")
+    for cat in dict.fromkeys(r[4] for r in rows):
+        cells = []
+        for phase in ("lift", "transport"):
+            s = np.array([r[2] for r in rows if r[4] == cat and r[1] == phase])
+            cells += [str(len(s)), f"{(s < 0.25).mean():.0%}" if len(s) else "-"]
+        corner = insertion.scenarios.TABLE2.get(int(cat[3:])) if cat.startswith("rot") else None
+        where = "anywhere" if corner is None else f"{corner[0]:+.2f}, {corner[1]:+.2f}"
+        print(f"| {cat} | {where} | {' | '.join(cells)} |")
     print()
     print("The peg before the grasp (5 points on its axis; hits on the peg itself count as seen)")
     print()
