@@ -330,33 +330,39 @@ def _in_wrist_view(u, point) -> bool:
     return bool(max(abs(f * v[0] / v[2]), abs(f * v[1] / v[2])) < 1.0)
 
 
+def _expert_counts(config: SimConfig, scs, phases, hit) -> list[int]:
+    """[steps where `hit(env, info)`, steps] over the expert's steps in `phases` on `scs`."""
+    e = gym.make("gelfusion/Insertion-v0", render=False, config=config)
+    u, expert, counts = e.unwrapped, Expert(), [0, 0]
+    for sc in scs:
+        obs, info = e.reset(options={"scenario": sc})
+        expert.reset(e)
+        for _ in range(150):
+            if expert.phase in phases:
+                counts[0] += bool(hit(u, info))
+                counts[1] += 1
+            obs, _, term, trunc, info = e.step(expert.act(obs, info))
+            if term or trunc:
+                break
+    e.close()
+    return counts
+
+
 def test_wrist_camera_sees_the_target_hole_while_the_peg_is_carried():
     """The wide wrist lens: the hole is in view as the peg is lifted and carried (a 90-degree lens
     sees it in about half of those steps), so where to carry it can be read from the image."""
     seen = {}
     for fovy in (None, 90.0):
-        e = gym.make(
-            "gelfusion/Insertion-v0",
-            render=False,
-            config=SimConfig(render=False, max_episode_steps=150, wrist_fovy_deg=fovy),
+        config = SimConfig(render=False, max_episode_steps=150, wrist_fovy_deg=fovy)
+        seen[fovy] = _expert_counts(
+            config,
+            scenarios.train_scenarios(50, 0)[:10],
+            ("lift", "transport"),
+            lambda u, info: _in_wrist_view(u, (*info["target_hole"], scene.BOX_TOP)),
         )
-        u = e.unwrapped
-        expert = Expert()
-        counts = [0, 0]
-        for sc in scenarios.train_scenarios(50, 0)[:10]:
-            obs, info = e.reset(options={"scenario": sc})
-            expert.reset(e)
-            for _ in range(150):
-                if expert.phase in ("lift", "transport"):
-                    hole = (*info["target_hole"], scene.BOX_TOP)
-                    counts[0] += _in_wrist_view(u, hole)
-                    counts[1] += 1
-                obs, _, term, trunc, info = e.step(expert.act(obs, info))
-                if term or trunc:
-                    break
-        seen[fovy] = counts
-        e.close()
-    assert u.model.cam_fovy[u.wrist_cam] == 90.0  # the override wins over the task's lens
+    e = gym.make("gelfusion/Insertion-v0", render=False, config=config)
+    assert e.unwrapped.model.cam_fovy[e.unwrapped.wrist_cam] == 90.0  # the override wins
+    e.close()
     assert seen[None][1] > 100 and seen[None][0] >= 0.9 * seen[None][1]
     assert seen[90.0][0] < 0.7 * seen[90.0][1]
 
@@ -373,35 +379,28 @@ def _unhidden(u, point) -> bool:
     return hit < 0 or hit > dist - 1e-5
 
 
+def _opening_seen(u, info) -> bool:
+    """A third or more of 9 points over the hole's opening unhidden from the wrist camera."""
+    ring = 0.7 * scene.HOLE_INRADIUS * np.exp(1j * np.arange(8) * np.pi / 4)
+    top = scene.BOX_TOP + 1e-4
+    points = [(*(info["target_hole"] + [z.real, z.imag]), top) for z in [0, *ring]]
+    return sum(_unhidden(u, q) for q in points) >= 3
+
+
 def test_a_wrist_camera_turned_from_the_gripper_sees_the_hole_past_it_as_the_peg_is_lifted():
     """gripper.xml's camera looks 20 degrees back toward the gripper's axis, and its wrist and palm
     stand in front of the hole while the peg is lifted; turned 20 degrees the other way it sees
     the hole in more of the lift's steps (benchmarks/hole_occlusion.py)."""
-    seen = {}
-    for tilt in (None, -20.0):
-        e = gym.make(
-            "gelfusion/Insertion-v0",
-            render=False,
-            config=SimConfig(render=False, max_episode_steps=150, wrist_tilt_deg=tilt),
+    scs = scenarios.train_scenarios(50, 0)[::5]  # every box rotation and corner
+    seen = {
+        tilt: _expert_counts(
+            SimConfig(render=False, max_episode_steps=150, wrist_tilt_deg=tilt),
+            scs,
+            ("lift",),
+            _opening_seen,
         )
-        u = e.unwrapped
-        expert = Expert()
-        counts = [0, 0]
-        top = scene.BOX_TOP + 1e-4
-        for sc in scenarios.train_scenarios(50, 0)[::5]:  # every box rotation and corner
-            obs, info = e.reset(options={"scenario": sc})
-            expert.reset(e)
-            for _ in range(150):
-                if expert.phase == "lift":
-                    ring = 0.7 * scene.HOLE_INRADIUS * np.exp(1j * np.arange(8) * np.pi / 4)
-                    points = [(*(info["target_hole"] + [z.real, z.imag]), top) for z in [0, *ring]]
-                    counts[0] += sum(_unhidden(u, q) for q in points) >= 3  # a third of the opening
-                    counts[1] += 1
-                obs, _, term, trunc, info = e.step(expert.act(obs, info))
-                if term or trunc:
-                    break
-        seen[tilt] = counts
-        e.close()
+        for tilt in (None, -20.0)
+    }
     assert seen[None][1] == seen[-20.0][1] > 100  # the same expert steps (the camera is not felt)
     assert seen[-20.0][0] >= seen[None][0] + 8  # measured: 39 and 29 of 130
 
