@@ -85,3 +85,38 @@ def test_the_benchmark_runs_its_simulation_on_one_worker():
     assert hole_colours.one_worker(["collect", "--workers", "1"]) == ["collect", "--workers", "1"]
     with pytest.raises(SystemExit, match="--workers '2'.*expected --workers 1"):
         hole_colours.one_worker(["collect", "--workers", "2"])
+
+
+def _wrist_tilt():
+    path = Path(__file__).parents[1] / "benchmarks" / "wrist_tilt.py"
+    spec = importlib.util.spec_from_file_location("wrist_tilt", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_wrist_tilt_benchmark_refuses_what_it_cannot_run(monkeypatch):
+    """`wrist_tilt.py`: a tilt that is not degrees in (-90, 90), no command, or other workers are
+    refused in one line before anything runs; a forwarded command runs at the tilt."""
+    wrist_tilt = _wrist_tilt()
+    for argv, message in (
+        (["--tilt", "x", "collect"], "--tilt 'x': expected degrees"),
+        (["--tilt", "95", "collect"], "--tilt 95: expected degrees in"),
+        (["--tilt", "-20"], "usage: wrist_tilt.py"),
+        (["collect", "--tilt", "-20"], "usage: wrist_tilt.py"),
+        (["--tilt", "-20", "collect", "--workers", "2"], "the wrist tilt of -20 degrees is set"),
+    ):
+        with pytest.raises(SystemExit, match=message):
+            wrist_tilt.main(argv)
+    seen = {}
+
+    def fake_cli(argv):
+        seen["argv"], seen["tilt"] = argv, insertion.InsertionEnv.wrist_tilt_deg
+        return 0
+
+    import gelfusion.cli
+
+    monkeypatch.setattr(gelfusion.cli, "main", fake_cli)
+    monkeypatch.setattr(insertion.InsertionEnv, "wrist_tilt_deg", None)
+    assert wrist_tilt.main(["--tilt", "-20", "eval", "--policy", "p"]) == 0
+    assert seen == {"argv": ["eval", "--policy", "p", "--workers", "1"], "tilt": -20.0}
