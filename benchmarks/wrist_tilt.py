@@ -69,12 +69,16 @@ def main(argv: list[str] | None = None) -> int:
     if argv[2] == "show":
         show(argv[3:], tilt)
         return 0
+    forwarded = one_worker(argv[2:], f"the wrist tilt of {tilt:g} degrees is set")
+    from gelfusion.cli import main as gelfusion
     from gelfusion.sim.tasks.insertion import InsertionEnv
 
+    own = InsertionEnv.wrist_tilt_deg
     InsertionEnv.wrist_tilt_deg = tilt
-    from gelfusion.cli import main as gelfusion
-
-    return gelfusion(one_worker(argv[2:], f"the wrist tilt of {tilt:g} degrees is set"))
+    try:
+        return gelfusion(forwarded)
+    finally:
+        InsertionEnv.wrist_tilt_deg = own
 
 
 if __name__ == "__main__":

@@ -99,6 +99,7 @@ def test_the_wrist_tilt_benchmark_refuses_what_it_cannot_run(monkeypatch):
     """`wrist_tilt.py`: a tilt that is not degrees in (-90, 90), no command, or other workers are
     refused in one line before anything runs; a forwarded command runs at the tilt."""
     wrist_tilt = _wrist_tilt()
+    monkeypatch.setattr(insertion.InsertionEnv, "wrist_tilt_deg", None)
     for argv, message in (
         (["--tilt", "x", "collect"], "--tilt 'x': expected degrees"),
         (["--tilt", "95", "collect"], "--tilt 95: expected degrees in"),
@@ -108,6 +109,7 @@ def test_the_wrist_tilt_benchmark_refuses_what_it_cannot_run(monkeypatch):
     ):
         with pytest.raises(SystemExit, match=message):
             wrist_tilt.main(argv)
+        assert insertion.InsertionEnv.wrist_tilt_deg is None, argv
     seen = {}
 
     def fake_cli(argv):
@@ -117,6 +119,6 @@ def test_the_wrist_tilt_benchmark_refuses_what_it_cannot_run(monkeypatch):
     import gelfusion.cli
 
     monkeypatch.setattr(gelfusion.cli, "main", fake_cli)
-    monkeypatch.setattr(insertion.InsertionEnv, "wrist_tilt_deg", None)
     assert wrist_tilt.main(["--tilt", "-20", "eval", "--policy", "p"]) == 0
     assert seen == {"argv": ["eval", "--policy", "p", "--workers", "1"], "tilt": -20.0}
+    assert insertion.InsertionEnv.wrist_tilt_deg is None  # the task's own mount again
