@@ -19,6 +19,14 @@ then linear in decimetres) and the TCP's height above the box top, in the first 
 map from it to a relative chunk is the same wherever the peg lies, so every frame of every episode
 is a sample of it, where the world answer offers one value per episode.
 
+`train --answer estimate` / `eval --answer estimate` give the same 9 numbers as the wrist encoder
+itself estimates them, nothing privileged: the label head kept in the policy's encoder file
+(`policy.encoders`, `gelfusion.models.label_head`) reads the peg's tip and the hole in the TCP
+frame from the frame's features, and the height is the TCP's (proprioception). The head trained on
+the estimates of its own store's frames: a bottleneck between the image and the head, which
+measures how much of the gap to `--answer tcp` is the features' information and how much the
+head's use of 128 free features.
+
 `copy` measures how much of a shift of the proprioceptive TCP position passes into the first
 predicted action, on chosen frames of a stored episode (64 samples per frame). At these frames the
 demonstrated action is the peg's position, which the privileged feature states exactly, so a
@@ -55,9 +63,11 @@ import torch
 
 from gelfusion.collect import store_scenarios
 from gelfusion.data.episodes import EpisodeStore
-from gelfusion.errors import DatasetError
+from gelfusion.errors import CheckpointError, DatasetError
 from gelfusion.eval.agents import PolicyAgent
 from gelfusion.geometry import axis_angle_to_matrix
+from gelfusion.models.encoder_file import read_label_head
+from gelfusion.models.label_head import LabelHead
 from gelfusion.models.normalizer import symlog
 from gelfusion.models.policy import CONTACT, FEATURES, GelFusionPolicy
 from gelfusion.schema import CAMERA, EEF_POS, EEF_ROT, GEL_LEFT, GEL_RIGHT
@@ -69,6 +79,9 @@ DIMS = 4  # peg x, y and hole x, y
 SCALE = 10.0  # metres -> decimetres: about the range of the learned features
 TCP_DIMS = 9  # the egocentric answer: companded and linear peg, hole offsets; the height
 COMPAND = 0.005  # m: the offsets' companding scale (fine near the target)
+# world: the scenario's answer; tcp: as the wrist sees it, exactly; estimate: as the wrist
+# encoder's own label head reads it from the image (no privileged input)
+ANSWERS = ("world", "tcp", "estimate")
 # mm of in-hand offset along the pads per unit of F_con's (u_left - u_right) / 2: the line
 # `benchmarks/contact_offset.py` fits on the 500-demonstration offset store (r = -0.999)
 MM_PER_UNIT = -12.2
@@ -99,11 +112,41 @@ def write_answer(out: torch.Tensor, world: torch.Tensor, tcp: torch.Tensor | Non
         out[..., :TCP_DIMS] = egocentric(world.double(), tcp.double())
 
 
+_LABEL_HEADS: dict[str, LabelHead] = {}
+
+
+def label_head(policy: GelFusionPolicy) -> LabelHead:
+    """The label head of the policy's own encoder file (`policy.encoders`), read once."""
+    path = policy.config.encoders
+    if not path:
+        raise SystemExit("error: --answer estimate needs policy.encoders=<a pretrain file>")
+    if path not in _LABEL_HEADS:
+        try:
+            _LABEL_HEADS[path] = read_label_head(path)
+        except CheckpointError as e:
+            raise SystemExit(f"error: {e}") from None
+    return _LABEL_HEADS[path]
+
+
+@torch.no_grad()
+def estimated(head: LabelHead, features: torch.Tensor, tcp: torch.Tensor) -> torch.Tensor:
+    """The egocentric answer as the wrist encoder estimates it: its label head on `features`
+    (..., frame_dim) gives the peg's tip and the hole in the TCP frame; their xy (companded at
+    5 mm, then in dm) and the TCP's height above the box top from `tcp` (..., 3), the
+    proprioception -> (..., 9), laid out as `egocentric`."""
+    labels = head(features.float())
+    cols = [head.index(n) for n in ("peg_tip_x", "peg_tip_y", "hole_x", "hole_y")]
+    offsets = labels[..., cols].double()  # (..., 4) metres
+    height = (tcp[..., 2:3].double() - BOX_TOP) * SCALE
+    return torch.cat([symlog(offsets, COMPAND) / COMPAND, offsets * SCALE, height], -1).float()
+
+
 def install(answer: str = "world") -> None:
     """Replace the wrist features in training (the cached table) and in rollouts."""
     import gelfusion.train as train_module
 
     cached = train_module.frame_feature_tables
+    estimate = answer == "estimate"
 
     def tables(policy, dataset, device, *args):
         out = cached(policy, dataset, device, *args)
@@ -111,6 +154,10 @@ def install(answer: str = "world") -> None:
         feats = torch.zeros_like(out[CAMERA + FEATURES])  # (N, frame_dim) or (views, N, d)
         start = 0
         tcp = torch.as_tensor(store.read(EEF_POS)).double()  # (N, 3)
+        if estimate:
+            feats[..., :TCP_DIMS] = estimated(label_head(policy), out[CAMERA + FEATURES], tcp)
+            out[CAMERA + FEATURES] = feats
+            return out
         for end, sc in zip(store.episode_ends, store_scenarios(store, task="insertion")):
             seen_from = tcp[start:end] if answer == "tcp" else None
             write_answer(feats[..., start:end, :], torch.as_tensor(privileged(sc)), seen_from)
@@ -126,6 +173,13 @@ def install(answer: str = "world") -> None:
         answer = getattr(self, "_privileged", None)
         if key != CAMERA or answer is None or (obs is not None and key + FEATURES in obs):
             return encode(self, key, images, obs)
+        if estimate:
+            if obs is None or EEF_POS not in obs:
+                raise RuntimeError("the estimated answer needs the observed TCP positions")
+            feats = encode(self, key, images, obs)  # (B, T, d) the wrist encoder's features
+            out = torch.zeros_like(feats)
+            out[..., :TCP_DIMS] = estimated(label_head(self), feats, obs[EEF_POS])
+            return out
         out = torch.zeros(*images.shape[:2], self.frame_encoder(key).frame_dim)  # (B, T, d)
         if tcp_answer and (obs is None or EEF_POS not in obs):
             raise RuntimeError("the egocentric answer needs the observed TCP positions")
@@ -133,7 +187,9 @@ def install(answer: str = "world") -> None:
         return out
 
     def plan_with_answer(self, history, info):
-        self.policy._privileged = torch.as_tensor(privileged(info["scenario"]))
+        # the estimate reads nothing of the scenario: a zero answer only switches the path on
+        world = torch.zeros(DIMS) if estimate else torch.as_tensor(privileged(info["scenario"]))
+        self.policy._privileged = world
         return plan(self, history, info)
 
     GelFusionPolicy.encode_frames = encode_frames
@@ -322,8 +378,8 @@ def main() -> int:
         if "--answer" in argv:
             i = argv.index("--answer")
             answer = argv[i + 1] if i + 1 < len(argv) else ""
-            if answer not in ("world", "tcp"):
-                raise SystemExit(f"error: --answer {answer!r}: expected 'world' or 'tcp'")
+            if answer not in ANSWERS:
+                raise SystemExit(f"error: --answer {answer!r}: expected one of {ANSWERS}")
             del argv[i : i + 2]
         install(answer)
         from gelfusion.cli import main as gelfusion
@@ -357,7 +413,7 @@ def main() -> int:
     r.add_argument("--policy", help="the evaluated policy (default: the results' own agent)")
     r.add_argument("--results", required=True, help="the evaluation's results.json")
     r.add_argument("--trials", type=int, nargs="*", help="trial indices (default: all)")
-    r.add_argument("--answer", choices=("world", "tcp"), default="tcp", help="the head's answer")
+    r.add_argument("--answer", choices=ANSWERS, default="tcp", help="the head's answer")
     sub.add_parser("train", help="gelfusion train with the privileged wrist feature [--answer tcp]")
     sub.add_parser("eval", help="gelfusion eval with the privileged wrist feature [--answer tcp]")
     sub.add_parser(

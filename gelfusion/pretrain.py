@@ -46,6 +46,7 @@ from gelfusion.config import (
 from gelfusion.data.transforms import Augmentation, ImageTransform, resize_frames
 from gelfusion.errors import ConfigError
 from gelfusion.models.encoder_file import save_encoders
+from gelfusion.models.label_head import LabelHead, mlp
 from gelfusion.models.normalizer import symexp, symlog
 from gelfusion.models.tactile_encoder import ResNetAttentionPool
 from gelfusion.models.vision_encoder import VisionEncoder
@@ -316,12 +317,6 @@ def encode(trunk: nn.Module, frames: torch.Tensor) -> torch.Tensor:
     return trunk(frames)
 
 
-def head(in_dim: int, hidden: int, out_dim: int) -> nn.Sequential:
-    return nn.Sequential(
-        nn.LayerNorm(in_dim), nn.Linear(in_dim, hidden), nn.GELU(), nn.Linear(hidden, out_dim)
-    )
-
-
 class Standardizer:
     """Per-label mean and std of the training labels (std 1 for a constant label)."""
 
@@ -423,6 +418,7 @@ class Pretrained:
     tactile: nn.Module
     config: ExperimentConfig
     report: dict[str, Any]
+    label_head: LabelHead | None = None  # the wrist labels, in their units, from the features
 
 
 def train_encoders(
@@ -440,8 +436,8 @@ def train_encoders(
     torch.manual_seed(cfg.seed)
     vision = VisionEncoder(p.vision, p.camera_shape, load_pretrained=False)
     tactile = tactile_trunk(p)
-    vhead = head(vision.frame_dim, cfg.hidden, len(label_spec.vision))
-    thead = head(tactile.frame_dim, cfg.hidden, len(label_spec.tactile))
+    vhead = mlp(vision.frame_dim, cfg.hidden, len(label_spec.vision))
+    thead = mlp(tactile.frame_dim, cfg.hidden, len(label_spec.tactile))
     modules = nn.ModuleList([vision, tactile, vhead, thead])
     compand = LabelCompander([u for _, u in label_spec.vision], cfg.label_symlog)
     vstd = Standardizer(compand(train.vision))
@@ -537,7 +533,11 @@ def train_encoders(
         "vision_by_phase": by_phase,
         "tactile": {n: {"unit": u, **m} for (n, u), m in zip(label_spec.tactile, tm)},
     }
-    return Pretrained(vision, tactile, exp, report)
+    label_head = LabelHead(vision.frame_dim, cfg.hidden, label_spec.vision, cfg.label_symlog)
+    label_head.mlp.load_state_dict(vhead.state_dict())
+    label_head.mean.copy_(torch.from_numpy(vstd.mean))
+    label_head.std.copy_(torch.from_numpy(vstd.std))
+    return Pretrained(vision, tactile, exp, report, label_head.eval())
 
 
 @torch.no_grad()
@@ -592,5 +592,7 @@ def pretrain(cfg: PretrainConfig, out: str | Path, progress: bool = True) -> Pre
     result = train_encoders(cfg, episodes, progress)
     result.report["collect_seconds"] = collect_seconds
     result.report["seconds"] = time.perf_counter() - t0
-    save_encoders(out, result.vision, result.tactile, result.config.policy, result.report)
+    save_encoders(
+        out, result.vision, result.tactile, result.config.policy, result.report, result.label_head
+    )
     return result

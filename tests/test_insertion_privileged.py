@@ -10,6 +10,9 @@ from pathlib import Path
 import pytest
 import torch
 
+from gelfusion.models.label_head import LabelHead
+from gelfusion.models.normalizer import symlog
+from gelfusion.sim import get_task
 from gelfusion.sim.tasks.insertion.scenarios import test_scenarios as insertion_test_scenarios
 from gelfusion.sim.tasks.insertion.scene import BOX_TOP
 
@@ -37,9 +40,29 @@ def test_egocentric_answer_is_the_offset_seen_from_the_tcp():
     assert moved[0].item() == pytest.approx(-torch.log1p(torch.tensor(2.0)).item(), abs=1e-5)
 
 
+def test_the_estimate_is_the_label_heads_reading_laid_out_as_the_egocentric_answer():
+    """`--answer estimate`: the label head's peg tip and hole (TCP frame) in the answer's slots,
+    the height from the TCP's own position; the same features give the same estimate."""
+    spec = get_task("insertion").labels()[1].vision
+    head = LabelHead(8, 4, spec, symlog_scale=0.02).eval()
+    torch.nn.init.zeros_(head.mlp[-1].weight)
+    names = [n for n, _ in spec]
+    want = {"peg_tip_x": 0.003, "peg_tip_y": -0.001, "hole_x": 0.04, "hole_y": -0.2}
+    with torch.no_grad():  # a constant reading: bias = the companded labels (mean 0, std 1)
+        for n, v in want.items():
+            head.mlp[-1].bias[names.index(n)] = symlog(torch.tensor(v), 0.02)
+    tcp = torch.tensor([[0.1, 0.2, BOX_TOP + 0.05]])
+    est = privileged.estimated(head, torch.randn(1, 8), tcp)[0]
+    assert est.shape == (privileged.TCP_DIMS,)
+    offsets = torch.tensor([0.003, -0.001, 0.04, -0.2])
+    assert torch.allclose(est[4:8], offsets * 10, atol=1e-5)  # dm
+    assert torch.allclose(est[:4], symlog(offsets, 0.005) / 0.005, atol=1e-4)
+    assert est[8].item() == pytest.approx(0.5, abs=1e-5)  # 5 cm above the box top, in dm
+
+
 def test_unknown_answer_is_refused(monkeypatch):
     monkeypatch.setattr(sys, "argv", ["insertion_privileged.py", "train", "--answer", "camera"])
-    with pytest.raises(SystemExit, match="--answer 'camera': expected 'world' or 'tcp'"):
+    with pytest.raises(SystemExit, match="--answer 'camera': expected one of"):
         privileged.main()
 
 

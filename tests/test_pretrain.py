@@ -16,14 +16,23 @@ from conftest import TINY
 from gelfusion import schema
 from gelfusion.cli import main
 from gelfusion.config import load_preset
+from gelfusion.data.transforms import ImageTransform
 from gelfusion.errors import CheckpointError, ConfigError
-from gelfusion.models.encoder_file import load_encoders, read_encoders
+from gelfusion.models.encoder_file import (
+    load_encoders,
+    read_encoders,
+    read_label_head,
+    save_encoders,
+)
 from gelfusion.models.policy import GelFusionPolicy
 from gelfusion.pretrain import (
     PRETRAIN_SEED,
+    Frames,
     LabelCompander,
     PretrainConfig,
+    _augmentation,
     _episode,
+    _images,
     collect_frames,
     format_report,
     metrics_by_phase,
@@ -346,6 +355,39 @@ def test_a_file_for_other_shapes_is_refused_in_one_line(tiny_run):
         with pytest.raises(CheckpointError, match=name) as err:
             load_encoders(_policy("gelfusion", overrides), out)
         assert "\n" not in str(err.value)
+
+
+def test_the_file_keeps_the_label_head_that_reads_the_wrist_features_in_metres(tmp_path):
+    """The encoder file's label head on its own encoder's features gives, on the validation
+    frames, the per-label RMSE the report holds (companded labels: the inverse is applied)."""
+    cfg = PretrainConfig(**{**TINY_CFG, "label_symlog": 0.01})
+    episodes = collect_frames(cfg, progress=False)
+    out = tmp_path / "enc.safetensors"
+    result = train_encoders(cfg, episodes, False)
+    save_encoders(
+        out, result.vision, result.tactile, result.config.policy, result.report, result.label_head
+    )
+    head = read_label_head(out)
+    assert head.names == get_task("insertion").labels()[1].vision_names and not head.training
+    policy = _policy("vision_only")
+    load_encoders(policy, out)
+    _, val_ids = split_episodes(len(episodes), cfg.val_ratio, cfg.seed)
+    val = Frames.of([episodes[i] for i in val_ids], result.config.policy)
+    cam_tf = ImageTransform(schema.CAMERA, _augmentation(result.config))
+    frames = _images(cam_tf, val.camera, train=False)  # (N, 3, H, W): as the report's predictions
+    with torch.no_grad():
+        pred = head(policy.vision.encode_frames(frames)).numpy()
+    for name in ("peg_tip_x", "hole_y", "held"):
+        i, m = head.index(name), result.report["vision"][name]
+        rmse = float(np.sqrt(np.mean((pred[:, i] - val.vision[:, i]) ** 2)))
+        assert rmse == pytest.approx(m["rmse"], rel=1e-3, abs=1e-6), name
+    with pytest.raises(ValueError, match="'nope' not in the head's labels"):
+        head.index("nope")
+    bare = tmp_path / "bare.safetensors"  # a file written without it
+    save_encoders(bare, result.vision, result.tactile, result.config.policy, result.report)
+    with pytest.raises(CheckpointError, match="no vision label head") as err:
+        read_label_head(bare)
+    assert str(bare) in str(err.value) and "\n" not in str(err.value)
 
 
 def test_training_is_deterministic_under_a_seed():

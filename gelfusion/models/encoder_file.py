@@ -5,7 +5,8 @@
 holds the tensors `vision.<name>` (a `VisionEncoder`'s state) and `tactile.<name>` (one tactile
 trunk, loaded into both the left and the right encoder) and, as safetensors metadata, the encoder
 configs and image shapes it was trained for, so a mismatching preset is a one-line error, not a
-silent partial load.
+silent partial load. Files written since the label head was kept also hold `vision_head.<name>`
+(the pretraining `LabelHead`, its shape in the metadata's `vision_head`): `read_label_head`.
 """
 
 from __future__ import annotations
@@ -20,9 +21,10 @@ from torch import nn
 from gelfusion.config import PolicyConfig, to_dict
 from gelfusion.errors import CheckpointError
 from gelfusion.io import atomic_path
+from gelfusion.models.label_head import LabelHead
 
 FORMAT = "gelfusion-encoders/1"
-VISION, TACTILE = "vision.", "tactile."
+VISION, TACTILE, VISION_HEAD = "vision.", "tactile.", "vision_head."
 
 
 def encoder_signature(config: PolicyConfig, with_tactile: bool = True) -> dict[str, Any]:
@@ -48,19 +50,27 @@ def save_encoders(
     tactile: nn.Module,
     config: PolicyConfig,
     report: dict[str, Any] | None = None,
+    label_head: LabelHead | None = None,
 ) -> Path:
-    """Write `vision` (a VisionEncoder) and `tactile` (a tactile trunk) with their configs, atomically."""
+    """Write `vision` (a VisionEncoder) and `tactile` (a tactile trunk) with their configs, and the
+    pretraining `label_head` where given, atomically."""
     from safetensors.torch import save_file
 
-    tensors = {VISION + k: v.detach().cpu().contiguous() for k, v in vision.state_dict().items()}
-    tensors.update(
-        {TACTILE + k: v.detach().cpu().contiguous() for k, v in tactile.state_dict().items()}
-    )
+    parts = [(VISION, vision), (TACTILE, tactile)]
+    if label_head is not None:
+        parts.append((VISION_HEAD, label_head))
+    tensors = {
+        prefix + k: v.detach().cpu().contiguous()
+        for prefix, module in parts
+        for k, v in module.state_dict().items()
+    }
     metadata = {
         "format": FORMAT,
         "signature": json.dumps(encoder_signature(config)),
         "report": json.dumps(report or {}),
     }
+    if label_head is not None:
+        metadata["vision_head"] = json.dumps(label_head.spec())
     path = Path(path)
     with atomic_path(path) as tmp:
         save_file(tensors, str(tmp), metadata=metadata)
@@ -92,6 +102,33 @@ def read_encoders(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[str, 
     except (KeyError, json.JSONDecodeError):
         raise CheckpointError(f"{file}: damaged metadata (no readable 'signature')") from None
     return tensors, signature, report
+
+
+def read_label_head(path: str | Path) -> LabelHead:
+    """The wrist encoder's pretraining label head from an encoder file (eval mode); CheckpointError
+    for a file without one."""
+    from safetensors import safe_open
+
+    file = Path(path).expanduser()
+    tensors, _, _ = read_encoders(file)
+    with safe_open(str(file), framework="pt") as f:
+        spec = (f.metadata() or {}).get("vision_head")
+    if spec is None:
+        raise CheckpointError(
+            f"{file}: no vision label head (written before `gelfusion pretrain` kept it; pretrain again)"
+        )
+    try:
+        head = LabelHead.from_spec(json.loads(spec))
+    except (KeyError, TypeError, ValueError, json.JSONDecodeError):
+        raise CheckpointError(f"{file}: damaged metadata 'vision_head'") from None
+    state = {k[len(VISION_HEAD) :]: v for k, v in tensors.items() if k.startswith(VISION_HEAD)}
+    missing, unexpected = head.load_state_dict(state, strict=False)
+    if missing or unexpected:
+        raise CheckpointError(
+            f"{file}: vision_head weights do not fit its metadata "
+            f"(missing {list(missing)[:3]}, unexpected {list(unexpected)[:3]})"
+        )
+    return head.eval()
 
 
 def _check_match(file: Path, saved: dict, wanted: dict) -> None:
