@@ -10,7 +10,7 @@ gripper's axis, so that the fingers are in the middle of the image; the gripper'
 palm then stand in front of a hole on that side while the peg is lifted
 (`benchmarks/hole_occlusion.py`). `--tilt DEG` sets every insertion env of this process to that
 tilt (`InsertionEnv.wrist_tilt_deg`; negative: away from the gripper's axis); the rest of the
-command line is `gelfusion`'s. As in `hole_colours.py`, simulation workers would be fresh
+command line is `gelfusion`'s. As in `hole_colours.py` (`scene_variant.py`), simulation workers would be fresh
 interpreters with the task's own tilt, so `--workers` is 1 (another value is refused). `show`
 renders the wrist camera at a few of the expert's steps at the task's tilt and at `--tilt`, one
 above the other, into one PNG.
@@ -26,7 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from hole_colours import FORWARDED, expert_frames, one_worker, save_rows  # noqa: E402
+from scene_variant import FORWARDED, expert_frames, one_worker, save_rows  # noqa: E402
 
 USAGE = f"usage: wrist_tilt.py --tilt DEG {{{','.join(FORWARDED)},show}} [arguments]"
 

@@ -74,17 +74,20 @@ def test_only_the_colour_changes_and_the_wrist_camera_sees_the_target_cell(scene
 
 
 def test_the_benchmark_runs_its_simulation_on_one_worker():
-    assert hole_colours.one_worker(["eval", "--policy", "p"]) == [
+    def one_worker(argv):
+        return hole_colours.one_worker(argv, hole_colours.INSTALLED)
+
+    assert one_worker(["eval", "--policy", "p"]) == [
         "eval",
         "--policy",
         "p",
         "--workers",
         "1",
     ]
-    assert hole_colours.one_worker(["train", "--data", "d"]) == ["train", "--data", "d"]
-    assert hole_colours.one_worker(["collect", "--workers", "1"]) == ["collect", "--workers", "1"]
-    with pytest.raises(SystemExit, match="--workers '2'.*expected --workers 1"):
-        hole_colours.one_worker(["collect", "--workers", "2"])
+    assert one_worker(["train", "--data", "d"]) == ["train", "--data", "d"]
+    assert one_worker(["collect", "--workers", "1"]) == ["collect", "--workers", "1"]
+    with pytest.raises(SystemExit, match="--workers '2': the colours are installed.*expected --"):
+        one_worker(["collect", "--workers", "2"])
 
 
 def _wrist_tilt():
