@@ -97,9 +97,10 @@ def main(argv: list[str] | None = None) -> int:
         f"(encoder {args.encoders})"
     )
     print(
-        "| TCP to hole (xy, mm) | frames | this frame | mean since the start | median since the start |"
+        "| TCP to hole (xy, mm) | frames | this frame | this frame / the distance | "
+        "mean since the start | median since the start |"
     )
-    print("|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|")
     for lo, hi in zip(BINS_MM[:-1], BINS_MM[1:]):
         sel = (table[:, 0] >= lo) & (table[:, 0] < hi)
         if not sel.any():
