@@ -98,7 +98,13 @@ def egocentric(answer: torch.Tensor, tcp: torch.Tensor) -> torch.Tensor:
     the hole's xy offsets from the TCP (companded at 5 mm, then in dm) and the TCP's height above
     the box top (dm)."""
     offsets = answer.view(2, 2) / SCALE - tcp[..., None, :2]  # (..., 2, 2) metres
-    offsets = offsets.flatten(-2)  # (..., 4)
+    return laid_out(offsets.flatten(-2), tcp)
+
+
+def laid_out(offsets: torch.Tensor, tcp: torch.Tensor) -> torch.Tensor:
+    """The peg's and the hole's xy offsets (..., 4) in metres and the TCP positions (..., 3) ->
+    (..., 9): the offsets companded at 5 mm, the offsets in dm, the TCP's height above the box
+    top in dm."""
     height = (tcp[..., 2:3] - BOX_TOP) * SCALE
     return torch.cat([symlog(offsets, COMPAND) / COMPAND, offsets * SCALE, height], -1).float()
 
@@ -133,12 +139,10 @@ def estimated(head: LabelHead, features: torch.Tensor, tcp: torch.Tensor) -> tor
     """The egocentric answer as the wrist encoder estimates it: its label head on `features`
     (..., frame_dim) gives the peg's tip and the hole in the TCP frame; their xy (companded at
     5 mm, then in dm) and the TCP's height above the box top from `tcp` (..., 3), the
-    proprioception -> (..., 9), laid out as `egocentric`."""
+    proprioception -> (..., 9), `laid_out` as `egocentric`'s."""
     labels = head(features.float())
     cols = [head.index(n) for n in ("peg_tip_x", "peg_tip_y", "hole_x", "hole_y")]
-    offsets = labels[..., cols].double()  # (..., 4) metres
-    height = (tcp[..., 2:3].double() - BOX_TOP) * SCALE
-    return torch.cat([symlog(offsets, COMPAND) / COMPAND, offsets * SCALE, height], -1).float()
+    return laid_out(labels[..., cols].double(), tcp.double())  # offsets (..., 4) in metres
 
 
 def install(answer: str = "world") -> None:
