@@ -10,8 +10,9 @@ gripper's axis, so that the fingers are in the middle of the image; the gripper'
 palm then stand in front of a hole on that side while the peg is lifted
 (`benchmarks/hole_occlusion.py`). `--tilt DEG` sets every insertion env of this process to that
 tilt (`InsertionEnv.wrist_tilt_deg`; negative: away from the gripper's axis); the rest of the
-command line is `gelfusion`'s. As in `hole_colours.py` (`scene_variant.py`), simulation workers would be fresh
-interpreters with the task's own tilt, so `--workers` is 1 (another value is refused). `show`
+command line is `gelfusion`'s. As in `hole_colours.py` (`scene_variant.py`), simulation workers
+would be fresh interpreters with the task's own tilt, so `--workers` is 1 (another value is
+refused). `show`
 renders the wrist camera at a few of the expert's steps at the task's tilt and at `--tilt`, one
 above the other, into one PNG.
 """
