@@ -48,6 +48,7 @@ GROUPS = {  # expert phase -> the row of the attention table
     "lift": "carrying",
     "transport": "carrying",
     "lower": "carrying",
+    "shift": "carrying",
     "align": "carrying",
     "insert": "inserting",
     "back_off": "backing off",

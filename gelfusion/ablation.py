@@ -107,6 +107,10 @@ DEMONSTRATION_OPTIONS = {
         lambda v, o: f"close up to {v * 1000:g} mm off the peg's centre",
     ),
     "dart_over_hole": (lambda v, o: "overhole", lambda v, o: "bursts over the hole too"),
+    "hole_miss": (
+        lambda v, o: f"holemiss{v * 1000:g}mm",
+        lambda v, o: f"carry up to {v * 1000:g} mm beside the hole",
+    ),
 }
 
 

@@ -19,6 +19,8 @@ the grasp height, so the correction a policy that arrives beside the peg needs i
 peg sits off the TCP, as in a policy's grasps, and the demonstrations bring its tip over the hole.
 `dart_over_hole` (insertion) has the bursts act sideways over the hole too, so the tip is shown
 brought back over the hole from beside it, whatever the peg's place in the hand.
+`hole_miss` (insertion) has the carry end up to that far beside the hole and the lowered tip slide
+over it, so the visual correction beside the hole is demonstrated.
 """
 
 from __future__ import annotations
@@ -43,7 +45,7 @@ from gelfusion.sim import make_env
 from gelfusion.sim.env import CAMERA_PX
 from gelfusion.sim.perturbation import BURST_RATE, Perturbation
 from gelfusion.sim.tasks import task_module
-from gelfusion.sim.tasks.insertion.expert import MAX_GRASP_MISS, MAX_GRASP_OFFSET
+from gelfusion.sim.tasks.insertion.expert import MAX_GRASP_MISS, MAX_GRASP_OFFSET, MAX_HOLE_MISS
 
 MAX_ATTEMPTS = 10  # per slot: a task whose expert fails this often is broken, not unlucky
 # Of stores that predate them. `contact_fraction` None: the task's own (the paper's) scenario mix.
@@ -55,6 +57,7 @@ RECORD_DEFAULTS = {
     "grasp_miss": 0.0,
     "grasp_offset": 0.0,
     "dart_over_hole": False,
+    "hole_miss": 0.0,
     "camera_size": None,  # (H, W) the wrist camera rendered at; None: the size's own
 }
 # What each insertion-only option is and what another task lacks for it (the one-line refusal).
@@ -63,6 +66,7 @@ INSERTION_OPTIONS = {
     "grasp_miss": ("the descent beside the peg", "peg"),
     "grasp_offset": ("the close beside the peg's centre", "peg"),
     "dart_over_hole": ("noise bursts while the peg is brought over the hole", "hole"),
+    "hole_miss": ("the carry beside the hole", "hole"),
 }
 log = logging.getLogger(__name__)
 
@@ -287,6 +291,7 @@ def expert_options(
     grasp_miss: float = 0.0,
     grasp_offset: float = 0.0,
     dart_over_hole: bool = False,
+    hole_miss: float = 0.0,
 ) -> dict:
     """The scripted expert's keyword arguments for insertion's demonstration options (module
     doc), checked; only those that differ from the default. Another task refuses them."""
@@ -295,6 +300,7 @@ def expert_options(
     for flag, value, limit in (
         ("--grasp-miss", grasp_miss, MAX_GRASP_MISS),
         ("--grasp-offset", grasp_offset, MAX_GRASP_OFFSET),
+        ("--hole-miss", hole_miss, MAX_HOLE_MISS),
     ):
         if not (math.isfinite(value) and 0 <= value <= limit):
             raise ConfigError(f"{flag}={value} must be in [0, {limit}] m")
@@ -302,6 +308,8 @@ def expert_options(
     given = {k: v if k == "rim_dwell" else float(v) for k, v in given.items() if v}
     if dart_over_hole:
         given["dart_over_hole"] = True
+    if hole_miss:
+        given["hole_miss"] = float(hole_miss)
     if given and task != "insertion":
         name = next(iter(given))
         what, lacks = INSERTION_OPTIONS[name]
@@ -327,6 +335,7 @@ def collect(
     grasp_miss: float = 0.0,
     grasp_offset: float = 0.0,
     dart_over_hole: bool = False,
+    hole_miss: float = 0.0,
     camera_size: tuple[int, int] | None = None,
 ) -> dict:
     """Fill `out` up to `episodes` successful demonstrations; returns a summary dict.
@@ -337,7 +346,9 @@ def collect(
     (insertion, m): how far beside the peg the expert's descent may land before it slides on.
     `grasp_offset` (insertion, m): how far beside the peg's centre the expert may close (the peg
     then sits off-centre along the pads). `dart_over_hole` (insertion): the bursts also act, sideways,
-    while the carried peg is brought down over the hole (`Expert.OVER_HOLE_PHASES`). `camera_size`
+    while the carried peg is brought down over the hole (`Expert.OVER_HOLE_PHASES`). `hole_miss`
+    (insertion, m): how far beside the hole the expert's carry may end before the lowered tip
+    slides over it. `camera_size`
     (H, W): the wrist camera's render size in place of the size's (recorded in the store)."""
     if episodes < 1 or workers < 1:
         raise ConfigError(f"--episodes={episodes} and --workers={workers} must be >= 1")
@@ -346,7 +357,9 @@ def collect(
     if not (math.isfinite(dart_rate) and 0 < dart_rate <= 1):
         raise ConfigError(f"--dart-rate={dart_rate} must be in (0, 1]")
     contact_fraction = check_contact_fraction(task, contact_fraction)
-    expert_kwargs = expert_options(task, rim_dwell, grasp_miss, grasp_offset, dart_over_hole)
+    expert_kwargs = expert_options(
+        task, rim_dwell, grasp_miss, grasp_offset, dart_over_hole, hole_miss
+    )
     lo, hi = CAMERA_PX
     if camera_size is not None and not all(lo <= int(v) <= hi for v in camera_size):
         raise ConfigError(

@@ -11,7 +11,8 @@ scenarios, never the default demonstrations' seed), with DART-style Gaussian noi
 TCP position and gripper width (the expert keeps its own plan), so frames cover the neighbourhood
 of the demonstrations a learned policy visits; failed episodes are kept (their labels are valid).
 On insertion, `grasp_miss` / `grasp_offset` have the expert land beside the peg or close off its
-centre (as `gelfusion collect` can), so the frames hold pegs carried off the TCP.
+centre (as `gelfusion collect` can), so the frames hold pegs carried off the TCP; `hole_miss` has
+its carry end beside the hole, so they hold the peg lowered beside the hole and brought over it.
 Training: the vision encoder + an MLP head regresses the standardised vision labels from one wrist
 frame; one tactile trunk + head regresses a pad's labels from that pad's frame (per frame one pad
 drawn at random, left or right, each with its own labels; validation scores both). Images go through the dataset's `ImageTransform` (train=True while
@@ -87,6 +88,9 @@ class PretrainConfig:
     # frames show the peg beside the open fingers and carried off the TCP
     grasp_miss: float = 0.0
     grasp_offset: float = 0.0
+    # insertion (m): the carry ends up to this far beside the hole, the lowered tip then slides
+    # over it (`gelfusion collect --hole-miss`), so the frames show the peg beside the hole
+    hole_miss: float = 0.0
     batch_size: int = 64
     lr: float = 1e-3
     weight_decay: float = 0.01
@@ -130,7 +134,16 @@ class PretrainConfig:
         for ok, message in checks:
             if not ok:
                 raise ConfigError(f"pretrain: {message}")
-        expert_options(self.task, grasp_miss=self.grasp_miss, grasp_offset=self.grasp_offset)
+        self.expert_options()
+
+    def expert_options(self) -> dict:
+        """The scripted expert's insertion options (`gelfusion.collect.expert_options`), checked."""
+        return expert_options(
+            self.task,
+            grasp_miss=self.grasp_miss,
+            grasp_offset=self.grasp_offset,
+            hole_miss=self.hole_miss,
+        )
 
     @property
     def scenario_seed(self) -> int:
@@ -184,7 +197,7 @@ def _plan(cfg: PretrainConfig) -> list:
 def _episode(env, cfg: PretrainConfig, planned: list, i: int) -> dict:
     spec = get_task(cfg.task)
     labeller, _ = spec.labels()
-    options = expert_options(cfg.task, grasp_miss=cfg.grasp_miss, grasp_offset=cfg.grasp_offset)
+    options = cfg.expert_options()
     expert = spec.expert_factory()(
         privileged_contact=True, seed=cfg.scenario_seed * 1_000_003 + i, **options
     )

@@ -383,6 +383,11 @@ def test_ablate_collects_its_demonstrations_as_asked_into_a_store_named_for_it(t
         ablation.store_name("insertion", 200, over) == "insertion_200demos_dart10mm_overhole.zarr"
     )
     assert "over the hole" in ablation.describe_demonstrations(200, over)
+    missed = {"hole_miss": 0.02}
+    assert ablation.store_name("insertion", 200, missed) == "insertion_200demos_holemiss20mm.zarr"
+    assert (
+        ablation.describe_demonstrations(200, missed) == "200 (carry up to 20 mm beside the hole)"
+    )
     assert ablation.store_name("insertion", 200, {"dart_over_hole": False}) == (
         "insertion_200demos.zarr"
     )

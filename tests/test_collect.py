@@ -336,9 +336,52 @@ def test_an_offset_close_carries_the_peg_off_the_tcp_and_still_inserts():
         insertion.Expert(grasp_offset=0.01)
 
 
+def test_a_missed_carry_lowers_the_peg_beside_the_hole_and_slides_it_over():
+    """`hole_miss`: the carry and the lowering end beside the hole by up to the miss; 12 mm above
+    the box the expert slides the tip over its estimate ("shift", at most 3 mm per step), lowers
+    and inserts. The clean expert aims the carry at its estimate and never shifts."""
+    env = make_env("insertion")
+    sc = insertion.train_scenarios(2, seed=0)[1]
+    seen = []
+
+    def play(expert):
+        def watch(action, active, planar):
+            seen.append((expert.phase, action[:3].copy()))  # the phase after this action
+            return action
+
+        seen.clear()
+        _, info = collect_lib.record_episode(env, expert, sc, watch)
+        return info["success"], [p for p, _ in seen], np.array([a for _, a in seen])
+
+    missed = insertion.Expert(hole_miss=0.03)
+    ok, order, targets = play(missed)
+    clean = insertion.Expert()
+    clean_ok, clean_order, _ = play(clean)
+    env.close()
+    assert ok and clean_ok
+    miss = float(np.linalg.norm(missed.carry_aim - missed.hole_estimate))
+    assert 0.001 < miss <= 0.03
+    first, last = order.index("shift"), order.index("align")
+    assert order[first - 1] == "lower" and set(order[first:last]) == {"shift"}
+    tip = lambda k: targets[k, :2] + missed.tip_in_hand[:2]  # noqa: E731  the commanded tip
+    np.testing.assert_allclose(tip(first), missed.carry_aim, atol=1e-6)  # lowered beside it
+    np.testing.assert_allclose(tip(last), missed.hole_estimate, atol=1e-6)  # then over it
+    assert targets[first, 2] == pytest.approx(targets[last, 2])  # at one height
+    steps = np.linalg.norm(np.diff(targets[first : last + 1], axis=0), axis=1)
+    assert steps.max() <= 0.003 + 1e-6 and last - first >= miss / 0.003 - 1  # float32 actions
+    assert "shift" not in clean_order
+    np.testing.assert_array_equal(clean.carry_aim, clean.hole_estimate)
+    with pytest.raises(ValueError, match="hole_miss"):
+        insertion.Expert(hole_miss=0.05)
+
+
 @pytest.mark.parametrize(
     ("flag", "other_task", "too_far", "value"),
-    [("--grasp-miss", "wipe", "0.02", 0.006), ("--grasp-offset", "chip_pick", "0.01", 0.004)],
+    [
+        ("--grasp-miss", "wipe", "0.02", 0.006),
+        ("--grasp-offset", "chip_pick", "0.01", 0.004),
+        ("--hole-miss", "wipe", "0.05", 0.02),
+    ],
 )
 def test_grasp_options_are_recorded_and_refused_off_insertion(
     tmp_path, capsys, flag, other_task, too_far, value

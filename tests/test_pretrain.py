@@ -234,6 +234,35 @@ def test_offset_grasps_put_the_carried_peg_off_the_tcp_in_the_labels():
         PretrainConfig(task="wipe", grasp_miss=0.004)
 
 
+def test_a_missed_carry_puts_frames_of_the_peg_beside_the_hole_in_the_labels():
+    """`hole_miss`: the pretraining expert lowers the peg beside the hole and slides it over, so
+    the wrist's hole label (in the TCP frame) runs from the miss to the hole across the "shift"
+    frames; the clean expert has no such frame and its lowered peg sits over the hole."""
+    names = get_task("insertion").labels()[1].vision_names
+    xy = [names.index("hole_x"), names.index("hole_y")]
+
+    def hole_xy(**options):
+        cfg = PretrainConfig(task="insertion", episodes=2, noise=0.0, width_noise=0.0, **options)
+        env = make_env("insertion", size="small")
+        try:
+            planned = get_task("insertion").train_scenarios(2, seed=cfg.scenario_seed)
+            ep = _episode(env, cfg, planned, 1)
+        finally:
+            env.close()
+        assert ep["success"]
+        phase = ep["expert_phase"]
+        return {p: np.linalg.norm(ep["vision"][phase == p][:, xy], axis=1) for p in set(phase)}
+
+    clean, missed = hole_xy(), hole_xy(hole_miss=0.03)
+    assert "shift" not in clean
+    shift = missed["shift"]  # frames of the peg lowered beside the hole, 1-3 cm from it
+    assert len(shift) >= 5 and 0.01 < shift.max() < 0.03 + 0.008
+    assert shift[-1] < shift.max() - 0.005  # brought toward it
+    assert missed["align"][-1] < 0.004 and clean["align"][-1] < 0.004  # and over it
+    with pytest.raises(ConfigError, match="--hole-miss"):
+        PretrainConfig(task="insertion", hole_miss=0.04)
+
+
 def test_balanced_phases_give_each_phase_an_equal_share():
     phase = np.array(["approach"] * 90 + ["settle"] * 6 + ["close"] * 4)
     w = phase_weights(phase)
@@ -492,6 +521,8 @@ def test_worker_processes_give_the_same_episodes():
         (["--task", "wipe", "--noise-phases", "grasp"], "--noise-phases"),
         (["--task", "wipe", "--grasp-offset", "0.003"], "has no peg"),
         (["--task", "insertion", "--grasp-miss", "0.05"], "--grasp-miss=0.05"),
+        (["--task", "insertion", "--hole-miss", "-0.01"], "--hole-miss=-0.01"),
+        (["--task", "chip_pick", "--hole-miss", "0.01"], "has no hole"),
     ],
 )
 def test_cli_bad_input_is_one_line(argv, message, tmp_path, capsys):

@@ -181,7 +181,7 @@ def add_demonstration_options(p: argparse.ArgumentParser) -> None:
 
 
 def add_grasp_options(p: argparse.ArgumentParser) -> None:
-    """Insertion's off-centre grasps (`collect`, `ablate`, `pretrain`)."""
+    """Insertion's off-centre grasps and carries (`collect`, `ablate`, `pretrain`)."""
     p.add_argument(
         "--grasp-miss",
         type=float,
@@ -198,6 +198,14 @@ def add_grasp_options(p: argparse.ArgumentParser) -> None:
         help="insertion: the expert closes up to M (m, uniform over the disc) beside the peg's"
         " centre, so the carried peg sits off-centre along the pads (default 0: centred)",
     )
+    p.add_argument(
+        "--hole-miss",
+        type=float,
+        default=0.0,
+        metavar="M",
+        help="insertion: the expert's carry ends up to M (m, uniform over the disc) beside the"
+        " hole; lowered there, it slides the peg's tip over the hole (default 0: over the hole)",
+    )
 
 
 def demonstration_options(args) -> dict:
@@ -210,4 +218,5 @@ def demonstration_options(args) -> dict:
         "grasp_miss": args.grasp_miss,
         "grasp_offset": args.grasp_offset,
         "dart_over_hole": args.dart_over_hole,
+        "hole_miss": args.hole_miss,
     }

@@ -173,6 +173,7 @@ def run(args) -> int:
         batch_size=args.batch_size,
         grasp_miss=args.grasp_miss,
         grasp_offset=args.grasp_offset,
+        hole_miss=args.hole_miss,
         label_symlog=args.label_symlog,
         label_phases=args.label_phases,
     )

@@ -25,6 +25,12 @@ fingers centre the peg across the pads but not along them, so the carried peg si
 the TCP, as in a learned policy's grasps, and the expert's hand-eye offset (measured once lifted)
 brings its tip over the hole all the same. A policy has to read that offset from the gel images
 (where the peg presses the pads) or the wrist camera.
+
+With `hole_miss=m` its carry and the lowering aim the peg's tip at a point up to m beside the
+hole (uniform over the disc); lowered there, 12 mm above the box, it slides the tip over its hole
+estimate at 3 mm per control step ("shift") and goes on as before: a coarse carry, then the correction a camera close to the hole
+allows. Without it the carry ends within a few millimetres of the hole, so the wrist camera sees
+the peg beside the hole almost only in passing (`gelfusion pretrain --hole-miss`).
 """
 
 from __future__ import annotations
@@ -54,6 +60,9 @@ MAX_GRASP_MISS = 0.012
 # m: closed this far along the pads from the peg's centre, the expert inserts 16 of 16 training
 # scenarios, the carried tip up to 6.5 mm off the TCP
 MAX_GRASP_OFFSET = 0.006
+# m: the round hole's cell reaches 40 mm from its centre to the box's edge; a miss up to 30 mm
+# keeps the lowered tip over the cell, away from the distractor holes 80 mm off
+MAX_HOLE_MISS = 0.03
 
 
 def _in_disc(rng: np.random.Generator, radius: float) -> np.ndarray:
@@ -73,14 +82,14 @@ class Expert:
     # (results/insertion/investigation.md, section 13) and it closes early.
     FREE_SPACE_PHASES = frozenset({"approach", "descend", "transport"})
     # With `dart_over_hole`, also while the carried peg is brought down over the hole and its tip
-    # put over the estimate ("lower", "align": the tip 4-12 mm above the box top), sideways only
+    # put over the estimate ("lower", "shift", "align": the tip 4-12 mm above the box top), sideways only
     # (a burst down would press the peg on the box). The demonstrations then show the peg's tip
     # brought back over the hole from beside it, wherever it sits in the hand: without them the
     # TCP's offset from the hole and the in-hand offset touch reads go together over the hole
     # (correlation 0.71 on 200 demonstrations, 0.51 with them; results/insertion/investigation.md,
     # section 30, where a head trained on them reads 4x more of the in-hand offset and, with the
     # tilted grasps of its own that no demonstration shows, still lands the tip on the rim).
-    OVER_HOLE_PHASES = frozenset({"lower", "align"})
+    OVER_HOLE_PHASES = frozenset({"lower", "shift", "align"})
 
     def __init__(
         self,
@@ -90,6 +99,7 @@ class Expert:
         grasp_miss: float = 0.0,
         grasp_offset: float = 0.0,
         dart_over_hole: bool = False,
+        hole_miss: float = 0.0,
     ):
         if not isinstance(dart_over_hole, bool):
             raise ValueError(f"dart_over_hole={dart_over_hole!r} must be True or False")
@@ -99,6 +109,9 @@ class Expert:
             raise ValueError(f"grasp_miss={grasp_miss!r} must be in [0, {MAX_GRASP_MISS}] m")
         if not (np.isfinite(grasp_offset) and 0.0 <= grasp_offset <= MAX_GRASP_OFFSET):
             raise ValueError(f"grasp_offset={grasp_offset!r} must be in [0, {MAX_GRASP_OFFSET}] m")
+        if not (np.isfinite(hole_miss) and 0.0 <= hole_miss <= MAX_HOLE_MISS):
+            raise ValueError(f"hole_miss={hole_miss!r} must be in [0, {MAX_HOLE_MISS}] m")
+        self.hole_miss = float(hole_miss)
         self.grasp_miss = float(grasp_miss)
         self.grasp_offset = float(grasp_offset)
         if (
@@ -127,6 +140,10 @@ class Expert:
         if self.grasp_offset > 0:
             self.grasp_xy = self.grasp_xy + _in_disc(rng, self.grasp_offset)
         self.descent_xy = self.grasp_xy + miss
+        # where the carry and the lowering take the tip; drawn last, so the other options'
+        # stores replay unchanged
+        miss = _in_disc(rng, self.hole_miss) if self.hole_miss > 0 else np.zeros(2)
+        self.carry_aim = self.hole_estimate + miss
         self.centred = self.grasp_miss == 0  # the descent's target is the grasp point
         self.target = self.env.data.mocap_pos[self.env.mocap_id].copy()
         self.width = OPEN_WIDTH
@@ -231,10 +248,13 @@ class Expert:
                 self._measure_grasp(info)
                 self.phase = "transport"
         elif p == "transport":
-            if self._toward(self._tcp_for_tip(self.hole_estimate, BOX_TOP + HOVER), FAST):
+            if self._toward(self._tcp_for_tip(self.carry_aim, BOX_TOP + HOVER), FAST):
                 self.phase = "lower"
         elif p == "lower":
-            if self._toward(self._tcp_for_tip(self.hole_estimate, BOX_TOP + 0.012), SLOW):
+            if self._toward(self._tcp_for_tip(self.carry_aim, BOX_TOP + 0.012), SLOW):
+                self.phase = "shift" if self.hole_miss > 0 else "align"
+        elif p == "shift":
+            if self._toward(self._tcp_for_tip(self.hole_estimate, BOX_TOP + 0.012), CENTRE_STEP):
                 self.phase = "align"
         elif p == "align":
             # the peg's tip over the estimate (the hand-eye offset measured once lifted), lowered

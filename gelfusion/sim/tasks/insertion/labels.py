@@ -38,7 +38,10 @@ SPEC = LabelSpec(
     # (transport RMSE 128 / 141 mm, lower 31 / 23) than asked everywhere, where the approach's
     # frames, which often show the box, teach it too (results/insertion/investigation.md, section 32)
     vision_phases=tuple(
-        (f"hole_{a}", ("transport", "lower", "align", "insert", "release", "back_off", "retreat"))
+        (
+            f"hole_{a}",
+            ("transport", "lower", "shift", "align", "insert", "release", "back_off", "retreat"),
+        )
         for a in "xyz"
     ),
 )
