@@ -1,6 +1,7 @@
 """Where the wrist encoder puts the target hole, frame by frame and remembered.
 
-    python benchmarks/hole_estimate.py --encoders E.safetensors --data STORE [--episodes 40]
+    python benchmarks/hole_estimate.py --encoders E.safetensors --data STORE [--episodes 40] \
+        [field=value ...]
 
 The encoder file's label head (`gelfusion.models.label_head`) reads the hole's centre in the TCP
 frame from each wrist frame of a store's insertion episodes; with the recorded TCP pose that is a
@@ -29,7 +30,7 @@ from gelfusion.collect import store_scenarios  # noqa: E402
 from gelfusion.config import load_preset  # noqa: E402
 from gelfusion.data.episodes import EpisodeStore  # noqa: E402
 from gelfusion.data.transforms import ImageTransform  # noqa: E402
-from gelfusion.errors import CheckpointError, DatasetError  # noqa: E402
+from gelfusion.errors import CheckpointError, ConfigError, DatasetError  # noqa: E402
 from gelfusion.geometry import axis_angle_to_matrix  # noqa: E402
 from gelfusion.models.encoder_file import read_label_head  # noqa: E402
 from gelfusion.models.policy import GelFusionPolicy  # noqa: E402
@@ -67,17 +68,26 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--encoders", required=True, help="a `gelfusion pretrain` file")
     p.add_argument("--data", required=True, help="an insertion store `gelfusion collect` wrote")
     p.add_argument("--episodes", type=int, default=40, help="the store's first N episodes")
+    p.add_argument(
+        "overrides",
+        nargs="*",
+        metavar="field=value",
+        help="preset overrides the encoder was pretrained with (policy.vision.resnet_width=32)",
+    )
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     try:
         head = read_label_head(args.encoders)
         exp = load_preset(
-            "vision_only", "small", [f"policy.encoders={args.encoders}"], task="insertion"
+            "vision_only",
+            "small",
+            [*args.overrides, f"policy.encoders={args.encoders}"],
+            task="insertion",
         )
         policy = GelFusionPolicy(exp.policy).eval()
         store = EpisodeStore(args.data)
         scenarios = store_scenarios(store, task="insertion")
-    except (CheckpointError, DatasetError) as e:
+    except (CheckpointError, ConfigError, DatasetError) as e:
         raise SystemExit(f"error: {e}") from None
     transform = ImageTransform(schema.CAMERA, _augmentation(exp))
     n = min(args.episodes, len(scenarios))

@@ -7,12 +7,19 @@ import importlib.util
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 
 from gelfusion import schema
+from gelfusion.collect import collect
+from gelfusion.config import load_preset
+from gelfusion.data.episodes import EpisodeStore
 from gelfusion.geometry import matrix_to_axis_angle
+from gelfusion.models.encoder_file import save_encoders
 from gelfusion.models.label_head import LabelHead
 from gelfusion.models.normalizer import symlog
+from gelfusion.models.policy import GelFusionPolicy
+from gelfusion.pretrain import tactile_trunk
 from gelfusion.sim import get_task
 
 _PATH = Path(__file__).parents[1] / "benchmarks" / "hole_estimate.py"
@@ -64,3 +71,27 @@ def test_running_mean_and_median_remember_every_frame_so_far():
     mean, median = hole_estimate.running(est)
     assert np.allclose(mean, [[0, 0], [1, 1], [4, 2]])
     assert np.allclose(median, [[0, 0], [1, 1], [2, 2]])
+
+
+def test_an_encoder_of_another_width_is_read_with_its_overrides(tmp_path, capsys):
+    """An encoder pretrained with preset overrides (a wider wrist ResNet) is refused in one line
+    without them and read with them: the table covers every frame of the store."""
+
+    wide = ["policy.vision.resnet_width=8"]
+    cfg = load_preset("vision_only", "small", wide, task="insertion").policy
+    policy = GelFusionPolicy(cfg, False)
+    spec = get_task("insertion").labels()[1].vision
+    head = LabelHead(policy.vision.frame_dim, 16, spec, symlog_scale=0.02)
+    enc = save_encoders(
+        tmp_path / "e.safetensors", policy.vision, tactile_trunk(cfg), cfg, {}, head
+    )
+    store = tmp_path / "s.zarr"
+    collect("insertion", store, episodes=1, progress=False)
+    argv = ["--encoders", str(enc), "--data", str(store), "--episodes", "1"]
+    with pytest.raises(SystemExit) as err:
+        hole_estimate.main(argv)
+    assert str(err.value).startswith("error:") and "\n" not in str(err.value)
+    assert hole_estimate.main([*argv, *wide]) == 0
+    out = capsys.readouterr().out
+    frames = len(EpisodeStore(store).get_episode(0, [schema.CAMERA])[schema.CAMERA])
+    assert f"1 episodes, {frames} frames" in out
