@@ -56,6 +56,14 @@ def world_estimates(policy, head, transform, ep: dict) -> np.ndarray:
     return world[:, :2].numpy()
 
 
+def distance_bins(dist_mm: np.ndarray):
+    """(name, mask) of each `BINS_MM` bin that holds a frame of `dist_mm`, nearest first."""
+    for lo, hi in zip(BINS_MM[:-1], BINS_MM[1:]):
+        sel = (dist_mm >= lo) & (dist_mm < hi)
+        if sel.any():
+            yield (f"{lo:g}-{hi:g}" if np.isfinite(hi) else f"{lo:g}+"), sel
+
+
 def running(est: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(T, 2) -> the mean and the median of estimates 0..t, per frame t."""
     mean = np.cumsum(est, axis=0) / np.arange(1, len(est) + 1)[:, None]
@@ -111,12 +119,8 @@ def main(argv: list[str] | None = None) -> int:
         "mean since the start | median since the start |"
     )
     print("|---|---|---|---|---|---|")
-    for lo, hi in zip(BINS_MM[:-1], BINS_MM[1:]):
-        sel = (table[:, 0] >= lo) & (table[:, 0] < hi)
-        if not sel.any():
-            continue
+    for name, sel in distance_bins(table[:, 0]):
         med = np.median(table[sel, 1:], axis=0)
-        name = f"{lo:g}-{hi:g}" if np.isfinite(hi) else f"{lo:g}+"
         print(
             f"| {name} | {int(sel.sum())} | {med[0]:.1f} | {med[3]:.2f} | {med[1]:.1f} | "
             f"{med[2]:.1f} |"
