@@ -348,8 +348,8 @@ def collect(
     then sits off-centre along the pads). `dart_over_hole` (insertion): the bursts also act, sideways,
     while the carried peg is brought down over the hole (`Expert.OVER_HOLE_PHASES`). `hole_miss`
     (insertion, m): how far beside the hole the expert's carry may end before the lowered tip
-    slides over it. `camera_size`
-    (H, W): the wrist camera's render size in place of the size's (recorded in the store)."""
+    slides over it. `camera_size` (H, W): the wrist camera's render size in place of the size's
+    (recorded in the store)."""
     if episodes < 1 or workers < 1:
         raise ConfigError(f"--episodes={episodes} and --workers={workers} must be >= 1")
     if not (math.isfinite(dart_noise) and 0 <= dart_noise <= 0.05):

@@ -28,9 +28,10 @@ brings its tip over the hole all the same. A policy has to read that offset from
 
 With `hole_miss=m` its carry and the lowering aim the peg's tip at a point up to m beside the
 hole (uniform over the disc); lowered there, 12 mm above the box, it slides the tip over its hole
-estimate at 3 mm per control step ("shift") and goes on as before: a coarse carry, then the correction a camera close to the hole
-allows. Without it the carry ends within a few millimetres of the hole, so the wrist camera sees
-the peg beside the hole almost only in passing (`gelfusion pretrain --hole-miss`).
+estimate at 3 mm per control step ("shift") and goes on as before: a coarse carry, then the
+correction a camera close to the hole allows. Without it the carry ends within a few millimetres
+of the hole, so the wrist camera sees the peg beside the hole almost only in passing (`gelfusion
+pretrain --hole-miss`).
 """
 
 from __future__ import annotations
@@ -82,8 +83,8 @@ class Expert:
     # (results/insertion/investigation.md, section 13) and it closes early.
     FREE_SPACE_PHASES = frozenset({"approach", "descend", "transport"})
     # With `dart_over_hole`, also while the carried peg is brought down over the hole and its tip
-    # put over the estimate ("lower", "shift", "align": the tip 4-12 mm above the box top), sideways only
-    # (a burst down would press the peg on the box). The demonstrations then show the peg's tip
+    # put over the estimate ("lower", "shift", "align": the tip 4-12 mm above the box top),
+    # sideways only (a burst down would press the peg on the box). The demonstrations show the tip
     # brought back over the hole from beside it, wherever it sits in the hand: without them the
     # TCP's offset from the hole and the in-hand offset touch reads go together over the hole
     # (correlation 0.71 on 200 demonstrations, 0.51 with them; results/insertion/investigation.md,
