@@ -59,6 +59,8 @@ PRETRAIN_SEED = 1000  # scenario seeds are PRETRAIN_SEED + --seed: never `gelfus
 IMAGE_KEYS = (schema.CAMERA, schema.GEL_LEFT, schema.GEL_RIGHT)
 NOISE_PHASES = ("all", "free_space")
 MIN_PHASE_FRAMES = 20  # validation frames a phase needs for its own row in the report
+# the metrics of a label no validation frame asks (a phase-only label on short episodes)
+UNSCORED = dict.fromkeys(("r2", "rmse", "baseline_r2", "baseline_rmse"))
 
 
 @dataclass
@@ -331,11 +333,16 @@ def encode(trunk: nn.Module, frames: torch.Tensor) -> torch.Tensor:
 
 
 class Standardizer:
-    """Per-label mean and std of the training labels (std 1 for a constant label)."""
+    """Per-label mean and std of the training labels (std 1 for a constant label); with `asked`
+    (N, V) bool, each label's over the frames that ask it."""
 
-    def __init__(self, y: np.ndarray):
-        self.mean = y.mean(axis=0).astype(np.float32)
-        std = y.std(axis=0)
+    def __init__(self, y: np.ndarray, asked: np.ndarray | None = None):
+        if asked is None:
+            mean, std = y.mean(axis=0), y.std(axis=0)
+        else:
+            cols = [y[asked[:, j], j] if asked[:, j].any() else y[:, j] for j in range(y.shape[1])]
+            mean, std = np.array([c.mean() for c in cols]), np.array([c.std() for c in cols])
+        self.mean = mean.astype(np.float32)
         self.std = np.where(std > 1e-8, std, 1.0).astype(np.float32)
 
     def __call__(self, y: np.ndarray) -> torch.Tensor:
@@ -362,23 +369,32 @@ def _images(transform: ImageTransform, frames: np.ndarray, train: bool) -> torch
 # ----------------------------------------------------------------------------- metrics
 
 
-def regression_metrics(y: np.ndarray, pred: np.ndarray, baseline: np.ndarray) -> list[dict]:
-    """Per column: R^2 and RMSE of `pred` and of the constant `baseline` (None where y is constant)."""
+def regression_metrics(
+    y: np.ndarray, pred: np.ndarray, baseline: np.ndarray, asked: np.ndarray | None = None
+) -> list[dict | None]:
+    """Per column: R^2 and RMSE of `pred` and of the constant `baseline` (None where y is
+    constant); with `asked` (N, V) bool, over the rows that ask the column (None if none does)."""
     out = []
     for j in range(y.shape[1]):
-        sst = float(((y[:, j] - y[:, j].mean()) ** 2).sum())
+        rows = slice(None) if asked is None else asked[:, j]
+        yj, pj = y[rows, j], pred[rows, j]
+        if len(yj) == 0:
+            out.append(None)
+            continue
+        sst = float(((yj - yj.mean()) ** 2).sum())
         row = {}
-        for name, p in (("", pred[:, j]), ("baseline_", np.full(len(y), baseline[j]))):
-            sse = float(((y[:, j] - p) ** 2).sum())
+        for name, p in (("", pj), ("baseline_", np.full(len(yj), baseline[j]))):
+            sse = float(((yj - p) ** 2).sum())
             row[f"{name}r2"] = None if sst <= 1e-12 else 1.0 - sse / sst
-            row[f"{name}rmse"] = math.sqrt(sse / len(y))
+            row[f"{name}rmse"] = math.sqrt(sse / len(yj))
         out.append(row)
     return out
 
 
-def metrics_by_phase(phase, y, pred, baseline, spec) -> dict[str, dict]:
+def metrics_by_phase(phase, y, pred, baseline, spec, asked=None) -> dict[str, dict]:
     """`regression_metrics` per expert phase with at least MIN_PHASE_FRAMES frames, each label
-    with the std of its values in that phase (R^2 there is against the phase's own mean)."""
+    with the std of its values in that phase (R^2 there is against the phase's own mean); a label
+    that `asked` (N, V) leaves out of a phase has no entry there."""
     out = {}
     for ph in dict.fromkeys(phase):  # in the order the episodes meet them
         m = phase == ph
@@ -388,6 +404,7 @@ def metrics_by_phase(phase, y, pred, baseline, spec) -> dict[str, dict]:
         out[str(ph)] = {"frames": int(m.sum())} | {
             n: {"unit": u, "std": float(y[m, j].std()), **row}
             for j, ((n, u), row) in enumerate(zip(spec, rows))
+            if asked is None or asked[m, j].all()
         }
     return out
 
@@ -398,12 +415,13 @@ def format_report(report: dict) -> str:
         f"{'part':<8} {'label':<16} {'unit':<12} {'R2':>7} {'RMSE':>10} {'mean R2':>8} {'mean RMSE':>10}"
     ]
     fmt_r2 = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
+    fmt_rmse = lambda v, k: "-" if v is None else f"{v * k:.4g}"  # noqa: E731
     for part in ("vision", "tactile"):
         for name, m in report[part].items():
             scale, unit = (1000.0, "mm") if m["unit"] == "m" else (1.0, m["unit"])
             lines.append(
-                f"{part:<8} {name:<16} {unit:<12} {fmt_r2(m['r2']):>7} {m['rmse'] * scale:>10.4g} "
-                f"{fmt_r2(m['baseline_r2']):>8} {m['baseline_rmse'] * scale:>10.4g}"
+                f"{part:<8} {name:<16} {unit:<12} {fmt_r2(m['r2']):>7} {fmt_rmse(m['rmse'], scale):>10} "
+                f"{fmt_r2(m['baseline_r2']):>8} {fmt_rmse(m['baseline_rmse'], scale):>10}"
             )
     phases = report.get("vision_by_phase", {})
     if phases:
@@ -414,6 +432,9 @@ def format_report(report: dict) -> str:
         for ph, row in phases.items():
             cells = []
             for n in names:
+                if n not in row:  # not asked in this phase
+                    cells.append("-".rjust(11))
+                    continue
                 k = 1000.0 if row[n]["unit"] == "m" else 1.0
                 cells.append(f"{row[n]['rmse'] * k:.3g}/{row[n]['std'] * k:.3g}".rjust(11))
             lines.append(f"{ph:<12} {row['frames']:>6} " + " ".join(cells))
@@ -453,7 +474,10 @@ def train_encoders(
     thead = mlp(tactile.frame_dim, cfg.hidden, len(label_spec.tactile))
     modules = nn.ModuleList([vision, tactile, vhead, thead])
     compand = LabelCompander([u for _, u in label_spec.vision], cfg.label_symlog)
-    vstd = Standardizer(compand(train.vision))
+    # (N, V): which labels each training frame is asked (`--label-phases`, the task's phase-only
+    # labels); the standardisation of each label is over the frames that ask it
+    asked_train = label_spec.asked(train.phase, every=cfg.label_phases)
+    vstd = Standardizer(compand(train.vision), asked_train)
     tstd = Standardizer(np.concatenate([train.tactile[s] for s in SIDES]))
     aug = _augmentation(exp)
     cam_tf, gel_tf = ImageTransform(schema.CAMERA, aug), ImageTransform(schema.GEL_LEFT, aug)
@@ -471,8 +495,8 @@ def train_encoders(
     modules.train()
     bar = tqdm(total=total, desc=f"pretrain {cfg.task}", unit="step", disable=not progress)
     weights = phase_weights(train.phase) if cfg.balance_phases else None
-    # (N, V) 0/1: which labels each training frame is asked; None: all of them (plain MSE)
-    asked = torch.from_numpy(label_spec.asked(train.phase)).float() if cfg.label_phases else None
+    # (N, V) 0/1 for the masked loss; None: every label of every frame (plain MSE)
+    asked = None if asked_train.all() else torch.from_numpy(asked_train).float()
     for _ in range(cfg.epochs):
         # an epoch is len(train) frames either way; balanced: drawn with replacement
         order = (
@@ -516,9 +540,13 @@ def train_encoders(
     v_true = val.vision
     t_true = np.concatenate([val.tactile[s] for s in SIDES])
     v_pred = compand.inverse(vstd.inverse(v_pred))
-    v_mean = train.vision.mean(axis=0).astype(np.float32)  # the baseline, in the labels' units
-    vm = regression_metrics(v_true, v_pred, v_mean)
-    by_phase = metrics_by_phase(val.phase, v_true, v_pred, v_mean, label_spec.vision)
+    # the baseline, in the labels' units: each label's training mean (a phase-only label's over
+    # the frames that ask it)
+    v_mean = Standardizer(train.vision, label_spec.asked(train.phase, every=False)).mean
+    # the phase-only labels are scored where they are asked; the others on every frame
+    asked_val = label_spec.asked(val.phase, every=False)
+    vm = regression_metrics(v_true, v_pred, v_mean, asked_val)
+    by_phase = metrics_by_phase(val.phase, v_true, v_pred, v_mean, label_spec.vision, asked_val)
     tm = regression_metrics(t_true, tstd.inverse(t_pred), tstd.mean)
     k = max(1, min(10, len(losses) // 5))
     first, last = np.mean(losses[:k], axis=0), np.mean(losses[-k:], axis=0)
@@ -542,7 +570,7 @@ def train_encoders(
             "tactile_first": float(first[1]),
             "tactile_last": float(last[1]),
         },
-        "vision": {n: {"unit": u, **m} for (n, u), m in zip(label_spec.vision, vm)},
+        "vision": {n: {"unit": u, **(m or UNSCORED)} for (n, u), m in zip(label_spec.vision, vm)},
         "vision_by_phase": by_phase,
         "tactile": {n: {"unit": u, **m} for (n, u), m in zip(label_spec.tactile, tm)},
     }

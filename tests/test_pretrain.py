@@ -459,6 +459,75 @@ def test_label_phases_ask_the_hole_only_of_frames_that_can_show_it():
     assert not _same(c.vision, d.vision)
 
 
+def test_the_near_hole_labels_are_asked_and_scaled_only_over_the_hole():
+    """`hole_near_*` is the hole's xy in the TCP frame, asked only while the peg is over or beside
+    the hole, with or without `label_phases`: shuffling it among the other frames leaves the
+    trained weights bit for bit, shuffling it over the hole does not; its standardisation is over
+    the frames that ask it, and the report scores it there only."""
+    spec = get_task("insertion").labels()[1]
+    names = spec.vision_names
+    near = [names.index("hole_near_x"), names.index("hole_near_y")]
+    hole = [names.index("hole_x"), names.index("hole_y")]
+    asked = spec.asked(np.array(["approach", "transport", "shift", "align"]), every=False)
+    assert asked[:, near].tolist() == [[False] * 2, [False] * 2, [True] * 2, [True] * 2]
+    assert np.delete(asked, near, axis=1).all()  # the others are asked everywhere
+
+    cfg = PretrainConfig(**TINY_CFG)
+    episodes = collect_frames(cfg, progress=False)
+    for e in episodes:  # the second half of each episode stands for the frames over the hole
+        np.testing.assert_array_equal(e["vision"][:, near], e["vision"][:, hole])
+        e["expert_phase"] = e["expert_phase"].copy()
+        e["expert_phase"][len(e["expert_phase"]) // 2 :] = "align"
+        e["vision"] = e["vision"].copy()
+        e["vision"][:, near] += np.linspace(0, 0.02, len(e["vision"]))[:, None]  # distinct rows
+
+    def shuffled(where):
+        rng, out = np.random.default_rng(0), []
+        for e in episodes:
+            rows = np.flatnonzero(where(e["expert_phase"]))
+            v = e["vision"].copy()
+            v[np.ix_(rows, near)] = v[np.ix_(rng.permutation(rows), near)]
+            out.append({**e, "vision": v})
+        return out
+
+    base = train_encoders(cfg, episodes, False)
+    away = train_encoders(cfg, shuffled(lambda ph: ph != "align"), False)
+    over = train_encoders(cfg, shuffled(lambda ph: ph == "align"), False)
+    assert _same(base.vision, away.vision) and not _same(base.vision, over.vision)
+    _, val_ids = split_episodes(len(episodes), cfg.val_ratio, cfg.seed)
+    train = np.concatenate(
+        [
+            e["vision"][e["expert_phase"] == "align"]
+            for i, e in enumerate(episodes)
+            if i not in val_ids
+        ]
+    )
+    companded = LabelCompander([u for _, u in spec.vision], cfg.label_symlog)(train)
+    mean = base.label_head.mean.numpy()
+    np.testing.assert_allclose(mean[near], companded[:, near].mean(axis=0), rtol=1e-5)
+    val = episodes[val_ids[0]]
+    over_val = val["expert_phase"] == "align"
+    rmse = base.report["vision"]["hole_near_x"]["baseline_rmse"]
+    want = np.sqrt(((val["vision"][over_val, near[0]] - mean[near[0]]) ** 2).mean())
+    assert rmse == pytest.approx(want, rel=1e-4)
+    # by phase: scored where asked, a "-" in the table elsewhere
+    phase = np.array(["transport"] * 20 + ["align"] * 20)
+    y = np.random.default_rng(0).normal(size=(40, 2))
+    labels = (("hole_x", "m"), ("hole_near_x", "m"))
+    ask = np.stack([np.ones(40, bool), phase == "align"], axis=1)
+    rows = metrics_by_phase(phase, y, y * 0, np.zeros(2), labels, ask)
+    assert "hole_near_x" not in rows["transport"] and "hole_near_x" in rows["align"]
+    report = {
+        "vision": {
+            n: {"unit": u, **m} for (n, u), m in zip(labels, regression_metrics(y, y, y[0]))
+        },
+        "tactile": {},
+        "vision_by_phase": rows,
+    }
+    transport = next(r for r in format_report(report).splitlines() if r.startswith("transport"))
+    assert transport.split()[-1] == "-"
+
+
 def test_an_encoder_larger_than_the_size_is_pretrained_on_frames_rendered_at_its_input():
     """A policy.camera_shape above the size's 96 px renders the wrist at that shape (the frames
     an evaluation at that shape sees), not 96 px frames upsampled; smaller shapes are resized."""

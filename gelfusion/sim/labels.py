@@ -35,6 +35,9 @@ class LabelSpec:
     # (vision label, the expert phases whose frames can show it): what `gelfusion pretrain
     # --label-phases` asks of each frame; a label not named here is asked in every phase
     vision_phases: tuple[tuple[str, tuple[str, ...]], ...] = ()
+    # vision labels asked only in their `vision_phases` whatever `--label-phases` says, and
+    # standardised over those frames: a target's last centimetres on a scale of their own
+    phase_only: tuple[str, ...] = ()
 
     @property
     def vision_names(self) -> list[str]:
@@ -44,13 +47,15 @@ class LabelSpec:
     def tactile_names(self) -> list[str]:
         return [n for n, _ in self.tactile]
 
-    def asked(self, phase: np.ndarray) -> np.ndarray:
-        """(N, V) bool: which vision labels each frame (of expert phase `phase`, (N,)) is asked."""
+    def asked(self, phase: np.ndarray, every: bool = True) -> np.ndarray:
+        """(N, V) bool: which vision labels each frame (of expert phase `phase`, (N,)) is asked;
+        `every=False`: only the `phase_only` labels keep to their phases."""
         phase = np.asarray(phase)
         mask = np.ones((len(phase), len(self.vision)), bool)
         names = self.vision_names
         for label, phases in self.vision_phases:
-            mask[:, names.index(label)] = np.isin(phase, phases)
+            if every or label in self.phase_only:
+                mask[:, names.index(label)] = np.isin(phase, phases)
         return mask
 
 

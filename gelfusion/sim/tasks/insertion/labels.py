@@ -2,7 +2,11 @@
 
 Vision: where the peg's tip and the round target hole (its centre on the box's top surface) are
 relative to the TCP, and whether the peg is held: what a policy must localise to reach the peg
-and carry it over the hole. Tactile, per pad: the shared pad statistics, the peg's share of the
+and carry it over the hole. The hole's xy once more, asked only while the peg is over or beside it
+(`hole_near_*`, on the scale of those frames): asked everywhere, its last centimetres weigh
+nothing against the decimetres of the carry, and the encoder reads no direction to it inside
+10 cm, which an encoder trained on those frames alone reads to a third of the distance
+(`benchmarks/hole_probe.py`; results/insertion/investigation.md, section 35). Tactile, per pad: the shared pad statistics, the peg's share of the
 pad's force and the peg-box force (the contact that signals a rim landing).
 """
 
@@ -21,6 +25,9 @@ from gelfusion.sim.labels import (
 )
 from gelfusion.sim.tasks.insertion.scene import BOX_TOP
 
+# the expert's phases with the carried peg over or beside the hole (`Expert.act`)
+NEAR_PHASES = ("lower", "shift", "align", "insert", "back_off")
+
 SPEC = LabelSpec(
     vision=(
         ("peg_tip_x", "m"),
@@ -30,6 +37,8 @@ SPEC = LabelSpec(
         ("hole_y", "m"),
         ("hole_z", "m"),
         ("held", "flag"),
+        ("hole_near_x", "m"),
+        ("hole_near_y", "m"),
     ),
     tactile=(*PAD_LABELS, ("peg_force", "log1p N"), ("peg_box_force", "log1p N")),
     # the hole only once the peg is carried: while the expert grasps and lifts, the gripper's own
@@ -43,14 +52,17 @@ SPEC = LabelSpec(
             ("transport", "lower", "shift", "align", "insert", "release", "back_off", "retreat"),
         )
         for a in "xyz"
-    ),
+    )
+    + tuple((f"hole_near_{a}", NEAR_PHASES) for a in "xy"),
+    phase_only=("hole_near_x", "hole_near_y"),
 )
 
 
 def labels(env, info: dict) -> Labels:
     """One step's labels from the env (unwrapped) and the info of that step or reset."""
     hole = np.array([*info["target_hole"], BOX_TOP])
-    vision = [*in_tcp(env, info["peg_tip"]), *in_tcp(env, hole), float(info["held"])]
+    hole_in_tcp = in_tcp(env, hole)
+    vision = [*in_tcp(env, info["peg_tip"]), *hole_in_tcp, float(info["held"]), *hole_in_tcp[:2]]
     box = float(np.log1p(info["peg_box_force"]))
     tactile = {
         s: [*pad_labels(env, info, s), float(np.log1p(env.pad_normal_force(s, ("peg",)))), box]
