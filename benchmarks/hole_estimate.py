@@ -40,17 +40,22 @@ from gelfusion.sim.tasks.insertion.judge import InsertionProgress  # noqa: E402
 BINS_MM = (0, 5, 10, 20, 40, 100, 250, 600, np.inf)
 
 
+HOLE = ("hole_x", "hole_y", "hole_z")
+NEAR = ("hole_near_x", "hole_near_y", "hole_z")  # the xy asked only over and beside the hole
+
+
 @torch.no_grad()
-def world_estimates(policy, head, transform, ep: dict) -> np.ndarray:
-    """(T, 2) the hole's world xy as the label head reads each frame of episode `ep`."""
+def world_estimates(policy, head, transform, ep: dict, labels=HOLE) -> np.ndarray:
+    """(T, 2) the hole's world xy as the label head reads each frame of episode `ep` (`labels`:
+    the head's columns of the hole in the TCP frame)."""
     feats = torch.cat(
         [
             policy.vision.encode_frames(_images(transform, ep[schema.CAMERA][i : i + 256], False))
             for i in range(0, len(ep[schema.CAMERA]), 256)
         ]
     )
-    labels = head(feats).double()  # (T, V) TCP frame
-    in_tcp = labels[:, [head.index(f"hole_{a}") for a in "xyz"]]  # (T, 3)
+    out = head(feats).double()  # (T, V) TCP frame
+    in_tcp = out[:, [head.index(n) for n in labels]]  # (T, 3)
     R = axis_angle_to_matrix(torch.as_tensor(ep[schema.EEF_ROT]).double())  # (T, 3, 3)
     world = torch.einsum("tij,tj->ti", R, in_tcp) + torch.as_tensor(ep[schema.EEF_POS]).double()
     return world[:, :2].numpy()
@@ -77,6 +82,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--data", required=True, help="an insertion store `gelfusion collect` wrote")
     p.add_argument("--episodes", type=int, default=40, help="the store's first N episodes")
     p.add_argument(
+        "--near",
+        action="store_true",
+        help="read hole_near_x/y, the labels asked only over and beside the hole (their far rows"
+        " are outside what they were trained on)",
+    )
+    p.add_argument(
         "overrides",
         nargs="*",
         metavar="field=value",
@@ -86,6 +97,12 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     try:
         head = read_label_head(args.encoders)
+        labels = NEAR if args.near else HOLE
+        if not set(labels) <= set(head.names):
+            lacks = ", ".join(sorted(set(labels) - set(head.names)))
+            raise CheckpointError(
+                f"{args.encoders}: its label head has no {lacks} (labels {', '.join(head.names)})"
+            )
         exp = load_preset(
             "vision_only",
             "small",
@@ -103,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
     for i in range(n):
         ep = store.get_episode(i, [schema.CAMERA, schema.EEF_POS, schema.EEF_ROT])
         hole = np.asarray(InsertionProgress.start(scenarios[i]).target)
-        est = world_estimates(policy, head, transform, ep)
+        est = world_estimates(policy, head, transform, ep, labels)
         mean, median = running(est)
         dist = np.linalg.norm(ep[schema.EEF_POS][:, :2] - hole, axis=1) * 1000
         errs = [np.linalg.norm(x - hole, axis=1) * 1000 for x in (est, mean, median)]
@@ -112,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
     table = np.concatenate(rows)
     print(
         f"{args.data}: {n} episodes, {len(table)} frames; the hole's world xy error, median mm "
-        f"(encoder {args.encoders})"
+        f"(encoder {args.encoders}, labels {', '.join(labels)})"
     )
     print(
         "| TCP to hole (xy, mm) | frames | this frame | this frame / the distance | "

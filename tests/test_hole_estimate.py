@@ -94,4 +94,15 @@ def test_an_encoder_of_another_width_is_read_with_its_overrides(tmp_path, capsys
     assert hole_estimate.main([*argv, *wide]) == 0
     out = capsys.readouterr().out
     frames = len(EpisodeStore(store).get_episode(0, [schema.CAMERA])[schema.CAMERA])
-    assert f"1 episodes, {frames} frames" in out
+    assert f"1 episodes, {frames} frames" in out and "labels hole_x, hole_y, hole_z" in out
+    assert hole_estimate.main([*argv, *wide, "--near"]) == 0
+    assert "labels hole_near_x, hole_near_y, hole_z" in capsys.readouterr().out
+    # a file whose head predates the near-hole labels: refused in one line with --near
+    old = LabelHead(policy.vision.frame_dim, 16, spec[:7], symlog_scale=0.02)
+    older = save_encoders(
+        tmp_path / "o.safetensors", policy.vision, tactile_trunk(cfg), cfg, {}, old
+    )
+    argv[1] = str(older)
+    with pytest.raises(SystemExit, match="no hole_near_x, hole_near_y") as err:
+        hole_estimate.main([*argv, *wide, "--near"])
+    assert "\n" not in str(err.value)
