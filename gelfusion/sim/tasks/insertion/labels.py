@@ -4,10 +4,10 @@ Vision: where the peg's tip and the round target hole (its centre on the box's t
 relative to the TCP, and whether the peg is held: what a policy must localise to reach the peg
 and carry it over the hole. The hole's xy once more, asked only while the peg is over or beside it
 (`hole_near_*`, on the scale of those frames): asked everywhere, its last centimetres weigh
-nothing against the decimetres of the carry, and the encoder reads no direction to it inside
-10 cm, which an encoder trained on those frames alone reads to a third of the distance
-(`benchmarks/hole_probe.py`; results/insertion/investigation.md, section 35). Tactile, per pad: the shared pad statistics, the peg's share of the
-pad's force and the peg-box force (the contact that signals a rim landing).
+nothing against the decimetres of the carry, and the encoder read no direction to it inside
+10 cm; with them it reads the hole from 1-10 cm to a fifth of the distance (results/insertion/
+investigation.md, section 35). Tactile, per pad: the shared pad statistics, the peg's share of
+the pad's force and the peg-box force (the contact that signals a rim landing).
 """
 
 from __future__ import annotations
