@@ -25,7 +25,8 @@ itself estimates them, nothing privileged: the label head kept in the policy's e
 frame from the frame's features, and the height is the TCP's (proprioception). The head trained on
 the estimates of its own store's frames: a bottleneck between the image and the head, which
 measures how much of the gap to `--answer tcp` is the features' information and how much the
-head's use of 128 free features.
+head's use of 128 free features. `--answer estimate_near` adds the hole as the near-hole labels
+read it (`hole_near_x/y`, regressed only with the peg over or beside the hole): 13 numbers.
 
 `copy` measures how much of a shift of the proprioceptive TCP position passes into the first
 predicted action, on chosen frames of a stored episode (64 samples per frame). At these frames the
@@ -80,8 +81,13 @@ SCALE = 10.0  # metres -> decimetres: about the range of the learned features
 TCP_DIMS = 9  # the egocentric answer: companded and linear peg, hole offsets; the height
 COMPAND = 0.005  # m: the offsets' companding scale (fine near the target)
 # world: the scenario's answer; tcp: as the wrist sees it, exactly; estimate: as the wrist
-# encoder's own label head reads it from the image (no privileged input)
-ANSWERS = ("world", "tcp", "estimate")
+# encoder's own label head reads it from the image (no privileged input), with or without the
+# near-hole labels
+ANSWERS = ("world", "tcp", "estimate", "estimate_near")
+ESTIMATED = {
+    "estimate": ("peg_tip_x", "peg_tip_y", "hole_x", "hole_y"),
+    "estimate_near": ("peg_tip_x", "peg_tip_y", "hole_x", "hole_y", "hole_near_x", "hole_near_y"),
+}
 # mm of in-hand offset along the pads per unit of F_con's (u_left - u_right) / 2: the line
 # `benchmarks/contact_offset.py` fits on the 500-demonstration offset store (r = -0.999)
 MM_PER_UNIT = -12.2
@@ -102,9 +108,9 @@ def egocentric(answer: torch.Tensor, tcp: torch.Tensor) -> torch.Tensor:
 
 
 def laid_out(offsets: torch.Tensor, tcp: torch.Tensor) -> torch.Tensor:
-    """The peg's and the hole's xy offsets (..., 4) in metres and the TCP positions (..., 3) ->
-    (..., 9): the offsets companded at 5 mm, the offsets in dm, the TCP's height above the box
-    top in dm."""
+    """The peg's and the hole's xy offsets (..., K) in metres and the TCP positions (..., 3) ->
+    (..., 2K + 1): the offsets companded at 5 mm, the offsets in dm, the TCP's height above the
+    box top in dm."""
     height = (tcp[..., 2:3] - BOX_TOP) * SCALE
     return torch.cat([symlog(offsets, COMPAND) / COMPAND, offsets * SCALE, height], -1).float()
 
@@ -125,7 +131,7 @@ def label_head(policy: GelFusionPolicy) -> LabelHead:
     """The label head of the policy's own encoder file (`policy.encoders`), read once."""
     path = policy.config.encoders
     if not path:
-        raise SystemExit("error: --answer estimate needs policy.encoders=<a pretrain file>")
+        raise SystemExit("error: --answer estimate* needs policy.encoders=<a pretrain file>")
     if path not in _LABEL_HEADS:
         try:
             _LABEL_HEADS[path] = read_label_head(path)
@@ -135,14 +141,19 @@ def label_head(policy: GelFusionPolicy) -> LabelHead:
 
 
 @torch.no_grad()
-def estimated(head: LabelHead, features: torch.Tensor, tcp: torch.Tensor) -> torch.Tensor:
+def estimated(
+    head: LabelHead, features: torch.Tensor, tcp: torch.Tensor, names: tuple[str, ...]
+) -> torch.Tensor:
     """The egocentric answer as the wrist encoder estimates it: its label head on `features`
-    (..., frame_dim) gives the peg's tip and the hole in the TCP frame; their xy (companded at
-    5 mm, then in dm) and the TCP's height above the box top from `tcp` (..., 3), the
-    proprioception -> (..., 9), `laid_out` as `egocentric`'s."""
+    (..., frame_dim) gives the labels `names` (the peg's tip and the hole in the TCP frame);
+    companded at 5 mm, then in dm, and the TCP's height above the box top from `tcp` (..., 3),
+    the proprioception -> (..., 2 len(names) + 1), `laid_out` as `egocentric`'s."""
     labels = head(features.float())
-    cols = [head.index(n) for n in ("peg_tip_x", "peg_tip_y", "hole_x", "hole_y")]
-    return laid_out(labels[..., cols].double(), tcp.double())  # offsets (..., 4) in metres
+    try:
+        cols = [head.index(n) for n in names]
+    except ValueError as e:
+        raise SystemExit(f"error: {e}") from None
+    return laid_out(labels[..., cols].double(), tcp.double())  # offsets (..., K) in metres
 
 
 def install(answer: str = "world") -> None:
@@ -150,7 +161,9 @@ def install(answer: str = "world") -> None:
     import gelfusion.train as train_module
 
     cached = train_module.frame_feature_tables
-    estimate = answer == "estimate"
+    estimate = answer in ESTIMATED
+    names = ESTIMATED.get(answer, ())
+    dims = 2 * len(names) + 1
 
     def tables(policy, dataset, device, *args):
         out = cached(policy, dataset, device, *args)
@@ -159,7 +172,7 @@ def install(answer: str = "world") -> None:
         start = 0
         tcp = torch.as_tensor(store.read(EEF_POS)).double()  # (N, 3)
         if estimate:
-            feats[..., :TCP_DIMS] = estimated(label_head(policy), out[CAMERA + FEATURES], tcp)
+            feats[..., :dims] = estimated(label_head(policy), out[CAMERA + FEATURES], tcp, names)
             out[CAMERA + FEATURES] = feats
             return out
         for end, sc in zip(store.episode_ends, store_scenarios(store, task="insertion")):
@@ -182,7 +195,7 @@ def install(answer: str = "world") -> None:
                 raise RuntimeError("the estimated answer needs the observed TCP positions")
             feats = encode(self, key, images, obs)  # (B, T, d) the wrist encoder's features
             out = torch.zeros_like(feats)
-            out[..., :TCP_DIMS] = estimated(label_head(self), feats, obs[EEF_POS])
+            out[..., :dims] = estimated(label_head(self), feats, obs[EEF_POS], names)
             return out
         out = torch.zeros(*images.shape[:2], self.frame_encoder(key).frame_dim)  # (B, T, d)
         if tcp_answer and (obs is None or EEF_POS not in obs):

@@ -15,7 +15,8 @@ from gelfusion.eval.agents import AgentSpec, ExpertAgent, hold_action
 from gelfusion.sim import make_env
 from gelfusion.sim.tasks import insertion
 from gelfusion.sim.tasks.insertion.expert import OPEN_WIDTH
-from gelfusion.sim.tasks.insertion.gates import OffPegClose, OpenPush, OverHole, RimPress
+from gelfusion.sim.tasks.insertion.gates import Hover, OffPegClose, OpenPush, OverHole, RimPress
+from gelfusion.sim.tasks.insertion.scene import BOX_TOP
 
 VISION = AgentSpec(kind="expert_vision")  # presses on the rim until the slip shows: the rim gate
 
@@ -31,6 +32,18 @@ class OffsetGrasp(ExpertAgent):
         super().reset()
         self.expert.grasp_xy = self.expert.grasp_xy + self.offset
         self.expert.descent_xy = self.expert.grasp_xy.copy()  # it comes down there, too
+
+
+class Stall(ExpertAgent):
+    """The privileged expert that carries the peg over the hole and never lowers it below 25 mm
+    over the box: a policy that hovers there until the time runs out."""
+
+    def plan(self, history, info):
+        action = super().plan(history, info)
+        if self.expert.phase in ("lower", "shift", "align", "insert"):
+            tcp_over_tip = history[-1][schema.EEF_POS][2] - info["peg_tip"][2]
+            action[0, 2] = max(action[0, 2], BOX_TOP + 0.025 + tcp_over_tip)
+        return action
 
 
 def _gated(agent, env, scenario, gates):
@@ -225,3 +238,18 @@ def test_cli_prints_the_gates_table_and_refuses_a_task_without_gates(tmp_path, c
     assert rc == 2 and "has no take-over gates" in err and len(err.strip().splitlines()) == 1
     assert main(["dagger", "--task", "insertion", "--out", str(tmp_path / "p")]) == 2
     assert "--policy is required" in capsys.readouterr().err
+
+
+def test_a_peg_stalled_beside_the_hole_is_taken_over_and_the_expert_inserts(env):
+    sc = insertion.train_scenarios(1, seed=0)[0]
+    episode, (gate, result) = _gated(Stall("insertion", env.unwrapped), env, sc, [Hover(steps=20)])
+    assert (gate, result) == ("hover", "expert success")
+    tcp = episode[schema.EEF_POS]
+    assert tcp[0, 2] > tcp[:, 2].min() + 0.02  # the recording starts up there and comes down
+    # without the gate the stalled peg hangs there until the time runs out
+    episode, (gate, result) = _gated(Stall("insertion", env.unwrapped), env, sc, [RimPress()])
+    assert episode is None and result == "policy timeout"
+    # the expert itself, lowering and inserting, never stalls long enough to fire it
+    for sc in insertion.train_scenarios(4, seed=1, contact_fraction=0.5):
+        agent = ExpertAgent("insertion", env.unwrapped)
+        assert _gated(agent, env, sc, [Hover(steps=20)])[1] == (None, "policy success")

@@ -48,16 +48,23 @@ def test_the_estimate_is_the_label_heads_reading_laid_out_as_the_egocentric_answ
     torch.nn.init.zeros_(head.mlp[-1].weight)
     names = [n for n, _ in spec]
     want = {"peg_tip_x": 0.003, "peg_tip_y": -0.001, "hole_x": 0.04, "hole_y": -0.2}
+    want |= {"hole_near_x": 0.002, "hole_near_y": 0.007}
     with torch.no_grad():  # a constant reading: bias = the companded labels (mean 0, std 1)
         for n, v in want.items():
             head.mlp[-1].bias[names.index(n)] = symlog(torch.tensor(v), 0.02)
     tcp = torch.tensor([[0.1, 0.2, BOX_TOP + 0.05]])
-    est = privileged.estimated(head, torch.randn(1, 8), tcp)[0]
+    feats = torch.randn(1, 8)
+    est = privileged.estimated(head, feats, tcp, privileged.ESTIMATED["estimate"])[0]
     assert est.shape == (privileged.TCP_DIMS,)
     offsets = torch.tensor([0.003, -0.001, 0.04, -0.2])
     assert torch.allclose(est[4:8], offsets * 10, atol=1e-5)  # dm
     assert torch.allclose(est[:4], symlog(offsets, 0.005) / 0.005, atol=1e-4)
     assert est[8].item() == pytest.approx(0.5, abs=1e-5)  # 5 cm above the box top, in dm
+    # `--answer estimate_near`: the near-hole labels' hole after the others, 13 numbers
+    near = privileged.estimated(head, feats, tcp, privileged.ESTIMATED["estimate_near"])[0]
+    assert near.shape == (13,)
+    assert torch.allclose(near[6:12], torch.cat([offsets, torch.tensor([0.002, 0.007])]) * 10)
+    assert torch.allclose(near[:4], est[:4]) and near[12] == est[8]
 
 
 def test_unknown_answer_is_refused(monkeypatch):

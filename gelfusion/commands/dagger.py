@@ -36,7 +36,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--gates",
         default=None,
-        help="comma-separated gates (insertion: grasp, knock, rim, and the opt-in hole; default:"
+        help="comma-separated gates (insertion: grasp, knock, rim, and the opt-in hole, hover; default:"
         " grasp, knock, rim)",
     )
     p.add_argument(

@@ -7,10 +7,14 @@ their trials, at the grasp), and pressing the peg on the box short of the hole (
 the rim instead of backing off). The expert's `take_over` then
 finishes the episode from that state, so the recovery is recorded from where the policy went.
 `OverHole` (opt-in) takes over just before the carried peg meets the box at the hole, so the
-placement of the tip is shown from the policy's own grasps.
+placement of the tip is shown from the policy's own grasps. `Hover` (opt-in) takes over a carried
+peg that stalls near the hole without coming down, as the image heads' time-outs do, so the last
+centimetres onto the hole are shown from where the policy stops.
 """
 
 from __future__ import annotations
+
+from collections import deque
 
 import numpy as np
 
@@ -30,6 +34,8 @@ CLOSING = (OPEN_WIDTH + CLOSE_WIDTH) / 2  # a commanded width below this closes 
 KNOCK_FORCE = 0.2  # N the open gripper may push on the standing peg (its weight is 0.3 N)
 HOLE_XY = 0.015  # m: the carried tip this close to the hole's centre (xy) ...
 HOLE_Z = 0.010  # m: ... and this low over the box top is about to go in or meet the rim
+HOVER_XY = 0.03  # m: a carried tip this close to the hole's centre (xy) ...
+HOVER_DROP = 0.002  # m: ... that comes down less than this over the gate's steps stalls there
 
 
 class OffPegClose:
@@ -115,4 +121,33 @@ class OverHole:
         )
 
 
-GATES = {gate.name: gate for gate in (OffPegClose, OpenPush, RimPress, OverHole)}
+class Hover:
+    """The lifted peg's tip stays within `HOVER_XY` of the hole's centre (xy), above the rim zone
+    (`HOLE_Z` over the box top), for `steps` control steps in a row and comes down less than
+    `HOVER_DROP` over them: the policy stalls beside or over the hole. The expert backs off and
+    puts the tip onto the true hole from there. Not among the default gates."""
+
+    name = "hover"
+    default = False
+
+    def __init__(self, steps: int = 20):
+        if steps < 2:
+            raise ValueError(f"steps={steps!r} must be >= 2")
+        self.steps = steps
+        self.heights: deque[float] = deque(maxlen=steps)
+
+    def reset(self) -> None:
+        self.heights.clear()
+
+    def __call__(self, env, info: dict, action: np.ndarray) -> bool:
+        tip, hole = np.asarray(info["peg_tip"]), np.asarray(info["target_hole"])
+        near = float(np.linalg.norm(tip[:2] - hole)) < HOVER_XY
+        if not (info["progress"]["lifted"] and near and tip[2] > BOX_TOP + HOLE_Z):
+            self.heights.clear()
+            return False
+        self.heights.append(float(tip[2]))
+        full = len(self.heights) == self.steps
+        return full and self.heights[0] - self.heights[-1] < HOVER_DROP
+
+
+GATES = {gate.name: gate for gate in (OffPegClose, OpenPush, RimPress, OverHole, Hover)}
