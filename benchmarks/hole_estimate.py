@@ -34,7 +34,7 @@ from gelfusion.errors import CheckpointError, ConfigError, DatasetError  # noqa:
 from gelfusion.geometry import axis_angle_to_matrix  # noqa: E402
 from gelfusion.models.encoder_file import read_label_head  # noqa: E402
 from gelfusion.models.policy import GelFusionPolicy  # noqa: E402
-from gelfusion.pretrain import _augmentation, _images  # noqa: E402
+from gelfusion.pretrain import training_augmentation, transformed_images  # noqa: E402
 from gelfusion.sim.tasks.insertion.judge import InsertionProgress  # noqa: E402
 
 BINS_MM = (0, 5, 10, 20, 40, 100, 250, 600, np.inf)
@@ -50,7 +50,9 @@ def world_estimates(policy, head, transform, ep: dict, labels=HOLE) -> np.ndarra
     the head's columns of the hole in the TCP frame)."""
     feats = torch.cat(
         [
-            policy.vision.encode_frames(_images(transform, ep[schema.CAMERA][i : i + 256], False))
+            policy.vision.encode_frames(
+                transformed_images(transform, ep[schema.CAMERA][i : i + 256], False)
+            )
             for i in range(0, len(ep[schema.CAMERA]), 256)
         ]
     )
@@ -114,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
         scenarios = store_scenarios(store, task="insertion")
     except (CheckpointError, ConfigError, DatasetError) as e:
         raise SystemExit(f"error: {e}") from None
-    transform = ImageTransform(schema.CAMERA, _augmentation(exp))
+    transform = ImageTransform(schema.CAMERA, training_augmentation(exp))
     n = min(args.episodes, len(scenarios))
     rows = []  # distance mm; frame, running-mean, running-median errors mm; frame error / distance
     for i in range(n):

@@ -36,7 +36,7 @@ from gelfusion.data.transforms import ImageTransform  # noqa: E402
 from gelfusion.errors import ConfigError, DatasetError  # noqa: E402
 from gelfusion.models.label_head import mlp  # noqa: E402
 from gelfusion.models.vision_encoder import VisionEncoder  # noqa: E402
-from gelfusion.pretrain import _augmentation, _images, split_episodes  # noqa: E402
+from gelfusion.pretrain import split_episodes, training_augmentation, transformed_images  # noqa: E402
 from gelfusion.sim.tasks.insertion.judge import InsertionProgress  # noqa: E402
 
 SCALE = 0.01  # m: the offsets are regressed in centimetres
@@ -92,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     head = mlp(encoder.frame_dim, 256, 2)
     params = [*encoder.parameters(), *head.parameters()]
     opt = torch.optim.AdamW(params, lr=1e-3, weight_decay=0.01)
-    transform = ImageTransform(schema.CAMERA, _augmentation(exp))
+    transform = ImageTransform(schema.CAMERA, training_augmentation(exp))
     target = torch.from_numpy(offsets) / SCALE
     spread = 1000 * offsets[val].std(axis=0)
     print(
@@ -105,7 +105,11 @@ def main(argv: list[str] | None = None) -> int:
         encoder.eval(), head.eval()
         with torch.no_grad():
             out = [
-                head(encoder.encode_frames(_images(transform, frames[idx[k : k + 256]], False)))
+                head(
+                    encoder.encode_frames(
+                        transformed_images(transform, frames[idx[k : k + 256]], False)
+                    )
+                )
                 for k in range(0, len(idx), 256)
             ]
         return torch.cat(out).numpy() * SCALE
@@ -119,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
         encoder.train(), head.train()
         losses = []
         for batch in np.array_split(rng.permutation(train_idx), max(1, len(train_idx) // 64)):
-            images = _images(transform, frames[batch], True)
+            images = transformed_images(transform, frames[batch], True)
             loss = torch.nn.functional.mse_loss(head(encoder.encode_frames(images)), target[batch])
             opt.zero_grad()
             loss.backward()

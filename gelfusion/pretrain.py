@@ -352,14 +352,14 @@ class Standardizer:
         return z.numpy() * self.std + self.mean
 
 
-def _augmentation(cfg: ExperimentConfig) -> Augmentation:
+def training_augmentation(cfg: ExperimentConfig) -> Augmentation:
     """What the policy's training set applies (`gelfusion.training.setup`)."""
     d = cfg.data
     jitter = {} if d.color_jitter else dict(brightness=0.0, contrast=0.0, saturation=0.0, hue=0.0)
     return Augmentation(crop_ratio=d.crop_ratio, **jitter)
 
 
-def _images(transform: ImageTransform, frames: np.ndarray, train: bool) -> torch.Tensor:
+def transformed_images(transform: ImageTransform, frames: np.ndarray, train: bool) -> torch.Tensor:
     """(N, H, W, 3) uint8 -> (N, 3, H, W) float; in training each frame gets its own crop/jitter."""
     if not train:
         return transform(frames, train=False)
@@ -479,7 +479,7 @@ def train_encoders(
     asked_train = label_spec.asked(train.phase, every=cfg.label_phases)
     vstd = Standardizer(compand(train.vision), asked_train)
     tstd = Standardizer(np.concatenate([train.tactile[s] for s in SIDES]))
-    aug = _augmentation(exp)
+    aug = training_augmentation(exp)
     cam_tf, gel_tf = ImageTransform(schema.CAMERA, aug), ImageTransform(schema.GEL_LEFT, aug)
 
     from diffusers.optimization import get_cosine_schedule_with_warmup
@@ -506,14 +506,14 @@ def train_encoders(
         )
         for b in range(per_epoch):
             idx = np.sort(order[b * batch : (b + 1) * batch])
-            cam = _images(cam_tf, train.camera[idx], True)
+            cam = transformed_images(cam_tf, train.camera[idx], True)
             # one pad per frame, drawn at random: the trunk converges long before the ViT, and
             # both pads' frames cost 2x the ViT's step on a CPU
             right = rng.random(len(idx)) < 0.5
             pads = np.where(
                 right[:, None, None, None], train.gel["right"][idx], train.gel["left"][idx]
             )
-            gels = _images(gel_tf, pads, True)
+            gels = transformed_images(gel_tf, pads, True)
             v_target = vstd(compand(train.vision[idx]))
             t_target = tstd(
                 np.where(right[:, None], train.tactile["right"][idx], train.tactile["left"][idx])
@@ -586,11 +586,11 @@ def _predict(vision, tactile, vhead, thead, frames: Frames, cam_tf, gel_tf, batc
     """Standardised predictions on every frame (evaluation transform): (vision, tactile L then R)."""
     n = len(frames)
     v = [
-        vhead(vision.encode_frames(_images(cam_tf, frames.camera[i : i + batch], False)))
+        vhead(vision.encode_frames(transformed_images(cam_tf, frames.camera[i : i + batch], False)))
         for i in range(0, n, batch)
     ]
     t = [
-        thead(encode(tactile, _images(gel_tf, frames.gel[s][i : i + batch], False)))
+        thead(encode(tactile, transformed_images(gel_tf, frames.gel[s][i : i + batch], False)))
         for s in SIDES
         for i in range(0, n, batch)
     ]
