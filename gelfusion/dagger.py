@@ -41,6 +41,9 @@ BASE_KEY = "gelfusion_dagger_base"  # episodes copied from --base; this run's ow
 # [{"first_slot", "slots"}] of every call on the store: slot i played scenario i of
 # `train_scenarios(slots)` of the call whose range holds it (a plan depends on its length)
 PLANS_KEY = "gelfusion_dagger_plans"
+# [{"record", "plans", "first", "end"}] of the dagger runs whose output became this run's base,
+# oldest first: their take-overs (episodes first..end-1) read back from their own plans
+LINEAGE_KEY = "gelfusion_dagger_lineage"
 SOURCE = "dagger"  # episode meta source: "dagger:<gate>:<slot>"
 
 
@@ -139,7 +142,14 @@ def _open_output(out: Path, base: Path | None, record: dict) -> EpisodeStore:
         shutil.rmtree(tmp)
     shutil.copytree(base, tmp)
     with EpisodeStore(tmp, mode="a") as copy:  # opening to append trims a tail being written
-        copy.root.attrs[RECORD_KEY] = record
+        attrs = copy.root.attrs
+        lineage = list(attrs.get(LINEAGE_KEY, []))
+        if RECORD_KEY in attrs:  # the base is another run's output: keep what its plans were
+            run = {"record": attrs[RECORD_KEY], "plans": attrs.get(PLANS_KEY, [])}
+            lineage.append({**run, "first": int(attrs.get(BASE_KEY, 0)), "end": copy.n_episodes})
+        attrs[LINEAGE_KEY] = lineage
+        attrs[PLANS_KEY] = []  # this run's own calls
+        attrs[RECORD_KEY] = record
         copy.root.attrs[BASE_KEY] = copy.n_episodes  # a base may hold another run's take-overs
     tmp.rename(out)  # atomic: the output is the whole copy or absent
     return EpisodeStore(out, mode="a")
@@ -153,12 +163,15 @@ def takeover_slot(source) -> int | None:
 
 def takeover_scenario(store: EpisodeStore, i: int):
     """The scenario that take-over episode `i` of a dagger output played: its slot's scenario in
-    the plan of the call that played the slot (`PLANS_KEY`), checked against its stored seed."""
+    the plan of the call that played the slot (`PLANS_KEY`, or a base run's in `LINEAGE_KEY`),
+    checked against its stored seed."""
     slot = takeover_slot(store.episode_meta(i)["source"])
-    record = store.root.attrs.get(RECORD_KEY)
-    plans = store.root.attrs.get(PLANS_KEY)
-    first = int(store.root.attrs.get(BASE_KEY, 0))
-    if record is None or plans is None or i < first:
+    attrs = store.root.attrs
+    record, plans = attrs.get(RECORD_KEY), attrs.get(PLANS_KEY)
+    if i < int(attrs.get(BASE_KEY, 0)):  # a base run's take-over
+        run = next((r for r in attrs.get(LINEAGE_KEY, []) if r["first"] <= i < r["end"]), {})
+        record, plans = run.get("record"), run.get("plans")
+    if record is None or plans is None:
         raise DatasetError(
             f"{store.path}: episode {i} is a take-over whose scenario plan the store does not "
             "keep (an earlier dagger run's, or a store from before plans were recorded)"

@@ -174,9 +174,12 @@ def test_dagger_appends_to_a_copy_of_the_base_and_resumes_after_the_last_slot(tm
     assert s["resumed_at"] == 0 and s["slots"] == 2 and s["episodes"] == 6
     again = dagger_lib.dagger("insertion", VISION, chained, 2, **{**kwargs, "base": out, "seed": 1})
     assert again["resumed_at"] == 2 and again["slots"] == 0 and again["episodes"] == 6
-    # the base's take-overs came with another run's plan, which the chained store does not keep
-    with EpisodeStore(chained) as store, pytest.raises(DatasetError, match="1 is a take-over"):
-        collect_lib.store_scenarios(store, task="insertion")
+    # the base's take-overs read back from the base run's plans, the chained run's from its own
+    with EpisodeStore(chained) as store:
+        scenarios = collect_lib.store_scenarios(store, task="insertion")
+        assert [sc.seed for sc in scenarios] == [store.episode_meta(i)["seed"] for i in range(6)]
+        assert scenarios[3] == insertion.train_scenarios(3, seed=0, contact_fraction=1.0)[2]
+        assert scenarios[5] == insertion.train_scenarios(2, seed=1, contact_fraction=1.0)[1]
 
 
 def test_two_workers_store_the_same_episodes_in_slot_order(tmp_path):
