@@ -30,7 +30,6 @@ from gelfusion.pretrain import (
     Frames,
     LabelCompander,
     PretrainConfig,
-    _augmentation,
     _episode,
     _images,
     collect_frames,
@@ -42,6 +41,7 @@ from gelfusion.pretrain import (
     regression_metrics,
     split_episodes,
     train_encoders,
+    training_augmentation,
 )
 from gelfusion.sim import get_task, make_env
 from gelfusion.sim.labels import SIDES
@@ -402,7 +402,7 @@ def test_the_file_keeps_the_label_head_that_reads_the_wrist_features_in_metres(t
     load_encoders(policy, out)
     _, val_ids = split_episodes(len(episodes), cfg.val_ratio, cfg.seed)
     val = Frames.of([episodes[i] for i in val_ids], result.config.policy)
-    cam_tf = ImageTransform(schema.CAMERA, _augmentation(result.config))
+    cam_tf = ImageTransform(schema.CAMERA, training_augmentation(result.config))
     frames = _images(cam_tf, val.camera, train=False)  # (N, 3, H, W): as the report's predictions
     with torch.no_grad():
         pred = head(policy.vision.encode_frames(frames)).numpy()
