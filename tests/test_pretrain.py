@@ -31,7 +31,6 @@ from gelfusion.pretrain import (
     LabelCompander,
     PretrainConfig,
     _episode,
-    _images,
     collect_frames,
     format_report,
     metrics_by_phase,
@@ -42,6 +41,7 @@ from gelfusion.pretrain import (
     split_episodes,
     train_encoders,
     training_augmentation,
+    transformed_images,
 )
 from gelfusion.sim import get_task, make_env
 from gelfusion.sim.labels import SIDES
@@ -403,7 +403,9 @@ def test_the_file_keeps_the_label_head_that_reads_the_wrist_features_in_metres(t
     _, val_ids = split_episodes(len(episodes), cfg.val_ratio, cfg.seed)
     val = Frames.of([episodes[i] for i in val_ids], result.config.policy)
     cam_tf = ImageTransform(schema.CAMERA, training_augmentation(result.config))
-    frames = _images(cam_tf, val.camera, train=False)  # (N, 3, H, W): as the report's predictions
+    frames = transformed_images(
+        cam_tf, val.camera, train=False
+    )  # (N, 3, H, W): as the report's predictions
     with torch.no_grad():
         pred = head(policy.vision.encode_frames(frames)).numpy()
     for name in ("peg_tip_x", "hole_y", "held"):
