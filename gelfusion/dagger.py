@@ -150,7 +150,7 @@ def _open_output(out: Path, base: Path | None, record: dict) -> EpisodeStore:
         attrs[LINEAGE_KEY] = lineage
         attrs[PLANS_KEY] = []  # this run's own calls
         attrs[RECORD_KEY] = record
-        copy.root.attrs[BASE_KEY] = copy.n_episodes  # a base may hold another run's take-overs
+        attrs[BASE_KEY] = copy.n_episodes  # a base may hold another run's take-overs
     tmp.rename(out)  # atomic: the output is the whole copy or absent
     return EpisodeStore(out, mode="a")
 
