@@ -46,6 +46,7 @@ again (the same agent, seeds and scenarios; it says where an outcome differs) an
 trial that carried the peg to the hole, where the peg sat in the hand and where its tip and the
 TCP were, relative to the hole's centre, when the tip first came down to the rim's height: a
 head that reads the in-hand offset puts the tip on the centre, one that ignores it the TCP.
+`rim --answer image` does the same for a head on its own wrist features (nothing replaced).
 
 `dagger --answer tcp --policy RUN/policy ... --workers 1` runs `gelfusion dagger` with such a head
 acting before the take-over (e.g. `--gates hole`: the expert places the tip from the head's own
@@ -430,7 +431,12 @@ def main() -> int:
     r.add_argument("--policy", help="the evaluated policy (default: the results' own agent)")
     r.add_argument("--results", required=True, help="the evaluation's results.json")
     r.add_argument("--trials", type=int, nargs="*", help="trial indices (default: all)")
-    r.add_argument("--answer", choices=ANSWERS, default="tcp", help="the head's answer")
+    r.add_argument(
+        "--answer",
+        choices=(*ANSWERS, "image"),
+        default="tcp",
+        help="the head's answer (image: a head on its own wrist features, nothing replaced)",
+    )
     sub.add_parser("train", help="gelfusion train with the privileged wrist feature [--answer tcp]")
     sub.add_parser("eval", help="gelfusion eval with the privileged wrist feature [--answer tcp]")
     sub.add_parser(
@@ -439,7 +445,8 @@ def main() -> int:
     args = p.parse_args()
     torch.set_num_threads(1)
     if args.cmd == "rim":
-        install(args.answer)
+        if args.answer != "image":
+            install(args.answer)
         rim_replay(args)
         return 0
     try:
