@@ -38,6 +38,12 @@ HOVER_XY = 0.03  # m: a carried tip this close to the hole's centre (xy) ...
 HOVER_DROP = 0.002  # m: ... that comes down less than this over the gate's steps stalls there
 
 
+def _tip_off_hole(info: dict) -> tuple[np.ndarray, float]:
+    """The peg's tip (3,) and its xy distance to the target hole's centre (m)."""
+    tip = np.asarray(info["peg_tip"])
+    return tip, float(np.linalg.norm(tip[:2] - np.asarray(info["target_hole"])))
+
+
 class OffPegClose:
     """The policy starts to close the gripper (a close commanded after an open one) before the
     peg is lifted, with the TCP more than `GRASP_XY_TOL` from the peg's axis or `GRASP_Z_TOL`
@@ -113,8 +119,8 @@ class OverHole:
         pass
 
     def __call__(self, env, info: dict, action: np.ndarray) -> bool:
-        tip, hole = np.asarray(info["peg_tip"]), np.asarray(info["target_hole"])
-        near = float(np.linalg.norm(tip[:2] - hole)) < HOLE_XY
+        tip, off = _tip_off_hole(info)
+        near = off < HOLE_XY
         low = tip[2] < BOX_TOP + HOLE_Z
         return bool(
             info["progress"]["lifted"] and near and low and info["peg_box_force"] < TOUCH_DETECT
@@ -140,8 +146,8 @@ class Hover:
         self.heights.clear()
 
     def __call__(self, env, info: dict, action: np.ndarray) -> bool:
-        tip, hole = np.asarray(info["peg_tip"]), np.asarray(info["target_hole"])
-        near = float(np.linalg.norm(tip[:2] - hole)) < HOVER_XY
+        tip, off = _tip_off_hole(info)
+        near = off < HOVER_XY
         if not (info["progress"]["lifted"] and near and tip[2] > BOX_TOP + HOLE_Z):
             self.heights.clear()
             return False
