@@ -387,8 +387,24 @@ class DataConfig:
     # only (no augmentation reaches the head); V > 1 adds V - 1 augmented views, one drawn per
     # image key and training window (gelfusion.training.features).
     feature_views: int = 1
+    # Intervention-weighted regression (Mandlekar et al., 2020): the share of each epoch's
+    # training windows drawn from take-over episodes (`gelfusion dagger`, meta source
+    # "dagger:..."), the rest from the demonstrations; 0 = every window equally often.
+    take_over_share: float = 0.0
+    # the gates whose take-overs that share is drawn from, comma-separated as `gelfusion dagger
+    # --gates` names them (e.g. "rim,hole"; the others count as demonstrations); empty = every gate
+    take_over_gates: str = ""
 
     def __post_init__(self):
+        _check(
+            0.0 <= self.take_over_share < 1.0,
+            f"take_over_share={self.take_over_share!r} must be in [0, 1)",
+        )
+        _check(
+            not self.take_over_gates or self.take_over_share > 0,
+            f"take_over_gates={self.take_over_gates!r} names the take-overs that take_over_share "
+            "draws from: set take_over_share > 0",
+        )
         _check(0.0 <= self.val_ratio < 1.0, f"val_ratio={self.val_ratio!r} must be in [0, 1)")
         _check(0.5 <= self.crop_ratio <= 1.0, f"crop_ratio={self.crop_ratio!r} must be in [0.5, 1]")
         _check(self.num_workers >= 0, f"num_workers={self.num_workers!r} must be >= 0")

@@ -38,7 +38,7 @@ from gelfusion.training import checkpoint as ckpt
 from gelfusion.training.ema import EMA
 from gelfusion.training.features import frame_feature_tables
 from gelfusion.training.logs import Meter, append_metrics, truncate_metrics
-from gelfusion.training.order import EpochBatches, SeededSamples
+from gelfusion.training.order import EpochBatches, SeededSamples, take_over_weights
 from gelfusion.training.setup import (
     build_datasets,
     check_batch_size,
@@ -341,6 +341,9 @@ class Trainer:
             rank=acc.process_index,
             world_size=acc.num_processes,
             seed=t.seed,
+            weights=take_over_weights(
+                self.train_ds, self.cfg.data.take_over_share, self.cfg.data.take_over_gates
+            ),
         )
 
     def _train_loader(self) -> DataLoader:

@@ -16,6 +16,7 @@ import pytest
 import torch
 
 from gelfusion.cli import main as cli_main
+from gelfusion.errors import ConfigError
 from gelfusion.training.checkpoint import (
     find_checkpoint,
     load_checkpoint,
@@ -222,6 +223,66 @@ def test_data_order_shards_one_global_batch_across_processes():
     for step, batch in enumerate(one):
         assert ranks[0][step] + ranks[1][step] == batch
     assert len(one) == 50 // 8  # the incomplete last batch is dropped
+
+
+def test_weighted_data_order_draws_in_proportion_and_resumes_exactly():
+    weights = torch.cat([torch.zeros(25), torch.ones(20), torch.full((5,), 4.0)])
+    full = list(EpochBatches(50, 8, seed=3, weights=weights))
+    drawn = np.array([i for batch in full for i, _ in batch])
+    assert len(full) == 50 // 8 and drawn.min() >= 25  # weight 0: never drawn
+    assert 0.3 < np.mean(drawn >= 45) < 0.7  # 5 windows at 4x hold half the weight
+    seeds = [s for batch in full for _, s in batch]
+    assert len(set(seeds)) == len(seeds)  # a window drawn twice gets a seed per draw
+    sampler = EpochBatches(50, 8, seed=3, weights=weights)
+    sampler.set_epoch(0, start_batch=2)
+    assert list(sampler) == full[2:]
+    ranks = [
+        list(EpochBatches(50, 8, rank=r, world_size=2, seed=3, weights=weights)) for r in (0, 1)
+    ]
+    assert all(ranks[0][k] + ranks[1][k] == full[k] for k in range(len(full)))
+    with pytest.raises(ValueError, match="non-negative"):
+        EpochBatches(50, 8, weights=-weights)
+
+
+def relabel_sources(store: Path, sources: dict[int, str]) -> Path:
+    """Give episodes of a synthetic store other meta sources (take-overs: dagger:<gate>:<slot>)."""
+    import zarr
+
+    arr = zarr.open_group(store, mode="r+")["meta/source"]
+    for i, source in sources.items():
+        arr[i] = source
+    return store
+
+
+def test_take_over_share_draws_that_share_from_the_named_gates(tmp_path):
+    from gelfusion.data.dataset import SequenceDataset
+    from gelfusion.training.order import take_over_weights
+
+    path = make_store(tmp_path / "dagger.zarr", n_episodes=4, length=10)
+    relabel_sources(path, {2: "dagger:grasp:0", 3: "dagger:rim:5"})
+    ds = SequenceDataset(path, {"camera0_rgb": (32, 32)}, val_ratio=0.0, cache_bytes=0)
+    sources = ds.window_sources()
+    assert list(sources[::10]) == ["synthetic", "synthetic", "dagger:grasp:0", "dagger:rim:5"]
+    assert take_over_weights(ds, 0.0) is None
+    every = take_over_weights(ds, 0.8).numpy()
+    assert every[20:].sum() == pytest.approx(0.8) and every[:20].sum() == pytest.approx(0.2)
+    rim = take_over_weights(ds, 0.5, "rim").numpy()  # the grasp take-over counts as a demonstration
+    assert rim[30:].sum() == pytest.approx(0.5) and np.allclose(rim[:30], 0.5 / 30)
+    with pytest.raises(ConfigError, match="no take-over windows of the gates 'hole'"):
+        take_over_weights(ds, 0.5, "hole")
+
+
+def test_take_over_share_trains_and_refuses_a_store_without_take_overs(tmp_path, capsys):
+    path = relabel_sources(make_store(tmp_path / "dagger.zarr"), {3: "dagger:rim:1"})
+    share = ["data.take_over_share=0.5", "data.take_over_gates=rim"]
+    assert cli_main(train_args(path, tmp_path / "run", "--epochs", "1", overrides=share)) == 0
+    _, meta = load_checkpoint(find_checkpoint(tmp_path / "run" / "checkpoints", "latest"))
+    assert meta["step"] > 0 and (tmp_path / "run" / "policy").is_dir()
+    plain = make_store(tmp_path / "plain.zarr")
+    args = train_args(plain, tmp_path / "run2", overrides=share)
+    _one_line_error(capsys, args, "ConfigError", "take_over_share", "plain.zarr")
+    args = train_args(plain, tmp_path / "run3", overrides=["data.take_over_gates=rim"])
+    _one_line_error(capsys, args, "ConfigError", "take_over_gates")
 
 
 def test_seeded_samples_augment_from_the_sample_seed_and_restore_global_rng():

@@ -135,6 +135,12 @@ class SequenceDataset(Dataset):
         if st.n_episodes == 0:
             raise DatasetError(f"{st.name}: the store has no episodes")
         self.episode_ends = st.episode_ends.copy()
+        # (n_episodes,) meta source of every stored episode ("sim-expert", "dagger:rim:7", ...)
+        self.sources = (
+            np.array([str(v) for v in st.read_meta("source")], dtype=object)
+            if "source" in st.meta_keys
+            else np.full(st.n_episodes, "unknown", dtype=object)
+        )
         self.lowdim = {k: st.read(k).astype(np.float32) for k in self.lowdim_keys}
         if ACTION in st:
             self.actions = st.read(ACTION).astype(np.float32)
@@ -178,6 +184,11 @@ class SequenceDataset(Dataset):
             last.append(np.full(t - s, t - 1))
         cat = (lambda xs: np.concatenate(xs)) if len(episodes) else (lambda xs: np.zeros(0, int))
         self.current, self.first, self.last = cat(cur), cat(first), cat(last)
+
+    def window_sources(self) -> np.ndarray:
+        """(len(self),) the meta source of each window's episode."""
+        starts = self.episode_starts
+        return self.sources[np.searchsorted(starts, self.current, side="right") - 1]
 
     def _obs_index(self, i: int, key: str) -> np.ndarray:
         horizon = self.tactile_obs_steps if key in TACTILE_KEYS else self.n_obs_steps

@@ -314,6 +314,15 @@ class EpisodeStore:
         start, stop = self.episode_bounds(i)
         return {k: self.array(k)[start:stop] for k in (keys or self.keys)}
 
+    def read_meta(self, key: str) -> np.ndarray:
+        """(n_episodes,) one meta entry of every committed episode."""
+        if key not in self.meta_keys:
+            raise DatasetError(
+                f"{self.name}: meta/{key} is missing (store has: "
+                f"{', '.join(self.meta_keys) or 'none'})"
+            )
+        return np.asarray(self.root["meta"][key][: self.n_episodes])
+
     def episode_meta(self, i: int) -> dict:
         """The meta entries of episode i that the store has (the authors' release has none)."""
         out = {}

@@ -20,7 +20,9 @@ class EpochBatches(Sampler[list[tuple[int, int]]]):
 
     Each step takes `global_batch` windows of the epoch's permutation; process `rank` gets its
     contiguous share of `global_batch // world_size`. The incomplete last global batch is dropped,
-    so every process does the same number of equally sized steps (DDP needs that).
+    so every process does the same number of equally sized steps (DDP needs that). With `weights`
+    ((num_samples,), non-negative) an epoch is `num_samples` windows drawn with replacement in
+    proportion to them instead of a permutation, from the same (seed, epoch) generator.
     """
 
     def __init__(
@@ -31,15 +33,23 @@ class EpochBatches(Sampler[list[tuple[int, int]]]):
         world_size: int = 1,
         seed: int = 0,
         shuffle: bool = True,
+        weights: torch.Tensor | None = None,
     ):
         if global_batch % world_size:
             raise ValueError(f"{global_batch=} is not divisible by {world_size=}")
+        if weights is not None:
+            weights = torch.as_tensor(weights, dtype=torch.float64)
+            if weights.shape != (num_samples,) or not bool((weights >= 0).all()):
+                raise ValueError(f"weights must be ({num_samples},) and non-negative")
+            if not float(weights.sum()) > 0:
+                raise ValueError("weights are all zero")
         self.num_samples = num_samples
         self.global_batch = global_batch
         self.local_batch = global_batch // world_size
         self.rank = rank
         self.seed = seed
         self.shuffle = shuffle
+        self.weights = weights
         self.epoch = 0
         self.start_batch = 0
 
@@ -54,7 +64,9 @@ class EpochBatches(Sampler[list[tuple[int, int]]]):
 
     def __iter__(self) -> Iterator[list[tuple[int, int]]]:
         g = torch.Generator().manual_seed(self.seed * 1_000_003 + self.epoch)
-        if self.shuffle:
+        if self.weights is not None:
+            order = torch.multinomial(self.weights, self.num_samples, True, generator=g)
+        elif self.shuffle:
             order = torch.randperm(self.num_samples, generator=g)
         else:
             order = torch.arange(self.num_samples)
@@ -62,7 +74,13 @@ class EpochBatches(Sampler[list[tuple[int, int]]]):
         for b in range(self.start_batch, len(self)):
             lo = b * self.global_batch + self.rank * self.local_batch
             idx = order[lo : lo + self.local_batch]
-            yield list(zip(idx.tolist(), sample_seeds[idx].tolist()))
+            # a window drawn twice in a weighted epoch gets a seed per draw
+            seeds = (
+                sample_seeds[lo : lo + self.local_batch]
+                if self.weights is not None
+                else (sample_seeds[idx])
+            )
+            yield list(zip(idx.tolist(), seeds.tolist()))
 
 
 class SeededSamples(Dataset):
@@ -90,3 +108,30 @@ class SeededSamples(Dataset):
             finally:
                 random.setstate(py_state)
                 np.random.set_state(np_state)
+
+
+def take_over_weights(dataset, share: float, gates: str = "") -> torch.Tensor | None:
+    """Window weights that draw `share` of an epoch from take-over episodes (intervention-weighted
+    regression, `data.take_over_share`), those of `gates` only when named ("rim,hole"), spread
+    evenly over those windows and the others' alike; None for share 0 (the uniform permutation)."""
+    if share == 0:
+        return None
+    from gelfusion.dagger import takeover_slot
+    from gelfusion.errors import ConfigError
+
+    named = {g.strip() for g in gates.split(",") if g.strip()}
+    sources = dataset.window_sources()
+    taken = np.array(
+        [takeover_slot(s) is not None and (not named or s.split(":")[1] in named) for s in sources],
+        bool,
+    )
+    n = int(taken.sum())
+    if n == 0 or n == len(taken):
+        which = "no" if n == 0 else "only"
+        of = f" of the gates {gates!r}" if named else ""
+        raise ConfigError(
+            f"data.take_over_share={share!r}: the training split of {dataset.store_path} has "
+            f"{which} take-over windows{of} (episodes whose meta source is dagger:<gate>:<slot>)"
+        )
+    weights = np.where(taken, share / n, (1.0 - share) / (len(taken) - n))
+    return torch.from_numpy(weights)
