@@ -45,7 +45,8 @@ it, so a head that reads the offset from touch moves its TCP target against the 
 again (the same agent, seeds and scenarios; it says where an outcome differs) and prints, per
 trial that carried the peg to the hole, where the peg sat in the hand and where its tip and the
 TCP were, relative to the hole's centre, when the tip first came down to the rim's height: a
-head that reads the in-hand offset puts the tip on the centre, one that ignores it the TCP.
+head that reads the in-hand offset puts the tip on the centre, one that ignores it the TCP; then
+the insertions by the tip's offset along the pads (the axis F_con reads) and across them.
 `rim --answer image` does the same for a head on its own wrist features (nothing replaced).
 
 `dagger --answer tcp --policy RUN/policy ... --workers 1` runs `gelfusion dagger` with such a head
@@ -311,7 +312,9 @@ def at_the_rim(infos: list[dict], tcp_mm: np.ndarray, rotvecs=None) -> dict | No
     held tip comes within `RIM_HEIGHT` of the box top near the hole, and the tip's offset from the
     TCP there (the in-hand offset); None if it never did. The peg's tilt from the vertical, and
     with the TCP's axis-angle per step (`rotvecs`) how much of it is the gripper's own (its
-    approach axis off world down) and how much the peg's in the hand (off the approach axis)."""
+    approach axis off world down) and how much the peg's in the hand (off the approach axis), and
+    the tip's offset along the pads (the TCP's x in the plane: where F_con reads the in-hand offset)
+    and across them (the fingers' closing axis)."""
     for i, info in enumerate(infos):
         tip, hole = np.asarray(info["peg_tip"]), np.asarray(info["target_hole"])
         near = np.linalg.norm(tip[:2] - hole) < 0.02
@@ -323,19 +326,42 @@ def at_the_rim(infos: list[dict], tcp_mm: np.ndarray, rotvecs=None) -> dict | No
                 "tcp": (tcp - hole) * 1000,
                 "in_hand": (tip[:2] - tcp) * 1000,
                 "tilt": np.degrees(np.arccos(min(1.0, abs(float(axis[2]))))),
-                **({} if rotvecs is None else _tilts(axis, rotvecs[i])),
+                **({} if rotvecs is None else _tilts(axis, rotvecs[i], (tip[:2] - hole) * 1000)),
             }
     return None
 
 
-def _tilts(peg_axis: np.ndarray, rotvec) -> dict:
+def _tilts(peg_axis: np.ndarray, rotvec, tip_mm: np.ndarray) -> dict:
     """Degrees: the TCP's approach axis (its +z, world down for an upright gripper) off world
-    down, and the peg's axis (tip to top) off the approach axis reversed."""
-    approach = np.asarray(axis_angle_to_matrix(np.asarray(rotvec, dtype=np.float64)))[:, 2]
+    down, and the peg's axis (tip to top) off the approach axis reversed; mm: the tip's xy offset
+    `tip_mm` along the pads (the TCP's x, projected on the table) and across them."""
+    rot = np.asarray(axis_angle_to_matrix(np.asarray(rotvec, dtype=np.float64)))
+    approach, pads = rot[:, 2], rot[:2, 0] / np.linalg.norm(rot[:2, 0])
     return {
         "gripper_tilt": _angle_deg(approach, np.array([0.0, 0.0, -1.0])),
         "in_hand_tilt": _angle_deg(np.asarray(peg_axis, dtype=float), -approach),
+        "along": float(tip_mm @ pads),
+        "across": float(tip_mm @ np.array([-pads[1], pads[0]])),
     }
+
+
+RIM_BINS_MM = (0.0, 1.0, 2.0, 3.5, np.inf)
+
+
+def by_pad_axis(rows: list[tuple[float, float, bool]]) -> list[str]:
+    """Table lines: insertions / trials by the tip's |offset| along and across the pads at the rim
+    (`rows`: (along mm, across mm, inserted) per trial)."""
+    a = np.asarray(rows, dtype=float).reshape(-1, 3)
+    lines = [
+        "tip off the centre at the rim | along the pads: inserted / trials | across: inserted / trials"
+    ]
+    for lo, hi in zip(RIM_BINS_MM[:-1], RIM_BINS_MM[1:]):
+        cells = []
+        for axis in (0, 1):
+            m = (np.abs(a[:, axis]) >= lo) & (np.abs(a[:, axis]) < hi)
+            cells.append(f"{int(a[m, 2].sum())} / {int(m.sum())}")
+        lines.append(f"{lo:g}-{hi:g} mm | {cells[0]} | {cells[1]}")
+    return lines
 
 
 def rim_replay(args) -> None:
@@ -353,9 +379,9 @@ def rim_replay(args) -> None:
     print(f"{args.policy or spec.kind}: at the rim's height (world xy, mm from the hole's centre)")
     print(
         "trial | outcome | in-hand offset x, y | peg tilt deg: from vertical, gripper's, in the hand"
-        " | TCP x, y | tip x, y | tip off centre"
+        " | TCP x, y | tip x, y | tip off centre | tip along, across the pads"
     )
-    tips = []
+    tips, axes = [], []
     try:
         for i in args.trials or range(len(saved["per_trial"])):
             rec = saved["per_trial"][i]
@@ -371,9 +397,11 @@ def rim_replay(args) -> None:
             (ox, oy), (cx, cy), (tx, ty) = rim["in_hand"], rim["tcp"], rim["tip"]
             tilts = rim["tilt"], rim["gripper_tilt"], rim["in_hand_tilt"]
             tips.append((np.hypot(tx, ty), np.hypot(cx, cy), result.success, *tilts))
+            axes.append((rim["along"], rim["across"], result.success))
             print(
                 f"{i:5d} | {outcome} | {ox:6.1f}, {oy:5.1f} | {tilts[0]:4.1f}, {tilts[1]:4.1f}, "
-                f"{tilts[2]:4.1f} | {cx:6.1f}, {cy:5.1f} | {tx:6.1f}, {ty:5.1f} | {np.hypot(tx, ty):.1f}"
+                f"{tilts[2]:4.1f} | {cx:6.1f}, {cy:5.1f} | {tx:6.1f}, {ty:5.1f} | "
+                f"{np.hypot(tx, ty):.1f} | {rim['along']:5.1f}, {rim['across']:5.1f}"
             )
     finally:
         env.close()
@@ -388,6 +416,7 @@ def rim_replay(args) -> None:
             "median tilt: the peg's from the vertical {:.1f} deg, the gripper's {:.1f}, the peg's in"
             " the hand {:.1f}".format(*np.median(t[:, 3:], axis=0))
         )
+        print("\n".join(by_pad_axis(axes)))
 
 
 def main() -> int:

@@ -143,3 +143,16 @@ def test_at_the_rim_reads_the_tip_and_the_tcp_where_the_held_tip_first_comes_dow
     upright = privileged.at_the_rim(infos, tcp_mm, np.tile([np.pi, 0.0, 0.0], (len(infos), 1)))
     assert upright["gripper_tilt"] == pytest.approx(0.0, abs=1e-6)
     assert upright["in_hand_tilt"] == pytest.approx(np.degrees(0.05), abs=1e-6)
+    # upright, the pads run along world x (the fingers close along y): the tip 2 mm along, 1 across
+    assert (upright["along"], upright["across"]) == pytest.approx((2.0, -1.0))
+    # the gripper turned 90 degrees about the vertical: the pads now run along world y
+    turned = np.tile([np.pi / np.sqrt(2), np.pi / np.sqrt(2), 0.0], (len(infos), 1))
+    rim = privileged.at_the_rim(infos, tcp_mm, turned)
+    assert (rim["along"], rim["across"]) == pytest.approx((-1.0, -2.0))
+    table = privileged.by_pad_axis([(0.5, -2.5, True), (-1.5, 0.2, False), (4.0, 0.9, True)])
+    assert table[1:] == [
+        "0-1 mm | 1 / 1 | 1 / 2",
+        "1-2 mm | 0 / 1 | 0 / 0",
+        "2-3.5 mm | 0 / 0 | 1 / 1",
+        "3.5-inf mm | 1 / 1 | 0 / 0",
+    ]
