@@ -161,6 +161,11 @@ def takeover_slot(source) -> int | None:
     return int(parts[2]) if len(parts) == 3 and parts[0] == SOURCE else None
 
 
+def takeover_gate(source) -> str | None:
+    """The gate of a take-over episode's meta source `dagger:<gate>:<slot>`; None for another's."""
+    return str(source).split(":")[1] if takeover_slot(source) is not None else None
+
+
 def takeover_scenario(store: EpisodeStore, i: int):
     """The scenario that take-over episode `i` of a dagger output played: its slot's scenario in
     the plan of the call that played the slot (`PLANS_KEY`, or a base run's in `LINEAGE_KEY`),

@@ -75,11 +75,8 @@ class EpochBatches(Sampler[list[tuple[int, int]]]):
             lo = b * self.global_batch + self.rank * self.local_batch
             idx = order[lo : lo + self.local_batch]
             # a window drawn twice in a weighted epoch gets a seed per draw
-            seeds = (
-                sample_seeds[lo : lo + self.local_batch]
-                if self.weights is not None
-                else (sample_seeds[idx])
-            )
+            weighted = self.weights is not None
+            seeds = sample_seeds[lo : lo + self.local_batch] if weighted else sample_seeds[idx]
             yield list(zip(idx.tolist(), seeds.tolist()))
 
 
@@ -116,15 +113,13 @@ def take_over_weights(dataset, share: float, gates: str = "") -> torch.Tensor | 
     evenly over those windows and the others' alike; None for share 0 (the uniform permutation)."""
     if share == 0:
         return None
-    from gelfusion.dagger import takeover_slot
+    from gelfusion.dagger import takeover_gate
     from gelfusion.errors import ConfigError
 
     named = {g.strip() for g in gates.split(",") if g.strip()}
-    sources = dataset.window_sources()
-    taken = np.array(
-        [takeover_slot(s) is not None and (not named or s.split(":")[1] in named) for s in sources],
-        bool,
-    )
+    sources, episode = np.unique(dataset.window_sources(), return_inverse=True)
+    gate = [takeover_gate(s) for s in sources]  # once per distinct source, not per window
+    taken = np.array([g is not None and (not named or g in named) for g in gate], bool)[episode]
     n = int(taken.sum())
     if n == 0 or n == len(taken):
         which = "no" if n == 0 else "only"
